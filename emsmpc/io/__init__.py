@@ -1,0 +1,1 @@
+"""Files in and out: tables printed by the CLI, OpenSim tables, plots, summaries."""

@@ -1,0 +1,322 @@
+"""The kinematic chain as data: a modified Denavit-Hartenberg table plus link inertias.
+
+Convention (Craig, modified DH): the transform from frame {i-1} to frame {i} is
+
+    T_{i-1,i} = RotX(alpha_{i-1}) TransX(a_{i-1}) RotZ(theta_i) TransZ(d_i),
+    theta_i   = sign_i * q_i + theta_offset_i,
+
+so joint i turns about z_i, the z axis of frame {i} through its origin p_i.
+Frame {0} is fixed to the pelvis; a constant ``base`` transform (the hip
+offset) sits between {0} and the first DH row. Link i is the body carried by
+frame {i}; its centre of mass and inertia are given in frame {i}.
+
+The chain is inert data: :func:`leg5_chain` fills in the paper's Table 2 with
+the corrections of ``reference-problems.md`` (each documented where it is
+made), and :mod:`emsmpc.models.kinematics` turns any such chain into CasADi
+expressions, so another joint order needs no code change.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from emsmpc.errors import ModelError
+from emsmpc.models.anthropometry import Segment
+
+
+@dataclass(frozen=True)
+class DHRow:
+    """One row of a modified-DH table (angles in rad, lengths in m).
+
+    Attributes:
+        name: joint name (for the fixed end-effector row: the frame name).
+        alpha: alpha_{i-1}, rad, twist about x_{i-1}.
+        a: a_{i-1}, m, distance along x_{i-1}.
+        d: d_i, m, offset along z_i.
+        theta_offset: rad, added to sign * q.
+        sign: +1 or -1; theta_i = sign * q_i + theta_offset.
+        q_min, q_max: joint range of motion, rad (ignored for a fixed row).
+        note: why this row differs from the printed table, if it does.
+    """
+
+    name: str
+    alpha: float
+    a: float
+    d: float
+    theta_offset: float
+    sign: int = 1
+    q_min: float = -math.pi
+    q_max: float = math.pi
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if self.sign not in (1, -1):
+            raise ModelError(f"DH row {self.name!r}: sign must be +1 or -1, got {self.sign!r}")
+        for fname in ("alpha", "a", "d", "theta_offset", "q_min", "q_max"):
+            val = getattr(self, fname)
+            if not math.isfinite(val):
+                raise ModelError(f"DH row {self.name!r}: {fname} must be finite, got {val!r}")
+        if not self.q_min < self.q_max:
+            raise ModelError(
+                f"DH row {self.name!r}: range of motion must have q_min < q_max, got "
+                f"[{math.degrees(self.q_min):.1f}, {math.degrees(self.q_max):.1f}] deg"
+            )
+
+
+@dataclass(frozen=True)
+class LinkInertia:
+    """Inertial parameters of the body carried by one frame.
+
+    Attributes:
+        name: link name (used in the URDF).
+        mass: kg (0 for a virtual link between coincident joint axes).
+        com: (3,) m, centre of mass in the link frame.
+        inertia: (3, 3) kg m^2, about the centre of mass, in link-frame axes.
+        source: where the numbers come from.
+    """
+
+    name: str
+    mass: float
+    com: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    inertia: tuple[tuple[float, float, float], ...] = ((0.0,) * 3,) * 3
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.mass) and self.mass >= 0.0):
+            raise ModelError(f"link {self.name!r}: mass must be >= 0 kg, got {self.mass!r}")
+        I = np.asarray(self.inertia, dtype=float)
+        if I.shape != (3, 3) or not np.allclose(I, I.T):
+            raise ModelError(f"link {self.name!r}: inertia must be a symmetric 3x3, got {I!r}")
+        if np.linalg.eigvalsh(I).min() < -1e-12:
+            raise ModelError(f"link {self.name!r}: inertia must be positive semidefinite")
+
+    @property
+    def inertia_matrix(self) -> np.ndarray:
+        """(3, 3) kg m^2 about the COM, link axes."""
+        return np.asarray(self.inertia, dtype=float)
+
+
+@dataclass(frozen=True)
+class KinematicChain:
+    """A serial chain: base transform, n revolute DH rows, one fixed tip row, n links.
+
+    Frames are numbered {0} (base) .. {n} (after each joint) and {n+1} (tip).
+
+    Attributes:
+        joints: the n revolute rows, in the order of q.
+        tip: the fixed row from {n} to the end-effector frame {n+1}.
+        links: n link inertias; ``links[i-1]`` is carried by frame {i}.
+        base: (4, 4) fixed transform from {0} to the frame the first row starts from.
+        frame_names: n + 1 names of frames {1}..{n+1}.
+        base_name: name of frame {0} (the URDF root link).
+        base_note: why the base transform is what it is.
+    """
+
+    joints: tuple[DHRow, ...]
+    tip: DHRow
+    links: tuple[LinkInertia, ...]
+    base: tuple[tuple[float, ...], ...] = tuple(tuple(r) for r in np.eye(4))
+    frame_names: tuple[str, ...] = ()
+    base_name: str = "pelvis"
+    base_note: str = ""
+    aliases: Mapping[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.joints)
+        if n == 0:
+            raise ModelError("a kinematic chain needs at least one joint, got 0")
+        if len(self.links) != n:
+            raise ModelError(f"chain has {n} joints but {len(self.links)} links; need one per joint")
+        if not self.frame_names:
+            object.__setattr__(
+                self, "frame_names", tuple(j.name for j in self.joints) + (self.tip.name,)
+            )
+        if len(self.frame_names) != n + 1:
+            raise ModelError(
+                f"frame_names must name frames 1..{n + 1} ({n + 1} names), got {len(self.frame_names)}"
+            )
+        if len(set(j.name for j in self.joints)) != n:
+            raise ModelError(f"joint names must be unique, got {[j.name for j in self.joints]}")
+        B = np.asarray(self.base, dtype=float)
+        if B.shape != (4, 4) or not np.allclose(B[3], [0, 0, 0, 1]):
+            raise ModelError(f"base must be a homogeneous 4x4 transform, got {B!r}")
+
+    @property
+    def n(self) -> int:
+        """Number of joints (degrees of freedom)."""
+        return len(self.joints)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)
+
+    @property
+    def q_min(self) -> np.ndarray:
+        """(n,) rad, lower joint limits."""
+        return np.array([j.q_min for j in self.joints])
+
+    @property
+    def q_max(self) -> np.ndarray:
+        """(n,) rad, upper joint limits."""
+        return np.array([j.q_max for j in self.joints])
+
+    @property
+    def base_matrix(self) -> np.ndarray:
+        return np.asarray(self.base, dtype=float)
+
+    def frame_index(self, frame: int | str) -> int:
+        """Index 1..n+1 of a frame given by index, frame name, joint name or alias."""
+        if isinstance(frame, (int, np.integer)) and not isinstance(frame, bool):
+            if 1 <= int(frame) <= self.n + 1:
+                return int(frame)
+            raise ModelError(f"frame index must be in 1..{self.n + 1}, got {frame}")
+        if isinstance(frame, str):
+            if frame in self.frame_names:
+                return self.frame_names.index(frame) + 1
+            if frame in self.joint_names:
+                return self.joint_names.index(frame) + 1
+            if frame in self.aliases:
+                return int(self.aliases[frame])
+        allowed = sorted(set(self.frame_names) | set(self.joint_names) | set(self.aliases))
+        raise ModelError(
+            f"frame must be an index 1..{self.n + 1} or one of {allowed}, got {frame!r}"
+        )
+
+    def with_limits(self, limits: Mapping[str, tuple[float, float]]) -> KinematicChain:
+        """Copy with the range of motion of the named joints replaced (rad)."""
+        unknown = set(limits) - set(self.joint_names)
+        if unknown:
+            raise ModelError(
+                f"range of motion given for unknown joint(s) {sorted(unknown)}; "
+                f"joints are {list(self.joint_names)}"
+            )
+        rows = tuple(
+            replace(j, q_min=float(limits[j.name][0]), q_max=float(limits[j.name][1]))
+            if j.name in limits
+            else j
+            for j in self.joints
+        )
+        return replace(self, joints=rows)
+
+
+def _principal_inertia(seg: Segment) -> tuple[tuple[float, float, float], ...]:
+    """Diagonal (I_long, I_sag, I_trans) about the COM in link axes (x long, z flexion)."""
+    Ixx, Iyy, Izz = seg.inertia
+    return ((Ixx, 0.0, 0.0), (0.0, Iyy, 0.0), (0.0, 0.0, Izz))
+
+
+DEG = math.pi / 180.0
+
+#: Range of motion (deg) of reference-problems.md / the paper's Table 2.
+LEG5_ROM_DEG: dict[str, tuple[float, float]] = {
+    "hip_rotation": (-50.0, 40.0),
+    "hip_abduction": (-20.0, 40.0),
+    "hip_flexion": (-30.0, 100.0),
+    "knee_flexion": (0.0, 150.0),
+    "ankle_dorsiflexion": (-40.0, 20.0),
+}
+
+
+def leg5_chain(
+    segments: Mapping[str, Segment],
+    hip_half_width: float,
+    limits: Mapping[str, tuple[float, float]] | None = None,
+) -> KinematicChain:
+    """The 5-DoF right leg of the paper (Table 2), corrected.
+
+    Args:
+        segments: "thigh", "shank", "foot" parameters (see ``anthropometry``).
+        hip_half_width: m, lateral distance from the pelvis centre to the hip centre.
+        limits: optional per-joint (q_min, q_max) in rad replacing ``LEG5_ROM_DEG``.
+
+    Frame {0} (pelvis centre): x0 up the trunk, y0 to the right (lateral for
+    this right leg), z0 anterior. At q = 0 the leg hangs straight along -x0
+    with the foot pointing along +z0 (neutral standing).
+    """
+    l1 = segments["thigh"].length
+    l2 = segments["shank"].length
+    l3 = segments["foot"].length
+    rom = {k: (lo * DEG, hi * DEG) for k, (lo, hi) in LEG5_ROM_DEG.items()}
+    joints = (
+        DHRow(
+            "hip_rotation", alpha=0.0, a=0.0, d=0.0, theta_offset=90 * DEG, sign=-1,
+            q_min=rom["hip_rotation"][0], q_max=rom["hip_rotation"][1],
+            note=(
+                "alpha_0 = 0 makes x0 point up the trunk (the thigh lies along -x0 at q = 0 "
+                "whatever alpha_0 is) and z0 anterior, so +hip flexion swings the thigh "
+                "forward. sign = -1: with theta1 = +phi1 + 90 a positive angle turns the "
+                "right thigh externally (the hanging shank swings medially when seated); "
+                "the printed 'int+' convention needs theta1 = -phi1 + 90."
+            ),
+        ),
+        DHRow(
+            "hip_abduction", alpha=-90 * DEG, a=0.0, d=0.0, theta_offset=90 * DEG,
+            q_min=rom["hip_abduction"][0], q_max=rom["hip_abduction"][1],
+        ),
+        DHRow(
+            "hip_flexion", alpha=90 * DEG, a=0.0, d=0.0, theta_offset=90 * DEG,
+            q_min=rom["hip_flexion"][0], q_max=rom["hip_flexion"][1],
+        ),
+        DHRow(
+            "knee_flexion", alpha=0.0, a=l1, d=0.0, theta_offset=0.0, sign=-1,
+            q_min=rom["knee_flexion"][0], q_max=rom["knee_flexion"][1],
+            note=(
+                "z3, z4, z5 are parallel, so theta4 = +phi4 would make a positive knee angle "
+                "extension; theta4 = -phi4 makes +phi4 flexion."
+            ),
+        ),
+        DHRow(
+            "ankle_dorsiflexion", alpha=0.0, a=l2, d=0.0, theta_offset=90 * DEG,
+            q_min=rom["ankle_dorsiflexion"][0], q_max=rom["ankle_dorsiflexion"][1],
+            note=(
+                "theta5 = phi5 would lay the foot along the shank at phi5 = 0; the 90 deg "
+                "offset makes phi5 = 0 the neutral ankle (foot perpendicular to the shank)."
+            ),
+        ),
+    )
+    tip = DHRow(
+        "toe", alpha=0.0, a=l3, d=0.0, theta_offset=0.0,
+        note="l3 = ankle to toe tip: de Leva's heel-to-toe foot length minus the heel offset.",
+    )
+    zero = LinkInertia
+    th, sh, ft = segments["thigh"], segments["shank"], segments["foot"]
+    links = (
+        zero("hip_rotation_link", 0.0, source="virtual link between intersecting hip axes"),
+        zero("hip_abduction_link", 0.0, source="virtual link between intersecting hip axes"),
+        LinkInertia("thigh", th.mass, (th.com, 0.0, 0.0), _principal_inertia(th), th.source),
+        LinkInertia("shank", sh.mass, (sh.com, 0.0, 0.0), _principal_inertia(sh), sh.source),
+        LinkInertia("foot", ft.mass, (ft.com, 0.0, 0.0), _principal_inertia(ft), ft.source),
+    )
+    base = np.eye(4)
+    base[1, 3] = hip_half_width
+    chain = KinematicChain(
+        joints=joints,
+        tip=tip,
+        links=links,
+        base=tuple(tuple(r) for r in base),
+        frame_names=("hip_rotation", "hip_abduction", "thigh", "shank", "foot", "toe"),
+        base_name="pelvis",
+        base_note=(
+            "Translation (0, hip_half_width, 0) from the pelvis centre to the right hip "
+            "centre along y0. Table 2 cannot hold it: a DH row translates only along x0 "
+            "(up the trunk) and z1 (antero-posterior), neither of which is lateral."
+        ),
+        aliases={"hip": 3, "knee": 4, "ankle": 5, "end_effector": 6},
+    )
+    if limits:
+        chain = chain.with_limits(limits)
+    return chain
+
+
+def check_limits(names: Sequence[str], q_min: np.ndarray, q_max: np.ndarray) -> None:
+    """Raise ModelError if any lower limit is not below its upper limit."""
+    for name, lo, hi in zip(names, q_min, q_max, strict=True):
+        if not lo < hi:
+            raise ModelError(
+                f"range of motion of {name} must have lower < upper, got "
+                f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg"
+            )
