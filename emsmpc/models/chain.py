@@ -19,7 +19,7 @@ expressions, so another joint order needs no code change.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -130,14 +130,17 @@ class KinematicChain:
         if n == 0:
             raise ModelError("a kinematic chain needs at least one joint, got 0")
         if len(self.links) != n:
-            raise ModelError(f"chain has {n} joints but {len(self.links)} links; need one per joint")
+            raise ModelError(
+                f"chain has {n} joints but {len(self.links)} links; need one per joint"
+            )
         if not self.frame_names:
             object.__setattr__(
-                self, "frame_names", tuple(j.name for j in self.joints) + (self.tip.name,)
+                self, "frame_names", (*(j.name for j in self.joints), self.tip.name)
             )
         if len(self.frame_names) != n + 1:
             raise ModelError(
-                f"frame_names must name frames 1..{n + 1} ({n + 1} names), got {len(self.frame_names)}"
+                f"frame_names must name frames 1..{n + 1} ({n + 1} names), "
+                f"got {len(self.frame_names)}"
             )
         if len(set(j.name for j in self.joints)) != n:
             raise ModelError(f"joint names must be unique, got {[j.name for j in self.joints]}")
@@ -310,13 +313,3 @@ def leg5_chain(
     if limits:
         chain = chain.with_limits(limits)
     return chain
-
-
-def check_limits(names: Sequence[str], q_min: np.ndarray, q_max: np.ndarray) -> None:
-    """Raise ModelError if any lower limit is not below its upper limit."""
-    for name, lo, hi in zip(names, q_min, q_max, strict=True):
-        if not lo < hi:
-            raise ModelError(
-                f"range of motion of {name} must have lower < upper, got "
-                f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg"
-            )
