@@ -2,7 +2,8 @@
 
 Every MPC step evaluates d qdd / d(q, qd, tau) at every stage of the horizon,
 so these numbers decide the speed of everything later. Each formulation of
-``LowerLimb`` (how D qdd = tau - h is solved, how h = C qd + g is formed) is
+``LowerLimb`` (articulated-body recursion, or D qdd = tau - h solved by LDL,
+QR or a numeric linear solver; h = C qd + g by RNEA or the Lagrangian) is
 timed three ways:
 
 - ``python``: one call from Python with numpy arrays (includes CasADi's call
@@ -36,7 +37,8 @@ import numpy as np
 from emsmpc.models import LowerLimb, Subject
 
 RESULTS = Path(__file__).resolve().parent / "results"
-VARIANTS = [  # (solve_method, bias_method)
+VARIANTS = [  # (solve_method, bias_method); the first is LowerLimb's default
+    ("aba", "rnea"),
     ("ldl", "rnea"),
     ("ldl", "lagrange"),
     ("qr", "rnea"),

@@ -53,7 +53,7 @@ def test_forward_dynamics_inverts_inverse_dynamics(leg):
         np.testing.assert_allclose(as_array(leg.forward_dynamics(q, qd, tau)), qdd, atol=1e-9)
 
 
-@pytest.mark.parametrize("solve", ["ldl", "qr", "linsol"])
+@pytest.mark.parametrize("solve", ["aba", "ldl", "qr", "linsol"])
 @pytest.mark.parametrize("bias", ["rnea", "lagrange"])
 def test_all_formulations_agree(leg, solve, bias):
     other = LowerLimb(leg.subject, posture="seated", solve_method=solve, bias_method=bias)

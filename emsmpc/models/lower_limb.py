@@ -28,20 +28,23 @@ from emsmpc.models.chain import KinematicChain, leg5_chain
 from emsmpc.models.kinematics import frame_transforms, point_jacobian, point_position
 from emsmpc.models.lagrange import LagrangianTerms, christoffel_coriolis, lagrangian_terms
 from emsmpc.models.posture import Posture
-from emsmpc.models.recursive import rnea
+from emsmpc.models.recursive import aba, rnea
 from emsmpc.models.subject import Subject
 
 
 class SolveMethod(str, Enum):
     """How forward dynamics solves D(q) qdd = tau - C qd - g (chosen by measurement).
 
-    LDL: CasADi's symbolic LDL' of the n x n D inside the SX graph (default;
-        O(n^3/6) scalar nodes, no pivoting needed since D is SPD).
+    ABA: Featherstone's articulated-body recursion, O(n), never forms D (default:
+        the fewest nodes for qdd and for its Jacobian, see the benchmark).
+    LDL: CasADi's symbolic LDL' of the n x n D inside the SX graph
+        (O(n^3/6) scalar nodes, no pivoting needed since D is SPD).
     QR: CasADi's symbolic ``solve`` (QR) in SX.
     LINSOL: an MX graph calling a numeric sparse LDL (``ldl`` linsol) at run time.
     See ``benchmarks/model_eval.py`` for the measured cost of each.
     """
 
+    ABA = "aba"
     LDL = "ldl"
     QR = "qr"
     LINSOL = "linsol"
@@ -98,7 +101,7 @@ class LowerLimb:
         subject: Subject | None = None,
         posture: str | Posture = Posture.SEATED,
         chain: KinematicChain | None = None,
-        solve_method: str | SolveMethod = SolveMethod.LDL,
+        solve_method: str | SolveMethod = SolveMethod.ABA,
         bias_method: str | BiasMethod = BiasMethod.RNEA,
     ) -> None:
         t0 = time.perf_counter()
@@ -187,6 +190,9 @@ class LowerLimb:
             qdd = ca.solve(Dm, taum - hm, "ldl")
             return ca.Function("forward_dynamics", [qm, qdm, taum], [qdd], *names)
         # cse merges the repeated sin/cos and products of D and h (~20 % fewer nodes).
+        if self.solve_method is SolveMethod.ABA:
+            qdd = ca.cse(aba(self.chain, self.gravity, q, qd, tau))
+            return ca.Function("forward_dynamics", [q, qd, tau], [qdd], *names)
         qdd = ca.cse(_solve(D, tau - h, self.solve_method))
         return ca.Function("forward_dynamics", [q, qd, tau], [qdd], *names)
 

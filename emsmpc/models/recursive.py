@@ -71,3 +71,68 @@ def rnea(
             f = forces[i]
         tau[i] = chain.joints[i].sign * m[2]
     return ca.vertcat(*tau)
+
+
+def _skew(v: ca.SX) -> ca.SX:
+    return ca.vertcat(
+        ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0)
+    )
+
+
+def _crm(v: ca.SX) -> ca.SX:
+    """(6, 6) spatial cross product for motion vectors [w; v] (Featherstone's crm)."""
+    w, lin = _skew(v[:3]), _skew(v[3:])
+    return ca.vertcat(ca.horzcat(w, ca.SX.zeros(3, 3)), ca.horzcat(lin, w))
+
+
+def aba(
+    chain: KinematicChain, gravity: np.ndarray, q: ca.SX, qd: ca.SX, tau: ca.SX
+) -> ca.SX:
+    """(n, 1) rad/s^2, forward dynamics by Featherstone's articulated-body algorithm (O(n)).
+
+    Spatial vectors are [angular; linear] in link coordinates; the base
+    accelerates at -g. Checked against the Lagrangian route and Pinocchio.
+    """
+    n = chain.n
+    B = chain.base_matrix
+    a0 = ca.vertcat(ca.DM.zeros(3, 1), ca.DM(B[:3, :3].T @ (-np.asarray(gravity, float))))
+    Xs, Ss, vs, cs, IA, pA = [], [], [], [], [], []
+    v_par = ca.SX.zeros(6, 1)
+    for i, (row, link) in enumerate(zip(chain.joints, chain.links, strict=True)):
+        T = dh_transform(row, q[i])
+        Rt, p = T[:3, :3].T, T[:3, 3]
+        X = ca.vertcat(ca.horzcat(Rt, ca.SX.zeros(3, 3)), ca.horzcat(-Rt @ _skew(p), Rt))
+        S = ca.DM([0, 0, row.sign, 0, 0, 0])
+        v = X @ v_par + S * qd[i]
+        cx = _skew(ca.DM(np.asarray(link.com, float)))
+        m = link.mass
+        I6 = ca.vertcat(
+            ca.horzcat(ca.DM(link.inertia_matrix) + m * cx @ cx.T, m * cx),
+            ca.horzcat(m * cx.T, m * ca.DM.eye(3)),
+        )
+        Xs.append(X)
+        Ss.append(S)
+        vs.append(v)
+        cs.append(_crm(v) @ S * qd[i])
+        IA.append(I6)
+        pA.append(-_crm(v).T @ I6 @ v)  # v x* I v, with crf = -crm'
+        v_par = v
+    U, d, u = [None] * n, [None] * n, [None] * n
+    for i in reversed(range(n)):
+        S = Ss[i]
+        U[i] = IA[i] @ S
+        d[i] = ca.dot(S, U[i])
+        u[i] = tau[i] - ca.dot(S, pA[i])
+        if i > 0:
+            Ia = IA[i] - U[i] @ U[i].T / d[i]
+            pa = pA[i] + Ia @ cs[i] + U[i] * u[i] / d[i]
+            IA[i - 1] = IA[i - 1] + Xs[i].T @ Ia @ Xs[i]
+            pA[i - 1] = pA[i - 1] + Xs[i].T @ pa
+    qdd = []
+    a_par = a0
+    for i in range(n):
+        a = Xs[i] @ a_par + cs[i]
+        qdd_i = (u[i] - ca.dot(U[i], a)) / d[i]
+        a_par = a + Ss[i] * qdd_i
+        qdd.append(qdd_i)
+    return ca.vertcat(*qdd)
