@@ -72,3 +72,18 @@ def test_unknown_frame_is_a_clear_error(leg):
         leg.jacobian("elbow")
     with pytest.raises(ModelError, match="got 7"):
         leg.jacobian(7)
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_angular_jacobian_matches_casadi_ad(leg, frame):
+    """skew(J_w[:, i]) = (dR/dq_i) R' with dR/dq_i from CasADi AD of the FK rotation."""
+    q = ca.SX.sym("q", leg.n)
+    R = leg.forward_kinematics(q)[frame - 1][:3, :3]
+    cols = []
+    for i in range(leg.n):
+        S = ca.reshape(ca.jacobian(ca.vec(R), q)[:, i], 3, 3) @ R.T
+        cols.append(ca.vertcat(S[2, 1], S[0, 2], S[1, 0]))
+    ad = ca.Function("ad", [q], [ca.horzcat(*cols)])
+    J = leg.jacobian(frame)
+    for qv, _qd, _qdd in random_states(leg, 20, seed=20 + frame):
+        np.testing.assert_allclose(as_array(J(qv))[3:], as_array(ad(qv)), atol=1e-12)
