@@ -12,10 +12,12 @@ def test_model_prints_tables_and_writes_loadable_urdf(tmp_path, capsys):
     urdf = tmp_path / "out" / "leg5.urdf"
     assert main(["model", "--urdf", str(urdf)]) == 0
     out = capsys.readouterr().out
-    for heading in ("Segments", "Modified DH table", "Frame poses", "Mass matrix D(q)"):
+    for heading in ("Segments", "Modified DH table", "Frame poses", "Mass matrix D(q)",
+                    "Muscle groups"):
         assert heading in out
     assert "de Leva 1996, male" in out
     assert "knee_flexion" in out and "-q4" in out  # the knee sign correction is shown
+    assert "knee_extensors" in out and "94.5" in out  # 210 N m x 0.45
     assert urdf.exists()
     pin = pytest.importorskip("pinocchio")
     model = pin.buildModelFromUrdf(str(urdf))

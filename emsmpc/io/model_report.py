@@ -8,6 +8,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from emsmpc.models.lower_limb import LowerLimb
+from emsmpc.models.muscle import default_muscle_parameters, muscle_group
+from emsmpc.models.subject import JOINT_NAMES
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -79,6 +81,27 @@ def frame_table(leg: LowerLimb, q: np.ndarray) -> str:
     )
 
 
+def muscle_table() -> str:
+    """The ten muscle groups with their default parameters and sources."""
+    rows = []
+    for p in default_muscle_parameters().values():
+        group = muscle_group(p.name)
+        source = "Anderson 2007 T3" if p.c4 is not None else "placeholder [U]"
+        rows.append([
+            p.name, JOINT_NAMES[group.joint], f"{group.sign:+d}", f"{p.T_max_able:.1f}",
+            f"{p.T_max_able * p.fes_fraction:.1f}", f"{p.u_thr:.3f}", f"{p.u_sat:.3f}",
+            f"{p.tau_act:.2f}", f"{p.tau_deact:.2f}", source,
+        ])
+    header = ["group", "joint", "sign", "T_max_able_Nm", "T_max_fes_Nm", "u_thr", "u_sat",
+              "tau_act_s", "tau_deact_s", "T_max source"]
+    notes = (
+        "T_max_fes = T_max_able x fes_fraction (0.45, Riener & Fuhr-style [T/U]); u_thr/u_sat: "
+        "Veltink 1992 via cocofest, 20/60 mA\non a 0-130 mA RehaStim2 [T]; tau_act/tau_deact: "
+        "engineering default inside the FES range 0.03-0.26 s [U]."
+    )
+    return _table(header, rows) + "\n" + notes
+
+
 def mass_matrix_table(leg: LowerLimb, q: np.ndarray) -> str:
     D = np.array(leg.mass_matrix(q), dtype=float)
     names = [n[:12] for n in leg.joint_names]
@@ -107,6 +130,9 @@ def model_report(leg: LowerLimb, q: np.ndarray) -> str:
         "",
         "Mass matrix D(q) at that pose",
         mass_matrix_table(leg, q),
+        "",
+        "Muscle groups (defaults; the actuated ODE arrives with issue 3)",
+        muscle_table(),
         "",
         f"Functions built in {leg.build_time_s * 1e3:.0f} ms",
     ]
