@@ -30,7 +30,7 @@ def test_hip_centre_is_on_the_right(leg):
 
 def test_hip_flexion_lifts_the_knee(leg):
     d = moved(leg, "knee", "hip_flexion")
-    assert d[UP] > 0.01 * np.radians(2.0) * 0 + 1e-3
+    assert d[UP] > 1e-3  # m, for a 2 deg step
     assert abs(d[RIGHT]) < 1e-12
 
 
