@@ -116,6 +116,7 @@ class LowerLimb:
         self.gravity = self.posture.gravity
         self.n = self.chain.n
         self._terms: LagrangianTerms = lagrangian_terms(self.chain, self.gravity)
+        self._jacobian_cache: dict[tuple[int, tuple[float, ...]], ca.Function] = {}
         self._build()
         self.build_time_s = time.perf_counter() - t0
 
@@ -225,7 +226,7 @@ class LowerLimb:
         return self._jacobian(k, tuple(float(v) for v in point))
 
     def _jacobian(self, k: int, point: tuple[float, ...]) -> ca.Function:
-        cache = self.__dict__.setdefault("_jac_cache", {})
+        cache = self._jacobian_cache
         if (k, point) not in cache:
             q = self._terms.q
             poses = frame_transforms(self.chain, q)
