@@ -23,16 +23,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from _common import c_compiler, machine_info
 
 from emsmpc.models import LowerLimb, Subject
 
@@ -83,7 +81,7 @@ def time_vm(f: ca.Function, args: list[np.ndarray], reps: int, batch: int = 1000
 
 def compile_c(fs: list[ca.Function], workdir: Path) -> list[ca.Function] | None:
     """Generate C for ``fs``, compile with -O2 and load; None without a C compiler."""
-    cc = shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
+    cc = c_compiler()
     if cc is None:
         return None
     gen = ca.CodeGenerator("leg_eval.c", {"with_header": False})
@@ -178,13 +176,7 @@ def run(quick: bool) -> dict:
         "benchmark": "model_eval",
         "problem": "leg5 (5 joints), reference subject 75 kg 1.75 m male, seated",
         "quick": quick,
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "python": sys.version.split()[0],
-            "casadi": ca.__version__,
-            "numpy": np.__version__,
-        },
+        "machine": machine_info(),
         "units": "times in microseconds per evaluation unless the key says ms or s",
         "variants": results,
         "implicit_dynamics": implicit,

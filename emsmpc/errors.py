@@ -25,6 +25,10 @@ class ModelError(ConfigError):
     """A model description (kinematic chain, posture, frame name) is invalid."""
 
 
+class PlantError(EmsmpcError, ValueError):
+    """A simulated plant was misused (intensity outside [0, 1], NaN) or failed to integrate."""
+
+
 def describe_source(source: str | None) -> str:
     """Suffix naming where a bad value came from, e.g. ' (subject file s01.toml)'."""
     return f" ({source})" if source else ""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -23,3 +24,31 @@ def test_model_eval_quick(tmp_path):
     for v in data["variants"]:
         assert v["fd_us"]["vm"]["median"] > 0 and v["jacobian_us"]["vm"]["n"] > 0
     assert (tmp_path / "model_eval_quick.md").read_text().startswith("# Leg model")
+
+
+def test_ode_eval_quick(tmp_path):
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "ode_eval.py"), "--quick", "--out",
+         str(tmp_path)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads((tmp_path / "ode_eval_quick.json").read_text())
+    assert data["quick"] and data["machine"]["casadi"]
+    rows = {r["problem"]: r for r in data["problems"]}
+    assert set(rows) == {"K1", "L5", "L5 fatigue"}
+    assert rows["L5 fatigue"]["nx"] > rows["L5"]["nx"] > rows["K1"]["nx"]
+    for r in rows.values():
+        numbers = [
+            r["build_ms"]["problem_median"], r["build_ms"]["model_median"],
+            r["build_ms"]["jacobian"], r["instructions"]["ode"], r["instructions"]["jacobian"],
+            r["nodes"]["ode"], r["nodes"]["jacobian"], r["jacobian_nnz"],
+            r["python_call_us"]["ode"]["median"], r["jacobian_over_ode"]["vm"],
+        ]
+        for key in ("ode_us", "jacobian_us"):
+            numbers += [r[key]["vm"][s] for s in ("min", "median", "p90", "p99", "max")]
+        assert all(math.isfinite(v) and v > 0 for v in numbers), r["problem"]
+        assert r["jacobian_shape"] == [r["nx"], r["nx"] + r["nu"]]
+        assert {"rel_tol", "max_rel_err", "agree"} <= set(r["c_vs_vm"])
+        assert r["c_status"]
+    assert (tmp_path / "ode_eval_quick.md").read_text().startswith("# Leg ODE")

@@ -28,10 +28,14 @@ def elastic_deg(**deg: float) -> np.ndarray:
     return np.asarray(passive_elastic(q)).ravel()
 
 
-def seated_with(joint: int, deg: float) -> np.ndarray:
+#: Anderson's limit moments alone, without our mid-range hip stiffness.
+ANDERSON_ONLY = PassiveParameters(rot_stiffness=0.0, abd_stiffness=0.0)
+
+
+def seated_with(joint: int, deg: float, params: PassiveParameters | None = None) -> np.ndarray:
     q = np.radians(SEATED_DEG)
     q[joint] = math.radians(deg)
-    return np.asarray(passive_elastic(q)).ravel()
+    return np.asarray(passive_elastic(q, params)).ravel()
 
 
 def close(value: float, expected: float) -> bool:
@@ -100,13 +104,15 @@ def test_hip_abduction_range_ends_push_back() -> None:
     far from its limit: it does push back, but only by about +3.2e-3 N m. That is what the
     published model gives; we assert the sign and the small size, not a larger value.
     """
-    t_abd = seated_with(HIP_ABD, 40.0)[HIP_ABD]
-    t_add = seated_with(HIP_ABD, -20.0)[HIP_ABD]
+    t_abd = seated_with(HIP_ABD, 40.0, ANDERSON_ONLY)[HIP_ABD]
+    t_add = seated_with(HIP_ABD, -20.0, ANDERSON_ONLY)[HIP_ABD]
     assert t_abd == pytest.approx(-0.578, rel=0.02)
     assert t_add > 0.0
     assert t_add == pytest.approx(3.15e-3, rel=0.05)
     # the limit moments do not depend on the other joints
-    assert elastic_deg(hip_abd=40.0)[HIP_ABD] == pytest.approx(t_abd)
+    q = np.zeros(5)
+    q[HIP_ABD] = math.radians(40.0)
+    assert float(passive_elastic(q, ANDERSON_ONLY)[HIP_ABD]) == pytest.approx(t_abd)
 
 
 def test_hip_rotation_range_ends_push_back() -> None:
@@ -115,11 +121,21 @@ def test_hip_rotation_range_ends_push_back() -> None:
     The Anderson limits are +-0.92 rad (+-52.7 deg), outside our +40 deg end, so the
     moment there pushes back but is tiny; asserted as the model gives it.
     """
-    t_ext = seated_with(HIP_ROT, -50.0)[HIP_ROT]
-    t_int = seated_with(HIP_ROT, 40.0)[HIP_ROT]
+    t_ext = seated_with(HIP_ROT, -50.0, ANDERSON_ONLY)[HIP_ROT]
+    t_int = seated_with(HIP_ROT, 40.0, ANDERSON_ONLY)[HIP_ROT]
     assert t_ext == pytest.approx(0.0148, rel=0.03)
     assert t_int < 0.0
     assert t_int == pytest.approx(-1.09e-3, rel=0.05)
+
+
+@pytest.mark.parametrize("joint", [HIP_ROT, HIP_ABD])
+@pytest.mark.parametrize("deg", [-20.0, 15.0, 35.0])
+def test_mid_range_hip_stiffness_adds_minus_k_q(joint: int, deg: float) -> None:
+    """Default = Anderson's limit moment - 5 N m/rad * q: it pushes back everywhere."""
+    with_k = seated_with(joint, deg)[joint]
+    anderson = seated_with(joint, deg, ANDERSON_ONLY)[joint]
+    assert with_k - anderson == pytest.approx(-5.0 * math.radians(deg), rel=1e-12)
+    assert np.sign(with_k) == -np.sign(deg)
 
 
 def test_limit_moments_zero_at_neutral() -> None:

@@ -55,7 +55,9 @@ def test_joint_names():
         "knee_flexion",
         "ankle_dorsiflexion",
     )
-    assert TOML_SECTIONS == ("subject", "segments", "range_of_motion_deg")
+    assert TOML_SECTIONS == (
+        "subject", "segments", "range_of_motion_deg", "muscles", "electrodes", "seat"
+    )
 
 
 def test_subject_is_immutable_and_copies_its_inputs():
@@ -216,7 +218,7 @@ BAD_FILES = [
         "range_of_motion_deg.knee_flexion must have lower < upper, got [150.0, 0.0] deg",
         id="inverted-rom",
     ),
-    pytest.param(VALID + "[muscles]\nquadriceps = 1\n", "[muscles]", id="unknown-section"),
+    pytest.param(VALID + "[stimulator]\nquadriceps = 1\n", "[stimulator]", id="unknown-section"),
     pytest.param(VALID + "mass = 75.0\n", "subject.mass is not a known key", id="unknown-key"),
     pytest.param(
         VALID + "[segments.thigh]\nmass = 10.0\n",

@@ -292,8 +292,22 @@ class MuscleGroupParameters:
         return self.T_max_able * self.fes_fraction
 
 
-def default_muscle_parameters() -> dict[str, MuscleGroupParameters]:
-    """Defaults for the 75 kg, 1.75 m male reference subject, in :data:`MUSCLE_GROUPS` order.
+def default_muscle_parameters(
+    body_mass: float = 75.0, height: float = 1.75
+) -> dict[str, MuscleGroupParameters]:
+    """Default parameters of every group, keyed by name in :data:`MUSCLE_GROUPS` order.
+
+    Args:
+        body_mass: kg, > 0, the subject's body mass.
+        height: m, > 0, the subject's stature.
+
+    The T_max_able numbers written below are for the 75 kg, 1.75 m male reference
+    subject. Anderson et al. (2007) normalise torque by body mass x height x g, so every
+    group's T_max_able is multiplied by (body_mass * height) / (75 kg * 1.75 m); the
+    default arguments give the factor 1.0 and reproduce the written numbers exactly. The
+    placeholder groups (hip rotators, ab/adductors) are scaled the same way. No other
+    parameter depends on body size. Raises ConfigError unless body_mass and height are
+    finite numbers > 0.
 
     Shared by every group: fes_fraction 0.45 (Riener & Fuhr-style transcription
     nag92/LegMuscleModel, domain-facts 5.3 [T/U]); u_thr 20/130, u_sat 60/130 (cocofest
@@ -301,24 +315,30 @@ def default_muscle_parameters() -> dict[str, MuscleGroupParameters]:
     0.15 s (engineering default inside the FES range 0.03-0.26 s, domain-facts 2.2 [U]);
     T_fat 30 s, T_rec 50 s, fit_min 0.2 (cocofest Riener/Veltink defaults [T]).
     """
+    for label, value in (("body_mass", body_mass), ("height", height)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+            math.isfinite(value) and value > 0
+        ):
+            raise ConfigError(f"{label} must be a finite number > 0, got {value!r}")
+    scale = (body_mass * height) / (75.0 * 1.75)  # 1.0 exactly for the reference subject
     P = MuscleGroupParameters
     groups = [
         # Hip rotation: no retrievable source (domain-facts 5.2), 40 N m placeholder [U].
-        P("hip_internal_rotators", T_max_able=40.0),
-        P("hip_external_rotators", T_max_able=40.0),
+        P("hip_internal_rotators", T_max_able=40.0 * scale),
+        P("hip_external_rotators", T_max_able=40.0 * scale),
         # Hip ab/adduction: no retrievable source (domain-facts 5.2), 100 N m placeholder [U].
-        P("hip_abductors", T_max_able=100.0),
-        P("hip_adductors", T_max_able=100.0),
+        P("hip_abductors", T_max_able=100.0 * scale),
+        P("hip_adductors", T_max_able=100.0 * scale),
         # Sagittal groups: Anderson et al. 2007 Table 3, young males, T_max = c1 * 1.75 m *
         # 75 kg * g (domain-facts 5.1, RBDL Millard2016TorqueMuscle transcription [T]).
-        P("hip_flexors", T_max_able=146.0, c2=0.738, c3=-0.214, c4=2.095, c5=4.267),
-        P("hip_extensors", T_max_able=207.0, c2=0.958, c3=0.932, c4=1.578, c5=3.190),
-        P("knee_flexors", T_max_able=112.0, c2=0.869, c3=0.522, c4=2.008, c5=5.233),
-        P("knee_extensors", T_max_able=210.0, c2=1.258, c3=1.133, c4=1.517, c5=3.952),
-        P("ankle_dorsiflexors", T_max_able=42.5, c2=1.510, c3=-0.187, c4=0.699, c5=1.940),
+        P("hip_flexors", T_max_able=146.0 * scale, c2=0.738, c3=-0.214, c4=2.095, c5=4.267),
+        P("hip_extensors", T_max_able=207.0 * scale, c2=0.958, c3=0.932, c4=1.578, c5=3.190),
+        P("knee_flexors", T_max_able=112.0 * scale, c2=0.869, c3=0.522, c4=2.008, c5=5.233),
+        P("knee_extensors", T_max_able=210.0 * scale, c2=1.258, c3=1.133, c4=1.517, c5=3.952),
+        P("ankle_dorsiflexors", T_max_able=42.5 * scale, c2=1.510, c3=-0.187, c4=0.699, c5=1.940),
         # Anderson's plantarflexor c4, c5 give 3*c4 < c5 (no zero crossing): omega_max is
         # |2c4c5/(c5 - 3c4)| = 11.8 rad/s as RBDL reports it, Hill curvature 0.25 [U].
-        P("ankle_plantarflexors", T_max_able=122.0, c2=1.391, c3=0.408, c4=0.987, c5=3.558,
+        P("ankle_plantarflexors", T_max_able=122.0 * scale, c2=1.391, c3=0.408, c4=0.987, c5=3.558,
           omega_max=abs(2 * 0.987 * 3.558 / (3.558 - 3 * 0.987)), fv_curvature=0.25),
     ]
     return {p.name: p for p in groups}

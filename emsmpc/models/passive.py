@@ -45,6 +45,17 @@ Anderson's thesis (Table G.2), as used in Falisse's 3dpredictsim
   q_opensim = -q2 and the torque, positive toward adduction, is flipped back:
   tau2 = -T_add(-q2). (With these symmetric coefficients this equals T_add(q2).)
 
+Mid-range stiffness (ours, [U]): tau1 -= k_rot q1, tau2 -= k_abd q2, k = 5 N m/rad.
+Anderson's moments are limit moments, practically zero mid-range (slope 5e-4 N m/rad
+at 0), and the seat is frictionless. With nothing else, the seated leg is a saddle:
+the hip-rotation/abduction stiffness block at rest measured [[-10.2, 2.4], [2.4, 0.0]]
+N m/rad (the geometric cross term of seat force and gravity does not cancel), one real
+eigenvalue +0.52 1/s, and the unstimulated thigh slides sideways across the seat.
+Relaxed tissue and seat friction, which the model omits, hold a real leg; 5 N m/rad
+(0.09 N m/deg, small next to any stimulated torque) stands in for them and makes the
+pose stable (any k_abd > 0.55 N m/rad does with k_rot = 0). Set both to 0 for the pure
+Anderson model.
+
 Damping
 -------
 tau_damp = -d * qd per joint, d = 0.1 N m s/rad (KULeuvenNeuromechanics PredSim,
@@ -124,12 +135,21 @@ class PassiveParameters:
     rot_k4: float = -14.94  # Anderson 1999 / 3dpredictsim hip rotation k4, 1/rad
     rot_theta1: float = -0.92  # Anderson 1999 / 3dpredictsim hip rotation lower, rad
     rot_theta2: float = 0.92  # Anderson 1999 / 3dpredictsim hip rotation upper, rad
+    # --- mid-range stiffness of hip rotation and ab/adduction (ours [U], see docstring) ---
+    rot_stiffness: float = 5.0  # N m/rad
+    abd_stiffness: float = 5.0  # N m/rad
     # --- viscous damping, PredSim createCasadi_PassTorq: 0.1 N m s/rad per joint ---
     damping: tuple[float, ...] | float = (0.1,) * N_JOINTS
+    # --- switch: False drops every elastic moment (damping only), e.g. for energy checks ---
+    elastic: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.elastic, bool):
+            raise ConfigError(
+                f"PassiveParameters.elastic must be True or False, got {self.elastic!r}"
+            )
         for f in fields(self):
-            if f.name == "damping":
+            if f.name in ("damping", "elastic"):
                 continue
             val = getattr(self, f.name)
             if isinstance(val, bool) or not isinstance(val, (int, float)):
@@ -207,6 +227,8 @@ def passive_elastic(q, params: PassiveParameters | None = None):
     """(5, 1) elastic passive torque, N m, in our q order and signs (no damping)."""
     p = params if params is not None else PassiveParameters()
     q = _column(q, "q")
+    if not p.elastic:
+        return 0.0 * q
     phi_h = _DEG * q[2]
     phi_k = _DEG * q[3]
     phi_a = -_DEG * q[4]  # paper: plantarflexion +; ours: dorsiflexion +
@@ -214,6 +236,8 @@ def passive_elastic(q, params: PassiveParameters | None = None):
     tau_rot = _limit(q[0], p.rot_k1, p.rot_k2, p.rot_k3, p.rot_k4, p.rot_theta1, p.rot_theta2)
     # OpenSim hip_adduction = -q2; its torque (+ toward adduction) flipped back to + abduction.
     tau_abd = -_limit(-q[1], p.add_k1, p.add_k2, p.add_k3, p.add_k4, p.add_theta1, p.add_theta2)
+    tau_rot = tau_rot - p.rot_stiffness * q[0]
+    tau_abd = tau_abd - p.abd_stiffness * q[1]
     # M_ankle is + toward plantarflexion = -q5 direction.
     return ca.vertcat(tau_rot, tau_abd, m_hip, m_knee, -m_ankle)
 

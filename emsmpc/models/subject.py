@@ -1,10 +1,12 @@
-"""A subject: body size, sex, segment overrides and ranges of motion; subject files.
+"""A subject: body size, sex, segments, ranges of motion, muscles, electrodes, seat; files.
 
 A :class:`Subject` is inert, validated, immutable data in SI units (kg, m,
-rad). Everything the leg model needs from the person comes from it: the
+rad, s). Everything the leg model needs from the person comes from it: the
 segment parameters (:meth:`Subject.segments`, de Leva 1996 scaled to body
-mass and stature, then the overrides), the hip half width and the ranges of
-motion that replace the model's default joint limits.
+mass and stature, then the overrides), the hip half width, the ranges of
+motion that replace the model's default joint limits, the muscle group
+parameters (:meth:`Subject.muscle_parameters`), the groups that carry
+electrodes and the seat contact (:meth:`Subject.seat_parameters`).
 
 Subject file (TOML)
 -------------------
@@ -27,6 +29,43 @@ radians on loading::
     [range_of_motion_deg]         # optional, [lower, upper] per joint name
     knee_flexion = [0, 120]
 
+    [electrodes]                  # optional; absent: the problem decides
+    groups = ["knee_extensors", "knee_flexors"]   # muscle group names, each at most once
+
+    [muscles.all]                 # optional; applied to every group, before its own table
+    fes_fraction = 0.40
+
+    [muscles.knee_extensors]      # optional, per group name; any of:
+    T_max_Nm = 180.0              # -> T_max_able, N m, > 0, able-bodied maximum (not scaled)
+    fes_fraction = 0.45           # (0, 1], stimulated maximum = T_max_Nm * fes_fraction
+    threshold = 0.15              # -> u_thr, normalised intensity in [0, 1)
+    saturation = 0.46             # -> u_sat, in (threshold, 1]
+    recruitment_sharpness = 10.0  # > 0
+    tau_act_s = 0.10              # -> tau_act, s, > 0
+    tau_deact_s = 0.15            # -> tau_deact, s, > 0
+    optimal_angle_deg = 65.0      # -> c3, rad inside, within [-180, 180] deg
+    angle_width_per_rad = 1.258   # -> c2, 1/rad, >= 0
+    omega_max_rad_s = 10.0        # -> omega_max, rad/s, > 0
+    fv_curvature = 0.25           # > 0
+    fv_ecc_max = 1.4              # [1, 2]
+    fl_floor = 0.05               # (0, 1)
+    T_fat_s = 30.0                # -> T_fat, s, > 0
+    T_rec_s = 50.0                # -> T_rec, s, > 0
+    fit_min = 0.2                 # [0, 1)
+
+    [seat]                        # optional; any of:
+    stiffness_N_per_m = 5.0e4     # -> stiffness, > 0
+    damping_Ns_per_m = 300.0      # -> damping, >= 0
+    smoothing_m = 0.001           # -> smoothing, > 0
+    point_fractions = [0.2, 0.8]  # contact points along the thigh, each in (0, 1]
+    thigh_radius_m = 0.07         # -> thigh_radius, >= 0
+    plane_height_m = -0.43        # -> plane_height; absent: placed for equilibrium
+
+The file keys and the internal field names they map to are listed once, in
+:data:`MUSCLE_TOML_KEYS` and :data:`SEAT_TOML_KEYS`; the ranges are those of
+:class:`~emsmpc.models.muscle.MuscleGroupParameters` and
+:class:`~emsmpc.models.seat.SeatParameters`, which do the checking.
+
 Unknown sections or keys, values of the wrong type, a missing ``[subject]``
 table, a missing or unreadable file and invalid TOML all raise
 :class:`~emsmpc.errors.SubjectError` naming the file and the key. The
@@ -38,6 +77,15 @@ An overridden segment mass or length is an input to de Leva's proportions:
 unless they are overridden too, the COM and the inertia follow it (COM =
 com_fraction * L, I = m (r L)^2, L the de Leva length). An overridden COM or
 inertia is used as given.
+
+Muscles and electrodes
+----------------------
+The muscle defaults are :func:`~emsmpc.models.muscle.default_muscle_parameters`
+scaled to the subject's body mass and height (T_max_able by mass x height),
+then the ``all`` overrides, then the group's own. An overridden T_max is used
+as given, not scaled. The electrode groups are stored, and the problem's
+controls ordered, in the canonical :data:`~emsmpc.models.muscle.MUSCLE_GROUP_NAMES`
+order, whatever order the file lists them in.
 """
 
 from __future__ import annotations
@@ -45,14 +93,15 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import re
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, NamedTuple
 
-from emsmpc.errors import SubjectError, describe_source
+from emsmpc.errors import ConfigError, SubjectError, describe_source
 from emsmpc.models.anthropometry import (
     DE_LEVA_1996,
     HEEL_OFFSET_FRACTION,
@@ -63,6 +112,12 @@ from emsmpc.models.anthropometry import (
     scale_segment,
     segment_parameters,
 )
+from emsmpc.models.muscle import (
+    MUSCLE_GROUP_NAMES,
+    MuscleGroupParameters,
+    default_muscle_parameters,
+)
+from emsmpc.models.seat import SeatParameters
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -70,11 +125,17 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "ELECTRODE_TOML_KEYS",
     "JOINT_NAMES",
     "MAX_BODY_MASS_KG",
     "MAX_HEIGHT_M",
     "MAX_HIP_HALF_WIDTH_M",
+    "MUSCLES_ALL",
+    "MUSCLE_OVERRIDE_KEYS",
+    "MUSCLE_TOML_KEYS",
     "OVERRIDE_KEYS",
+    "SEAT_OVERRIDE_KEYS",
+    "SEAT_TOML_KEYS",
     "TOML_SECTIONS",
     "Subject",
 ]
@@ -88,7 +149,14 @@ JOINT_NAMES: tuple[str, ...] = (
 )
 """The leg's joints, in chain order (pelvis to foot)."""
 
-TOML_SECTIONS: tuple[str, ...] = ("subject", "segments", "range_of_motion_deg")
+TOML_SECTIONS: tuple[str, ...] = (
+    "subject",
+    "segments",
+    "range_of_motion_deg",
+    "muscles",
+    "electrodes",
+    "seat",
+)
 """Top-level tables a subject file may contain; add new sections here."""
 
 SUBJECT_KEYS: tuple[str, ...] = ("name", "body_mass_kg", "height_m", "sex", "hip_half_width_m")
@@ -116,6 +184,68 @@ _OVERRIDE_TOML_NAMES = {
 }
 _OVERRIDE_UNITS = {"mass": "kg", "length": "m", "com": "m"}
 SEGMENT_TOML_KEYS: tuple[str, ...] = ("mass_kg", "length_m", "com_m", "inertia_kgm2")
+
+
+class _FileKey(NamedTuple):
+    """One key of a subject-file table and the internal field it sets."""
+
+    file: str  # spelling in the file; a name ending in _deg holds degrees (radians inside)
+    field: str  # internal field name
+    unit: str  # unit of the internal value, for messages ("" when dimensionless)
+    is_list: bool = False  # a list of numbers rather than one number
+
+
+_MUSCLE_KEYS: tuple[_FileKey, ...] = (
+    _FileKey("T_max_Nm", "T_max_able", "N m"),
+    _FileKey("fes_fraction", "fes_fraction", ""),
+    _FileKey("threshold", "u_thr", ""),
+    _FileKey("saturation", "u_sat", ""),
+    _FileKey("recruitment_sharpness", "recruitment_sharpness", ""),
+    _FileKey("tau_act_s", "tau_act", "s"),
+    _FileKey("tau_deact_s", "tau_deact", "s"),
+    _FileKey("optimal_angle_deg", "c3", "rad"),
+    _FileKey("angle_width_per_rad", "c2", "1/rad"),
+    _FileKey("omega_max_rad_s", "omega_max", "rad/s"),
+    _FileKey("fv_curvature", "fv_curvature", ""),
+    _FileKey("fv_ecc_max", "fv_ecc_max", ""),
+    _FileKey("fl_floor", "fl_floor", ""),
+    _FileKey("T_fat_s", "T_fat", "s"),
+    _FileKey("T_rec_s", "T_rec", "s"),
+    _FileKey("fit_min", "fit_min", ""),
+)
+_SEAT_KEYS: tuple[_FileKey, ...] = (
+    _FileKey("stiffness_N_per_m", "stiffness", "N/m"),
+    _FileKey("damping_Ns_per_m", "damping", "N s/m"),
+    _FileKey("smoothing_m", "smoothing", "m"),
+    _FileKey("point_fractions", "point_fractions", "", is_list=True),
+    _FileKey("thigh_radius_m", "thigh_radius", "m"),
+    _FileKey("plane_height_m", "plane_height", "m"),
+)
+_MUSCLE_BY_FIELD = {k.field: k for k in _MUSCLE_KEYS}
+_SEAT_BY_FIELD = {k.field: k for k in _SEAT_KEYS}
+
+MUSCLE_TOML_KEYS: Mapping[str, str] = MappingProxyType({k.file: k.field for k in _MUSCLE_KEYS})
+"""``[muscles.<group>]`` file key -> :class:`MuscleGroupParameters` field it overrides."""
+MUSCLE_OVERRIDE_KEYS: tuple[str, ...] = tuple(k.field for k in _MUSCLE_KEYS)
+"""Keys of ``Subject.muscles[group]``: overridable MuscleGroupParameters fields (SI, rad)."""
+SEAT_TOML_KEYS: Mapping[str, str] = MappingProxyType({k.file: k.field for k in _SEAT_KEYS})
+"""``[seat]`` file key -> :class:`SeatParameters` field it overrides."""
+SEAT_OVERRIDE_KEYS: tuple[str, ...] = tuple(k.field for k in _SEAT_KEYS)
+"""Keys of ``Subject.seat``: overridable SeatParameters fields (SI)."""
+ELECTRODE_TOML_KEYS: tuple[str, ...] = ("groups",)
+"""Keys of the ``[electrodes]`` table (``groups`` is required there)."""
+MUSCLES_ALL: str = "all"
+"""Key of ``Subject.muscles`` (table ``[muscles.all]``) whose overrides apply to every group."""
+_MUSCLE_TABLES: tuple[str, ...] = (MUSCLES_ALL, *MUSCLE_GROUP_NAMES)
+
+
+def _field_pattern(keys: tuple[_FileKey, ...]) -> re.Pattern[str]:
+    names = sorted((k.field for k in keys), key=len, reverse=True)
+    return re.compile(r"\b(" + "|".join(map(re.escape, names)) + r")\b")
+
+
+_MUSCLE_FIELD_PATTERN = _field_pattern(_MUSCLE_KEYS)
+_SEAT_FIELD_PATTERN = _field_pattern(_SEAT_KEYS)
 
 # Plausibility bounds: they catch unit slips (grams, centimetres), not unusual people.
 MAX_BODY_MASS_KG: float = 500.0
@@ -159,6 +289,44 @@ def _empty_mapping() -> Mapping[str, Any]:
     return MappingProxyType({})
 
 
+def _is_list_like(value: object) -> bool:
+    return not isinstance(value, (str, bytes, Mapping)) and hasattr(value, "__len__")
+
+
+def _override_value(field_name: str, value: object, key: _FileKey, where: str) -> float:
+    """``value`` as a float if it is a finite real, else SubjectError; angles within +-180 deg."""
+    in_degrees = key.file.endswith("_deg")
+    unit = f" in {key.unit}" if key.unit else ""
+    if not _is_real(value):
+        raise SubjectError(
+            f"{field_name} must be a number{unit}, got {value!r} ({type(value).__name__}){where}"
+        )
+    shown = f"{_deg_text(value)} deg" if in_degrees else repr(value)
+    if not math.isfinite(value):
+        raise SubjectError(f"{field_name} must be a finite number, got {shown}{where}")
+    if in_degrees and abs(value) > _ANGLE_LIMIT:
+        raise SubjectError(f"{field_name} must lie within [-180, 180] deg, got {shown}{where}")
+    return float(value)
+
+
+def _reworded(
+    message: str, pattern: re.Pattern[str], file_name: Mapping[str, str], head: Callable[[str], str]
+) -> str | None:
+    """A ConfigError ``message`` naming internal fields, in the subject file's spelling.
+
+    The first internal field name in ``message`` (``pattern`` matches them) and all
+    before it become ``head(field)``; later field names become their file keys. None
+    if the message names no field. This relies on MuscleGroupParameters and
+    SeatParameters naming the offending field in their messages; when a message names
+    none, callers fall back to quoting it whole.
+    """
+    first = pattern.search(message)
+    if first is None:
+        return None
+    tail = pattern.sub(lambda m: file_name[m.group(1)], message[first.end() :])
+    return head(first.group(1)) + tail
+
+
 @dataclass(frozen=True)
 class Subject:
     """A person, in SI units; validated on construction.
@@ -187,6 +355,23 @@ class Subject:
     source : str or None
         Where the subject came from, e.g. "subject file s01.toml"; appended to
         error messages and segment citations.
+    muscles : Mapping[str, Mapping[str, float]]
+        Per muscle group (a name in ``MUSCLE_GROUP_NAMES``, or ``"all"`` for
+        every group), values replacing the defaults: any of
+        ``MUSCLE_OVERRIDE_KEYS``, internal field names of
+        :class:`~emsmpc.models.muscle.MuscleGroupParameters` in its units
+        (N m, s, rad, rad/s; c3 in rad). ``"all"`` is applied first, then the
+        group's own. Stored read-only; see :meth:`muscle_parameters`.
+    electrodes : tuple[str, ...] or None
+        The muscle groups that carry electrodes, each at most once; None: not
+        specified (the problem decides). Stored in the canonical
+        ``MUSCLE_GROUP_NAMES`` order, which is the order of the controls,
+        whatever order was given.
+    seat : Mapping[str, object]
+        Values replacing :class:`~emsmpc.models.seat.SeatParameters` defaults:
+        any of ``SEAT_OVERRIDE_KEYS`` (N/m, N s/m, m; ``point_fractions`` a
+        sequence of fractions of the thigh length). Stored read-only; see
+        :meth:`seat_parameters`.
 
     Raises
     ------
@@ -204,6 +389,9 @@ class Subject:
     hip_half_width: float | None = None
     range_of_motion: Mapping[str, tuple[float, float]] = field(default_factory=_empty_mapping)
     source: str | None = None
+    muscles: Mapping[str, Mapping[str, float]] = field(default_factory=_empty_mapping)
+    electrodes: tuple[str, ...] | None = None
+    seat: Mapping[str, Any] = field(default_factory=_empty_mapping)
 
     def __post_init__(self) -> None:
         source = self.source
@@ -236,6 +424,12 @@ class Subject:
         set_(self, "segment_overrides", self._checked_overrides())
         set_(self, "range_of_motion", self._checked_range_of_motion())
         self._check_resolved_segments()
+        set_(self, "muscles", self._checked_muscles())
+        set_(self, "electrodes", self._checked_electrodes())
+        set_(self, "seat", self._checked_seat())
+        # Ranges and relations between fields are the parameter classes' to check.
+        self.muscle_parameters()
+        self.seat_parameters()
 
     def _checked_overrides(self) -> Mapping[str, Mapping[str, float]]:
         source, where = self.source, describe_source(self.source)
@@ -334,6 +528,116 @@ class Subject:
                     f"{i_trans:.4g}] kg m^2{where}"
                 )
 
+    def _checked_muscles(self) -> Mapping[str, Mapping[str, float]]:
+        where = describe_source(self.source)
+        muscles = self.muscles
+        if not isinstance(muscles, Mapping):
+            raise SubjectError(
+                f"muscles must be a mapping of muscle group (or {MUSCLES_ALL!r}) to overrides, "
+                f"got {muscles!r}{where}"
+            )
+        checked: dict[str, Mapping[str, float]] = {}
+        for group, values in muscles.items():
+            prefix = f"muscles.{group}"
+            if group not in _MUSCLE_TABLES:
+                raise SubjectError(
+                    f"{prefix} is not a known muscle group; allowed: "
+                    f"{', '.join(_MUSCLE_TABLES)}{where}"
+                )
+            if not isinstance(values, Mapping):
+                raise SubjectError(f"{prefix} must be a table of overrides, got {values!r}{where}")
+            given: dict[str, float] = {}
+            for key, value in values.items():
+                spec = _MUSCLE_BY_FIELD.get(key)
+                if spec is None:
+                    raise SubjectError(
+                        f"{prefix} has unknown override {key!r}; allowed: "
+                        f"{', '.join(MUSCLE_OVERRIDE_KEYS)}{where}"
+                    )
+                given[key] = _override_value(f"{prefix}.{spec.file}", value, spec, where)
+            checked[group] = MappingProxyType(
+                {k: given[k] for k in MUSCLE_OVERRIDE_KEYS if k in given}
+            )
+        return MappingProxyType({g: checked[g] for g in _MUSCLE_TABLES if g in checked})
+
+    def _checked_electrodes(self) -> tuple[str, ...] | None:
+        where = describe_source(self.source)
+        groups = self.electrodes
+        if groups is None:
+            return None
+        name = "electrodes.groups"
+        if not _is_list_like(groups):
+            raise SubjectError(
+                f"{name} must be a list of muscle group names, got {groups!r}{where}"
+            )
+        if len(groups) == 0:
+            raise SubjectError(
+                f"{name} must name at least one muscle group (leave out [electrodes] to let "
+                f"the problem decide), got {list(groups)!r}{where}"
+            )
+        seen: set[str] = set()
+        for i, group in enumerate(groups):
+            if group not in MUSCLE_GROUP_NAMES:
+                raise SubjectError(
+                    f"{name}[{i}] must be one of {', '.join(MUSCLE_GROUP_NAMES)}, "
+                    f"got {group!r}{where}"
+                )
+            if group in seen:
+                raise SubjectError(
+                    f"{name} must list each muscle group at most once, got {group!r} twice "
+                    f"in {list(groups)!r}{where}"
+                )
+            seen.add(group)
+        # Canonical order: the controls follow MUSCLE_GROUP_NAMES, not the file.
+        return tuple(g for g in MUSCLE_GROUP_NAMES if g in seen)
+
+    def _checked_seat(self) -> Mapping[str, Any]:
+        where = describe_source(self.source)
+        seat = self.seat
+        if not isinstance(seat, Mapping):
+            raise SubjectError(f"seat must be a mapping of overrides, got {seat!r}{where}")
+        checked: dict[str, Any] = {}
+        for key, value in seat.items():
+            spec = _SEAT_BY_FIELD.get(key)
+            if spec is None:
+                raise SubjectError(
+                    f"seat has unknown override {key!r}; allowed: "
+                    f"{', '.join(SEAT_OVERRIDE_KEYS)}{where}"
+                )
+            name = f"seat.{spec.file}"
+            if spec.is_list:
+                if not _is_list_like(value):
+                    raise SubjectError(f"{name} must be a list of numbers, got {value!r}{where}")
+                checked[key] = tuple(
+                    _override_value(f"{name}[{i}]", v, spec, where) for i, v in enumerate(value)
+                )
+            else:
+                checked[key] = _override_value(name, value, spec, where)
+        return MappingProxyType({k: checked[k] for k in SEAT_OVERRIDE_KEYS if k in checked})
+
+    def _muscle_error(self, group: str, exc: ConfigError) -> SubjectError:
+        """``exc`` from building ``group``'s parameters, in the file's spelling."""
+        own = self.muscles.get(group, {})
+        shared = self.muscles.get(MUSCLES_ALL, {})
+
+        def head(internal: str) -> str:
+            key = _MUSCLE_BY_FIELD[internal].file
+            if internal in own:
+                return f"muscles.{group}.{key}"
+            if internal in shared:
+                return f"muscles.{MUSCLES_ALL}.{key} (applied to {group})"
+            return f"muscles.{group}.{key} (default)"
+
+        names = {k.field: k.file for k in _MUSCLE_KEYS}
+        text = _reworded(str(exc), _MUSCLE_FIELD_PATTERN, names, head)
+        return SubjectError(f"{text or f'muscles.{group}: {exc}'}{describe_source(self.source)}")
+
+    def _seat_error(self, exc: ConfigError) -> SubjectError:
+        """``exc`` from building the seat parameters, in the file's spelling."""
+        names = {k.field: k.file for k in _SEAT_KEYS}
+        text = _reworded(str(exc), _SEAT_FIELD_PATTERN, names, lambda f: f"seat.{names[f]}")
+        return SubjectError(f"{text or f'seat: {exc}'}{describe_source(self.source)}")
+
     # Mappings are read-only proxies, which neither hash nor pickle: do both by value.
     def __hash__(self) -> int:
         return hash(
@@ -346,6 +650,9 @@ class Subject:
                 self.hip_half_width,
                 tuple(self.range_of_motion.items()),
                 self.source,
+                tuple((g, tuple(v.items())) for g, v in self.muscles.items()),
+                self.electrodes,
+                tuple(self.seat.items()),
             )
         )
 
@@ -362,6 +669,9 @@ class Subject:
                 self.hip_half_width,
                 dict(self.range_of_motion),
                 self.source,
+                {g: dict(v) for g, v in self.muscles.items()},
+                self.electrodes,
+                dict(self.seat),
             ),
         )
 
@@ -410,6 +720,49 @@ class Subject:
             )
         return result
 
+    def muscle_parameters(self) -> dict[str, MuscleGroupParameters]:
+        """Muscle group parameters of this subject, keyed by name in canonical order.
+
+        Returns
+        -------
+        dict[str, MuscleGroupParameters]
+            :func:`~emsmpc.models.muscle.default_muscle_parameters` scaled to this
+            subject's body mass and height (T_max_able by mass x height), then the
+            ``"all"`` overrides, then the group's own (N m, s, rad, rad/s). An
+            overridden T_max_able is used as given, not scaled. For the Anderson
+            groups omega_max and fv_curvature default to the values derived from
+            c4, c5; overriding one leaves the other as derived.
+
+        Raises
+        ------
+        SubjectError
+            Only while the subject is validated (never once it exists): an override
+            outside what MuscleGroupParameters allows, named in the file's spelling.
+        """
+        shared = self.muscles.get(MUSCLES_ALL, {})
+        result: dict[str, MuscleGroupParameters] = {}
+        for name, base in default_muscle_parameters(self.mass, self.height).items():
+            given = {**shared, **self.muscles.get(name, {})}
+            try:
+                result[name] = replace(base, **given) if given else base
+            except ConfigError as exc:
+                raise self._muscle_error(name, exc) from exc
+        return result
+
+    def seat_parameters(self) -> SeatParameters:
+        """The seat contact: SeatParameters defaults, then this subject's ``seat`` overrides.
+
+        Raises
+        ------
+        SubjectError
+            Only while the subject is validated: an override outside what
+            SeatParameters allows, named in the file's spelling.
+        """
+        try:
+            return SeatParameters(**self.seat)
+        except ConfigError as exc:
+            raise self._seat_error(exc) from exc
+
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str | None = None) -> Subject:
         """Build a subject from the parsed contents of a subject file.
@@ -417,7 +770,7 @@ class Subject:
         Parameters
         ----------
         data : Mapping
-            Tables as in the module docstring (degrees for ranges of motion).
+            Tables as in the module docstring (degrees in ``*_deg`` keys).
         source : str, optional
             Where ``data`` came from, for messages.
 
@@ -518,6 +871,38 @@ class Subject:
                 )
             rom[joint] = (math.radians(bounds[0]), math.radians(bounds[1]))
 
+        muscles: dict[str, dict[str, Any]] = {}
+        for group, group_table in _table(data.get("muscles", {}), "muscles", where).items():
+            prefix = f"muscles.{group}"
+            if group not in _MUSCLE_TABLES:
+                raise SubjectError(
+                    f"{prefix} is not a known muscle group; allowed: "
+                    f"{', '.join(_MUSCLE_TABLES)}{where}"
+                )
+            muscles[group] = _overrides_from_table(
+                _table(group_table, prefix, where), prefix, _MUSCLE_KEYS, where
+            )
+
+        electrodes: tuple[Any, ...] | None = None
+        if "electrodes" in data:
+            el_table = _table(data["electrodes"], "electrodes", where)
+            _check_keys(el_table, "electrodes", ELECTRODE_TOML_KEYS, where)
+            if "groups" not in el_table:
+                raise SubjectError(
+                    f"electrodes.groups is missing (required in [electrodes]; leave out the "
+                    f"table to let the problem decide){where}"
+                )
+            groups = el_table["groups"]
+            if not isinstance(groups, list):
+                raise SubjectError(
+                    f"electrodes.groups must be a list of muscle group names, got {groups!r}{where}"
+                )
+            electrodes = tuple(groups)
+
+        seat = _overrides_from_table(
+            _table(data.get("seat", {}), "seat", where), "seat", _SEAT_KEYS, where
+        )
+
         return cls(
             mass=table["body_mass_kg"],
             height=table["height_m"],
@@ -527,6 +912,9 @@ class Subject:
             hip_half_width=table.get("hip_half_width_m"),
             range_of_motion=rom,
             source=source,
+            muscles=muscles,
+            electrodes=electrodes,
+            seat=seat,
         )
 
 
@@ -542,3 +930,31 @@ def _check_keys(table: Mapping[str, Any], name: str, allowed: tuple[str, ...], w
             raise SubjectError(
                 f"{name}.{key} is not a known key; allowed: {', '.join(allowed)}{where}"
             )
+
+
+def _overrides_from_table(
+    table: Mapping[str, Any], name: str, keys: tuple[_FileKey, ...], where: str
+) -> dict[str, Any]:
+    """File keys of ``table`` -> internal fields; degrees -> rad, lists checked as lists.
+
+    Numbers and their types are checked by ``Subject.__post_init__``; only what the
+    conversion needs (a number to convert from degrees, a list) is checked here.
+    """
+    _check_keys(table, name, tuple(k.file for k in keys), where)
+    result: dict[str, Any] = {}
+    for key in keys:
+        if key.file not in table:
+            continue
+        value = table[key.file]
+        field_name = f"{name}.{key.file}"
+        if key.is_list and not isinstance(value, list):
+            raise SubjectError(f"{field_name} must be a list of numbers, got {value!r}{where}")
+        if key.file.endswith("_deg"):
+            if not _is_real(value):
+                raise SubjectError(
+                    f"{field_name} must be a number in deg, got {value!r} "
+                    f"({type(value).__name__}){where}"
+                )
+            value = math.radians(value)
+        result[key.field] = value
+    return result

@@ -1,0 +1,292 @@
+"""The reference problems K1 and L5 (reference-problems.md), written once, as factories.
+
+    from emsmpc.ocp import problems
+    k1 = problems.k1()              # seated knee extension, knee only (nx 4, nu 2)
+    l5 = problems.l5(N=50)          # full leg (nx 20, nu 10), a longer horizon
+
+Each returns an inert :class:`Problem`: the model (whose ``ode`` is the leg ODE with
+the nominal parameters as default ``p``), the start state, the exercise reference,
+bounds, the controller settings and the closed-loop test settings. Every number of
+reference-problems.md lives in the defaults below or in the factory's keywords, and any
+of them can be overridden by keyword.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from emsmpc.errors import ConfigError
+from emsmpc.models.leg import LegModel, Recruitment
+from emsmpc.models.muscle import MUSCLE_GROUP_NAMES, DeviceProfile
+from emsmpc.models.subject import JOINT_NAMES, Subject
+from emsmpc.ocp.references import ViaPoseReference, via_pose_reference_deg
+
+
+def _positive(obj: object, name: str) -> None:
+    val = getattr(obj, name)
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
+        math.isfinite(val) and val > 0
+    ):
+        raise ConfigError(f"{name} must be a finite number > 0, got {val!r}")
+
+
+def _non_negative(obj: object, name: str) -> None:
+    val = getattr(obj, name)
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
+        math.isfinite(val) and val >= 0
+    ):
+        raise ConfigError(f"{name} must be a finite number >= 0, got {val!r}")
+
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Sampling, horizon and the stage cost of reference-problems.md.
+
+    Stage cost (q in rad): (q - q_ref)' Wq (q - q_ref) + (qd - qd_ref)' Wv (qd - qd_ref)
+    + u' R u + du' S du; terminal cost = terminal_factor x the stage state cost.
+    Weights are scalars (times the identity).
+    """
+
+    dt: float = 0.02  # s, 50 Hz: one stimulation period at 50 Hz
+    N: int = 25  # stages, 0.5 s
+    Wq: float = 100.0
+    Wv: float = 1.0
+    R: float = 1.0
+    S: float = 10.0
+    terminal_factor: float = 10.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "dt")
+        if isinstance(self.N, bool) or not isinstance(self.N, int) or self.N < 1:
+            raise ConfigError(f"N must be an integer >= 1, got {self.N!r}")
+        for name in ("Wq", "Wv", "R", "S", "terminal_factor"):
+            _non_negative(self, name)
+
+
+@dataclass(frozen=True)
+class NoiseCase:
+    """A sensor model of the closed-loop test: Gaussian noise plus a drifting bias."""
+
+    name: str
+    q_noise_deg: float  # standard deviation on q
+    qd_noise_deg_s: float  # standard deviation on qd
+    bias_max_deg: float = 0.0  # largest |bias| per joint
+    delay_s: float = 0.0  # stimulation-to-activation delay of the plant
+
+    def __post_init__(self) -> None:
+        for name in ("q_noise_deg", "qd_noise_deg_s", "bias_max_deg", "delay_s"):
+            _non_negative(self, name)
+
+
+#: Sensor noise 0.5 deg and 5 deg/s (reference-problems.md, closed-loop test).
+NOMINAL_NOISE = NoiseCase("nominal", q_noise_deg=0.5, qd_noise_deg_s=5.0)
+#: IMU-realistic: 3 deg RMS, a bias drifting up to 3 deg, and a 25 ms plant delay
+#: (OpenSense 3-6 deg RMS against optical capture; Riener-Fuhr delay 25 ms).
+IMU_NOISE = NoiseCase(
+    "imu", q_noise_deg=3.0, qd_noise_deg_s=5.0, bias_max_deg=3.0, delay_s=0.025
+)
+NOISE_CASES: Mapping[str, NoiseCase] = {c.name: c for c in (NOMINAL_NOISE, IMU_NOISE)}
+
+
+@dataclass(frozen=True)
+class ClosedLoopSettings:
+    """The closed-loop test of reference-problems.md."""
+
+    duration: float = 20.0  # s
+    plant_output_dt: float = 1e-3  # s, the plant's output grid (1 kHz)
+    plant_strength_scale: float = 0.8  # every T_max 20 % lower in the plant
+    plant_fatigue: bool = True  # fatigue in the plant only, where fatigue is on
+    noise: NoiseCase = NOMINAL_NOISE
+
+    def __post_init__(self) -> None:
+        _positive(self, "duration")
+        _positive(self, "plant_output_dt")
+        _positive(self, "plant_strength_scale")
+        if isinstance(self.noise, str):
+            if self.noise not in NOISE_CASES:
+                raise ConfigError(
+                    f"noise must be one of {list(NOISE_CASES)}, got {self.noise!r}"
+                )
+            object.__setattr__(self, "noise", NOISE_CASES[self.noise])
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A reference problem: model, start, exercise, bounds, settings.
+
+    Attributes:
+        name: "K1" or "L5".
+        model: the leg model (controls are ``model.stimulated``).
+        x0: (nx,) the start state (start pose, at rest, no activation, full fitness).
+        reference: q_ref(t) for the model's free joints.
+        settings: sampling, horizon, cost weights.
+        closed_loop: plant mismatch, noise, duration.
+        q_min, q_max: (nq,) rad, range of motion of the free joints.
+        u_min, u_max: (nu,) stimulation bounds (0 and 1).
+        description: one line.
+    """
+
+    name: str
+    model: LegModel
+    x0: np.ndarray
+    reference: ViaPoseReference
+    settings: ControllerSettings = field(default_factory=ControllerSettings)
+    closed_loop: ClosedLoopSettings = field(default_factory=ClosedLoopSettings)
+    q_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    q_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    u_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    u_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    description: str = ""
+
+    @property
+    def dt(self) -> float:
+        return self.settings.dt
+
+    @property
+    def N(self) -> int:
+        return self.settings.N
+
+
+def _split_settings(kw: Mapping[str, Any]) -> tuple[ControllerSettings, ClosedLoopSettings]:
+    ctrl_names = {f.name for f in fields(ControllerSettings)}
+    loop_names = {f.name for f in fields(ClosedLoopSettings)}
+    unknown = set(kw) - ctrl_names - loop_names
+    if unknown:
+        raise ConfigError(
+            f"unknown problem setting(s) {sorted(unknown)}; allowed: "
+            f"{sorted(ctrl_names | loop_names)} and the factory's own keywords"
+        )
+    ctrl = replace(ControllerSettings(), **{k: v for k, v in kw.items() if k in ctrl_names})
+    loop = replace(ClosedLoopSettings(), **{k: v for k, v in kw.items() if k in loop_names})
+    return ctrl, loop
+
+
+def _assemble(
+    name: str, model: LegModel, reference: ViaPoseReference, description: str,
+    settings: Mapping[str, Any],
+) -> Problem:
+    ctrl, loop = _split_settings(settings)
+    reference.check_within(model.q_min, model.q_max)
+    return Problem(
+        name=name,
+        model=model,
+        x0=model.state(),
+        reference=reference,
+        settings=ctrl,
+        closed_loop=loop,
+        q_min=model.q_min.copy(),
+        q_max=model.q_max.copy(),
+        u_min=np.zeros(model.nu),
+        u_max=np.ones(model.nu),
+        description=description,
+    )
+
+
+#: The seated pose (rotation, abduction, flexion, knee, ankle), deg.
+SEATED_POSE_DEG: tuple[float, ...] = (0.0, 0.0, 90.0, 90.0, 0.0)
+#: One stimulation period per sample: the device runs at the controller's 50 Hz.
+STIMULATION_FREQUENCY_HZ = 50.0
+
+
+def k1(
+    subject: Subject | None = None,
+    *,
+    knee_start_deg: float = 90.0,
+    knee_target_deg: float = 30.0,
+    move_s: float = 2.0,
+    hold_s: float = 1.0,
+    fatigue: bool = False,
+    recruitment: str | Recruitment = Recruitment.SMOOTH,
+    device: DeviceProfile | None = None,
+    **settings: Any,
+) -> Problem:
+    """K1: seated knee extension, knee only; quadriceps and hamstrings stimulated.
+
+    Hip and ankle locked at the seated pose; the knee goes from ``knee_start_deg`` to
+    ``knee_target_deg`` along a minimum-jerk move of ``move_s``, holds ``hold_s`` and
+    returns in ``move_s``, repeated (period 5 s by default). Why 30 deg and not 10:
+    reference-problems.md (the stretched hamstrings' passive moment).
+    ``settings``: any field of :class:`ControllerSettings` or :class:`ClosedLoopSettings`.
+    """
+    pose = [math.radians(v) for v in SEATED_POSE_DEG]
+    pose[3] = math.radians(knee_start_deg)
+    locked = {j: pose[i] for i, j in enumerate(JOINT_NAMES) if j != "knee_flexion"}
+    model = LegModel(
+        subject,
+        "seated",
+        stimulated=_electrodes(subject, ("knee_extensors", "knee_flexors")),
+        locked=locked,
+        fatigue=fatigue,
+        recruitment=recruitment,
+        device=device or DeviceProfile(frequency_hz=STIMULATION_FREQUENCY_HZ),
+        start_pose=pose,
+    )
+    reference = via_pose_reference_deg(
+        ("knee_flexion",),
+        (knee_start_deg,),
+        [((knee_target_deg,), move_s, hold_s), ((knee_start_deg,), move_s, 0.0)],
+    )
+    desc = (
+        f"K1: seated knee extension {knee_start_deg:g} -> {knee_target_deg:g} deg "
+        f"({move_s:g} s, hold {hold_s:g} s, back {move_s:g} s), knee extensors and flexors"
+    )
+    return _assemble("K1", model, reference, desc, settings)
+
+
+#: L5 via-poses (rotation, abduction, flexion, knee, ankle) deg, (target, move s, hold s).
+L5_MOVES_DEG: tuple[tuple[tuple[float, ...], float, float], ...] = (
+    ((-15.0, 0.0, 90.0, 90.0, 0.0), 2.0, 0.5),  # external rotation swings the shank
+    ((0.0, 0.0, 90.0, 90.0, 0.0), 2.0, 0.0),
+    ((0.0, 20.0, 90.0, 30.0, -20.0), 3.0, 1.0),  # abduction, knee extension, plantarflexion
+    ((0.0, 0.0, 90.0, 90.0, 0.0), 3.0, 0.0),
+)
+
+
+def l5(
+    subject: Subject | None = None,
+    *,
+    moves_deg: tuple[tuple[tuple[float, ...], float, float], ...] = L5_MOVES_DEG,
+    fatigue: bool = False,
+    recruitment: str | Recruitment = Recruitment.SMOOTH,
+    device: DeviceProfile | None = None,
+    **settings: Any,
+) -> Problem:
+    """L5: all five joints free, all ten groups stimulated, seated with the thigh on the
+    seat; the via-poses of reference-problems.md (period 11.5 s), repeated.
+    ``settings``: any field of :class:`ControllerSettings` or :class:`ClosedLoopSettings`.
+    """
+    model = LegModel(
+        subject,
+        "seated",
+        stimulated=_electrodes(subject, MUSCLE_GROUP_NAMES),
+        fatigue=fatigue,
+        recruitment=recruitment,
+        device=device or DeviceProfile(frequency_hz=STIMULATION_FREQUENCY_HZ),
+        start_pose=[math.radians(v) for v in SEATED_POSE_DEG],
+    )
+    reference = via_pose_reference_deg(JOINT_NAMES, SEATED_POSE_DEG, moves_deg)
+    desc = "L5: full leg, rotation then abduction with knee extension and plantarflexion"
+    return _assemble("L5", model, reference, desc, settings)
+
+
+def _electrodes(subject: Subject | None, wanted: tuple[str, ...]) -> tuple[str, ...]:
+    """The problem's groups, limited to those the subject carries electrodes on."""
+    have = getattr(subject, "electrodes", None) if subject is not None else None
+    if not have:
+        return wanted
+    groups = tuple(g for g in wanted if g in have)
+    if not groups:
+        raise ConfigError(
+            f"the subject has electrodes on {list(have)} but this problem stimulates "
+            f"{list(wanted)}: no group left to control"
+        )
+    return groups
+
+
+PROBLEMS = {"K1": k1, "L5": l5}

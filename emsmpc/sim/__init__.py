@@ -1,0 +1,1 @@
+"""The bench around a controller: the plant, sensors, and (later) the closed loop."""

@@ -1,0 +1,202 @@
+"""The simulated leg a controller drives: variable-step integration, mismatch, delay.
+
+:class:`Plant` integrates a :class:`~emsmpc.models.leg.LegModel` ODE between samples
+with CasADi's CVODES (BDF, variable step and order; the light foot makes the full leg
+stiff), reporting the state on a fine output grid (1 ms by default). The intensity is
+held over each output interval, so a stimulation-to-activation delay is a shift of the
+command by whole output intervals (the delay is rounded to the grid).
+
+What a plant may differ in from the controller's model, without rebuilding anything:
+the parameter vector ``p`` (strength per group, disturbance torques), its own
+recruitment curve (Veltink's piecewise-linear one by default), fatigue states, and the
+delay. ``Plant.from_problem`` makes the plant of reference-problems.md's closed-loop
+test.
+
+The plant refuses nothing silently: an intensity outside [0, 1] or NaN, a NaN state,
+or a failed integration raises :class:`~emsmpc.errors.PlantError`. Clamping is the
+safety layer's job upstream; here a violation means a bug.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from emsmpc.errors import ConfigError, PlantError
+from emsmpc.models.leg import LegModel
+from emsmpc.ocp.problems import NoiseCase, Problem
+from emsmpc.sim.sensors import JointSensor, Measurement
+
+
+@dataclass(frozen=True)
+class PlantStep:
+    """The fine-grid trajectory of one sample: t (m,) s, x (m, nx), u_applied (m, nu).
+
+    Row i is the state at t[i], the end of the i-th output interval, during which
+    u_applied[i] was applied.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u_applied: np.ndarray
+
+
+class Plant:
+    """A leg driven by stimulation, integrated with CVODES.
+
+    Args:
+        model: the plant's model (its own recruitment and fatigue states).
+        p: (model.np_,) the plant's parameters (mismatch); default nominal.
+        dt: s, sample time: one :meth:`step` advances this much.
+        output_dt: s, output grid (dt must be a whole multiple).
+        delay_s: s, stimulation-to-activation delay (rounded to output_dt).
+        sensor: the sensor :meth:`measure` uses; default noise-free.
+        rtol, atol: CVODES tolerances.
+    """
+
+    def __init__(
+        self,
+        model: LegModel,
+        p: np.ndarray | None = None,
+        *,
+        dt: float = 0.02,
+        output_dt: float = 1e-3,
+        delay_s: float = 0.0,
+        sensor: JointSensor | None = None,
+        rtol: float = 1e-8,
+        atol: float = 1e-10,
+    ) -> None:
+        self.model = model
+        self.p = np.array(model.p_nominal if p is None else p, dtype=float).ravel()
+        if self.p.shape != (model.np_,) or not np.all(np.isfinite(self.p)):
+            raise ConfigError(
+                f"plant parameters must be {model.np_} finite numbers ({model.p_names}), "
+                f"got {p!r}"
+            )
+        if not (dt > 0 and output_dt > 0):
+            raise ConfigError(f"dt and output_dt must be > 0 s, got {dt!r}, {output_dt!r}")
+        n_sub = dt / output_dt
+        if abs(n_sub - round(n_sub)) > 1e-9 * n_sub:
+            raise ConfigError(
+                f"dt = {dt} s must be a whole multiple of output_dt = {output_dt} s"
+            )
+        if not delay_s >= 0:
+            raise ConfigError(f"delay_s must be >= 0 s, got {delay_s!r}")
+        self.dt, self.output_dt, self.n_sub = float(dt), float(output_dt), round(n_sub)
+        self.delay_steps = round(delay_s / output_dt)
+        self.sensor = sensor
+        x, u, p_sym = (ca.SX.sym(s, n) for s, n in (("x", model.nx), ("u", model.nu),
+                                                     ("p", model.np_)))
+        dae = {"x": x, "u": u, "p": p_sym, "ode": model.ode(x, u, p_sym)}
+        grid = [self.output_dt * (i + 1) for i in range(self.n_sub)]
+        self._integrator = ca.integrator(
+            "plant", "cvodes", dae, 0.0, grid,
+            {"abstol": atol, "reltol": rtol, "max_num_steps": 100000},
+        )
+        self.reset(model.state())
+
+    @classmethod
+    def from_problem(
+        cls,
+        problem: Problem,
+        *,
+        noise: NoiseCase | str | None = None,
+        seed: int = 0,
+        fatigue: bool | None = None,
+        strength_scale: float | None = None,
+        recruitment: str = "piecewise",
+    ) -> Plant:
+        """The closed-loop test plant of a problem: the same description with the
+        problem's mismatch (strength x plant_strength_scale), fatigue if the problem's
+        closed-loop settings say so, piecewise recruitment, and the noise case's sensor
+        and delay. Keywords override the problem's settings."""
+        loop = problem.closed_loop
+        case = loop.noise if noise is None else noise
+        if isinstance(case, str):
+            from emsmpc.ocp.problems import NOISE_CASES
+
+            if case not in NOISE_CASES:
+                raise ConfigError(f"noise must be one of {list(NOISE_CASES)}, got {case!r}")
+            case = NOISE_CASES[case]
+        fat = loop.plant_fatigue if fatigue is None else fatigue
+        model = problem.model.variant(recruitment=recruitment, fatigue=fat)
+        scale = loop.plant_strength_scale if strength_scale is None else strength_scale
+        plant = cls(
+            model,
+            model.parameters(strength_scale=scale),
+            dt=problem.dt,
+            output_dt=loop.plant_output_dt,
+            delay_s=case.delay_s,
+            sensor=JointSensor(case, model.nq, seed),
+        )
+        plant.reset(problem.x0)
+        return plant
+
+    # -- state -------------------------------------------------------------------------
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        """Start from x0: the plant's own state (nx), or a state of a model without
+        fatigue (fitness then starts at 1). Pending delayed commands are zero."""
+        x0 = np.asarray(x0, dtype=float).ravel()
+        m = self.model
+        if m.fatigue and x0.shape == (m.nx - m.n_stim,):
+            x0 = np.concatenate([x0, np.ones(m.n_stim)])
+        if x0.shape != (m.nx,):
+            raise PlantError(f"plant state must have {m.nx} entries ({m.x_names}), got {x0.shape}")
+        self._check_state(x0, "initial state")
+        self.x = x0.copy()
+        self.t = float(t0)
+        self._pending: deque[np.ndarray] = deque(
+            np.zeros(m.nu) for _ in range(self.delay_steps)
+        )
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.x[: self.model.nq].copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.x[self.model.nq : 2 * self.model.nq].copy()
+
+    def measure(self) -> Measurement:
+        """The sensor's reading of the current (q, qd) (exact without a sensor)."""
+        if self.sensor is None:
+            return Measurement(self.t, self.q, self.qd)
+        return self.sensor.measure(self.t, self.q, self.qd)
+
+    # -- stepping ----------------------------------------------------------------------
+
+    def step(self, u: np.ndarray) -> PlantStep:
+        """Apply intensities u (nu,) in [0, 1] for one sample (after the delay)."""
+        u = np.asarray(u, dtype=float).ravel()
+        m = self.model
+        if u.shape != (m.nu,):
+            raise PlantError(f"u must have {m.nu} entries ({m.u_names}), got shape {u.shape}")
+        bad = ~np.isfinite(u) | (u < 0.0) | (u > 1.0)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise PlantError(
+                f"stimulation intensity u[{k}] ({m.u_names[k]}) must be a number in [0, 1], "
+                f"got {u[k]!r}; the safety layer clamps before the plant"
+            )
+        for _ in range(self.n_sub):
+            self._pending.append(u)
+        applied = np.array([self._pending.popleft() for _ in range(self.n_sub)])
+        try:
+            res = self._integrator(x0=self.x, u=applied.T, p=self.p)
+        except RuntimeError as exc:
+            raise PlantError(f"plant integration failed at t = {self.t:.3f} s: {exc}") from None
+        xs = np.array(res["xf"], dtype=float).T
+        self._check_state(xs[-1], f"state at t = {self.t + self.dt:.3f} s")
+        t = self.t + self.output_dt * np.arange(1, self.n_sub + 1)
+        self.x = xs[-1].copy()
+        self.t = float(self.t + self.dt)
+        return PlantStep(t=t, x=xs, u_applied=applied)
+
+    def _check_state(self, x: np.ndarray, what: str) -> None:
+        if not np.all(np.isfinite(x)):
+            bad = [self.model.x_names[i] for i in np.flatnonzero(~np.isfinite(x))]
+            raise PlantError(f"plant {what} is not finite in {bad}")

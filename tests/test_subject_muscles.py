@@ -1,0 +1,449 @@
+"""Subject muscles, electrodes and seat: defaults, scaling, overrides and subject files."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import pickle
+from pathlib import Path
+
+import pytest
+
+from emsmpc.errors import ConfigError, SubjectError
+from emsmpc.models.muscle import MUSCLE_GROUP_NAMES, default_muscle_parameters
+from emsmpc.models.seat import SeatParameters
+from emsmpc.models.subject import (
+    MUSCLE_OVERRIDE_KEYS,
+    MUSCLE_TOML_KEYS,
+    SEAT_OVERRIDE_KEYS,
+    SEAT_TOML_KEYS,
+    TOML_SECTIONS,
+    Subject,
+)
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "subjects"
+
+VALID = """
+[subject]
+name = "s01"
+body_mass_kg = 75.0
+height_m = 1.75
+sex = "male"
+"""
+
+REFERENCE_T_MAX = {
+    "hip_internal_rotators": 40.0,
+    "hip_external_rotators": 40.0,
+    "hip_abductors": 100.0,
+    "hip_adductors": 100.0,
+    "hip_flexors": 146.0,
+    "hip_extensors": 207.0,
+    "knee_flexors": 112.0,
+    "knee_extensors": 210.0,
+    "ankle_dorsiflexors": 42.5,
+    "ankle_plantarflexors": 122.0,
+}
+
+
+def write(tmp_path: Path, text: str, name: str = "s01.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+# ---------------------------------------------------------------- tables
+
+
+def test_sections_and_key_tables():
+    assert TOML_SECTIONS[-3:] == ("muscles", "electrodes", "seat")
+    assert MUSCLE_TOML_KEYS["T_max_Nm"] == "T_max_able"
+    assert MUSCLE_TOML_KEYS["threshold"] == "u_thr"
+    assert MUSCLE_TOML_KEYS["saturation"] == "u_sat"
+    assert MUSCLE_TOML_KEYS["optimal_angle_deg"] == "c3"
+    assert MUSCLE_TOML_KEYS["angle_width_per_rad"] == "c2"
+    assert len(MUSCLE_TOML_KEYS) == len(MUSCLE_OVERRIDE_KEYS) == 16
+    assert tuple(MUSCLE_TOML_KEYS.values()) == MUSCLE_OVERRIDE_KEYS
+    assert tuple(SEAT_TOML_KEYS.values()) == SEAT_OVERRIDE_KEYS
+    # Every overridable field exists on the parameter classes.
+    muscle_fields = {f.name for f in dataclasses.fields(default_muscle_parameters()["hip_flexors"])}
+    assert set(MUSCLE_OVERRIDE_KEYS) <= muscle_fields
+    assert set(SEAT_OVERRIDE_KEYS) == {f.name for f in dataclasses.fields(SeatParameters)}
+
+
+# ---------------------------------------------------------------- defaults and scaling
+
+
+def test_default_muscle_parameters_keep_the_reference_numbers():
+    params = default_muscle_parameters()
+    assert tuple(params) == MUSCLE_GROUP_NAMES
+    assert {n: p.T_max_able for n, p in params.items()} == REFERENCE_T_MAX
+    assert default_muscle_parameters(75.0, 1.75) == params
+
+
+def test_default_muscle_parameters_scale_by_mass_times_height():
+    base = default_muscle_parameters()
+    scaled = default_muscle_parameters(body_mass=90.0, height=1.80)
+    ratio = 90.0 * 1.80 / (75.0 * 1.75)
+    assert ratio == pytest.approx(1.2342857142857142, rel=1e-15)
+    for name in MUSCLE_GROUP_NAMES:
+        assert scaled[name].T_max_able / base[name].T_max_able == pytest.approx(ratio, rel=1e-14)
+        # Nothing else depends on body size.
+        assert dataclasses.replace(scaled[name], T_max_able=base[name].T_max_able) == base[name]
+    assert scaled["knee_extensors"].T_max_able == pytest.approx(259.2, rel=1e-14)
+
+
+@pytest.mark.parametrize(("mass", "height"), [(0.0, 1.75), (75.0, -1.0), (math.nan, 1.75)])
+def test_default_muscle_parameters_reject_bad_sizes(mass, height):
+    with pytest.raises(ConfigError, match="must be a finite number > 0"):
+        default_muscle_parameters(mass, height)
+
+
+def test_reference_subject_muscles_are_the_defaults():
+    s = Subject()
+    assert s.muscles == {} and s.electrodes is None and s.seat == {}
+    assert s.muscle_parameters() == default_muscle_parameters()
+    assert s.seat_parameters() == SeatParameters()
+
+
+def test_subject_muscles_scale_with_mass_and_height():
+    s = Subject(mass=90.0, height=1.80)
+    base = default_muscle_parameters()
+    ratio = 90.0 * 1.80 / (75.0 * 1.75)
+    for name, p in s.muscle_parameters().items():
+        assert p.T_max_able == pytest.approx(base[name].T_max_able * ratio, rel=1e-14)
+    female = Subject(mass=62.0, height=1.65, sex="female").muscle_parameters()
+    assert female["hip_extensors"].T_max_able == pytest.approx(207.0 * 62 * 1.65 / 131.25)
+
+
+# ---------------------------------------------------------------- overrides
+
+
+def test_all_then_group_overrides():
+    s = Subject(
+        mass=90.0,
+        height=1.80,
+        muscles={
+            "knee_extensors": {"fes_fraction": 0.30, "T_max_able": 180.0},
+            "all": {"fes_fraction": 0.40, "tau_act": 0.05},
+        },
+    )
+    params = s.muscle_parameters()
+    assert tuple(params) == MUSCLE_GROUP_NAMES
+    assert tuple(s.muscles) == ("all", "knee_extensors")  # canonical order
+    knee = params["knee_extensors"]
+    assert knee.fes_fraction == 0.30  # the group's own beats "all"
+    assert knee.tau_act == 0.05  # from "all"
+    assert knee.T_max_able == 180.0  # an overridden T_max is not scaled
+    assert knee.T_max_fes == pytest.approx(54.0)
+    hip = params["hip_flexors"]
+    assert (hip.fes_fraction, hip.tau_act) == (0.40, 0.05)
+    assert hip.T_max_able == pytest.approx(146.0 * 90.0 * 1.80 / (75.0 * 1.75), rel=1e-14)
+    # Anderson-derived velocity shape is untouched by unrelated overrides.
+    assert knee.omega_max == default_muscle_parameters()["knee_extensors"].omega_max
+
+
+def test_overrides_are_read_only_and_copied():
+    given = {"knee_flexors": {"u_sat": 0.5}}
+    seat = {"point_fractions": [0.3, 0.7]}
+    s = Subject(muscles=given, seat=seat)
+    given["knee_flexors"]["u_sat"] = 0.9
+    seat["point_fractions"].append(0.9)
+    assert s.muscles["knee_flexors"]["u_sat"] == 0.5
+    assert s.seat["point_fractions"] == (0.3, 0.7)
+    with pytest.raises(TypeError):
+        s.muscles["knee_flexors"]["u_sat"] = 0.6  # type: ignore[index]
+    with pytest.raises(TypeError):
+        s.seat["stiffness"] = 1.0  # type: ignore[index]
+
+
+def test_electrodes_are_stored_in_canonical_order():
+    s = Subject(electrodes=["ankle_plantarflexors", "knee_extensors", "hip_flexors"])
+    assert s.electrodes == ("hip_flexors", "knee_extensors", "ankle_plantarflexors")
+    assert Subject(electrodes=("knee_flexors",)).electrodes == ("knee_flexors",)
+
+
+def test_seat_overrides():
+    s = Subject(seat={"stiffness": 2.0e4, "point_fractions": [0.25, 0.5, 1], "plane_height": -0.4})
+    p = s.seat_parameters()
+    assert p.stiffness == 2.0e4
+    assert p.point_fractions == (0.25, 0.5, 1.0)
+    assert p.plane_height == -0.4
+    assert (p.damping, p.smoothing, p.thigh_radius) == (300.0, 1.0e-3, 0.07)
+
+
+# ---------------------------------------------------------------- subject files
+
+FULL = (
+    VALID
+    + """
+[electrodes]
+groups = ["knee_flexors", "knee_extensors"]
+
+[muscles.all]
+fes_fraction = 0.40
+
+[muscles.knee_extensors]
+T_max_Nm = 180
+fes_fraction = 0.45
+threshold = 0.15
+saturation = 0.46
+recruitment_sharpness = 12.0
+tau_act_s = 0.08
+tau_deact_s = 0.12
+optimal_angle_deg = 65.0
+angle_width_per_rad = 1.3
+omega_max_rad_s = 10.0
+fv_curvature = 0.3
+fv_ecc_max = 1.5
+fl_floor = 0.04
+T_fat_s = 25.0
+T_rec_s = 45.0
+fit_min = 0.1
+
+[seat]
+stiffness_N_per_m = 4.0e4
+damping_Ns_per_m = 250.0
+smoothing_m = 0.002
+point_fractions = [0.3, 0.9]
+thigh_radius_m = 0.06
+plane_height_m = -0.43
+"""
+)
+
+
+def test_full_file_round_trip(tmp_path):
+    path = write(tmp_path, FULL)
+    s = Subject.from_toml(path)
+    assert s.electrodes == ("knee_flexors", "knee_extensors")
+    knee = s.muscle_parameters()["knee_extensors"]
+    assert knee.T_max_able == 180.0 and isinstance(knee.T_max_able, float)
+    assert (knee.fes_fraction, knee.u_thr, knee.u_sat) == (0.45, 0.15, 0.46)
+    assert (knee.recruitment_sharpness, knee.tau_act, knee.tau_deact) == (12.0, 0.08, 0.12)
+    assert knee.c3 == pytest.approx(math.radians(65.0), abs=1e-15)
+    assert knee.c3 == pytest.approx(1.1344640137963142, abs=1e-15)
+    assert (knee.c2, knee.omega_max, knee.fv_curvature, knee.fv_ecc_max) == (1.3, 10.0, 0.3, 1.5)
+    assert (knee.fl_floor, knee.T_fat, knee.T_rec, knee.fit_min) == (0.04, 25.0, 45.0, 0.1)
+    assert s.muscle_parameters()["knee_flexors"].fes_fraction == 0.40
+    assert s.seat_parameters() == SeatParameters(
+        stiffness=4.0e4,
+        damping=250.0,
+        smoothing=0.002,
+        point_fractions=(0.3, 0.9),
+        thigh_radius=0.06,
+        plane_height=-0.43,
+    )
+    # The same subject built in Python compares, hashes and pickles alike.
+    same = Subject(
+        name="s01",
+        source=f"subject file {path}",
+        muscles={k: dict(v) for k, v in s.muscles.items()},
+        electrodes=("knee_extensors", "knee_flexors"),
+        seat=dict(s.seat),
+    )
+    assert same == s and hash(same) == hash(s)
+    restored = pickle.loads(pickle.dumps(s))
+    assert restored == s and hash(restored) == hash(s)
+    assert restored.muscle_parameters() == s.muscle_parameters()
+    assert copy.deepcopy(s) == s
+    assert dataclasses.replace(s, mass=80.0).muscles == s.muscles
+
+
+def test_pickle_and_hash_distinguish_the_new_fields():
+    base = Subject(muscles={"all": {"fes_fraction": 0.4}}, electrodes=["knee_extensors"])
+    assert pickle.loads(pickle.dumps(base)) == base
+    others = [
+        Subject(muscles={"all": {"fes_fraction": 0.5}}, electrodes=["knee_extensors"]),
+        Subject(muscles={"all": {"fes_fraction": 0.4}}, electrodes=["knee_flexors"]),
+        Subject(muscles={"all": {"fes_fraction": 0.4}}, electrodes=["knee_extensors"],
+                seat={"damping": 0.0}),
+    ]
+    for other in others:
+        assert other != base
+    assert len({hash(base), *map(hash, others)}) == 4
+
+
+@pytest.mark.parametrize("name", ["reference_male.toml", "example_female.toml"])
+def test_example_files_have_electrodes(name):
+    s = Subject.from_toml(EXAMPLES / name)
+    assert s.electrodes == ("knee_flexors", "knee_extensors")
+    assert s.seat_parameters() == SeatParameters()
+
+
+BAD_FILES = [
+    pytest.param(
+        "[muscles.knee_extensors]\nthreshold = 0.3\nsaturation = 0.2\n",
+        "muscles.knee_extensors.saturation must be in (threshold=0.3, 1], got 0.2",
+        id="saturation-below-threshold",
+    ),
+    pytest.param(
+        "[muscles.all]\nsaturation = 0.1\n",
+        "muscles.all.saturation (applied to hip_internal_rotators) must be in (threshold=",
+        id="all-saturation-below-default-threshold",
+    ),
+    pytest.param(
+        "[muscles.knee_flexors]\nthreshold = 0.5\n",
+        "muscles.knee_flexors.saturation (default) must be in (threshold=0.5, 1]",
+        id="threshold-above-default-saturation",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\ntau_act_s = 0.0\n",
+        "muscles.knee_extensors.tau_act_s must be > 0, got 0.0",
+        id="tau-act-zero",
+    ),
+    pytest.param(
+        "[muscles.hip_flexors]\ntau_act_s = -0.1\n",
+        "muscles.hip_flexors.tau_act_s must be > 0, got -0.1",
+        id="tau-act-negative",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\nfes_fraction = 0\n",
+        "muscles.knee_extensors.fes_fraction must be in (0, 1], got 0.0",
+        id="fes-fraction-zero",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\nfes_fraction = 1.5\n",
+        "muscles.knee_extensors.fes_fraction must be in (0, 1], got 1.5",
+        id="fes-fraction-above-one",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\nT_max_Nm = -10.0\n",
+        "muscles.knee_extensors.T_max_Nm must be > 0, got -10.0",
+        id="negative-tmax",
+    ),
+    pytest.param(
+        "[muscles.quadriceps]\nfes_fraction = 0.4\n",
+        "muscles.quadriceps is not a known muscle group; allowed: all, hip_internal_rotators",
+        id="unknown-group",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\nu_sat = 0.5\n",
+        "muscles.knee_extensors.u_sat is not a known key; allowed: T_max_Nm, fes_fraction",
+        id="unknown-muscle-key",
+    ),
+    pytest.param(
+        '[muscles.knee_extensors]\nsaturation = "0.5"\n',
+        "muscles.knee_extensors.saturation must be a number, got '0.5' (str)",
+        id="string-saturation",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\nT_max_Nm = true\n",
+        "muscles.knee_extensors.T_max_Nm must be a number in N m, got True (bool)",
+        id="bool-tmax",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\ntau_deact_s = nan\n",
+        "muscles.knee_extensors.tau_deact_s must be a finite number, got nan",
+        id="nan-tau",
+    ),
+    pytest.param(
+        '[muscles.knee_extensors]\noptimal_angle_deg = "65"\n',
+        "muscles.knee_extensors.optimal_angle_deg must be a number in deg, got '65' (str)",
+        id="string-angle",
+    ),
+    pytest.param(
+        "[muscles.knee_extensors]\noptimal_angle_deg = 200\n",
+        "muscles.knee_extensors.optimal_angle_deg must lie within [-180, 180] deg, got 200.0 deg",
+        id="angle-beyond-180",
+    ),
+    pytest.param(
+        "[muscles]\nknee_extensors = 3\n",
+        "muscles.knee_extensors must be a table",
+        id="group-not-table",
+    ),
+    pytest.param(
+        '[electrodes]\ngroups = ["knee_extensors", "knee_flexors", "knee_extensors"]\n',
+        "electrodes.groups must list each muscle group at most once, got 'knee_extensors' twice",
+        id="duplicate-electrode",
+    ),
+    pytest.param(
+        '[electrodes]\ngroups = ["knee_extensors", "quadriceps"]\n',
+        "electrodes.groups[1] must be one of hip_internal_rotators,",
+        id="unknown-electrode",
+    ),
+    pytest.param(
+        "[electrodes]\ngroups = []\n",
+        "electrodes.groups must name at least one muscle group",
+        id="no-electrode",
+    ),
+    pytest.param(
+        '[electrodes]\ngroups = "knee_extensors"\n',
+        "electrodes.groups must be a list of muscle group names, got 'knee_extensors'",
+        id="electrodes-not-list",
+    ),
+    pytest.param(
+        "[electrodes]\n", "electrodes.groups is missing", id="electrodes-without-groups"
+    ),
+    pytest.param(
+        '[electrodes]\nchannels = ["knee_extensors"]\n',
+        "electrodes.channels is not a known key; allowed: groups",
+        id="unknown-electrode-key",
+    ),
+    pytest.param(
+        "[seat]\nstiffness_N_per_m = -5.0e4\n",
+        "seat.stiffness_N_per_m must be a finite number > 0 N/m, got -50000.0",
+        id="negative-stiffness",
+    ),
+    pytest.param(
+        "[seat]\npoint_fractions = [0.0, 0.8]\n",
+        "seat.point_fractions[0] must be a number in (0, 1], got 0.0",
+        id="point-fraction-zero",
+    ),
+    pytest.param(
+        "[seat]\npoint_fractions = [0.2, 1.2]\n",
+        "seat.point_fractions[1] must be a number in (0, 1], got 1.2",
+        id="point-fraction-above-one",
+    ),
+    pytest.param(
+        "[seat]\npoint_fractions = 0.5\n",
+        "seat.point_fractions must be a list of numbers, got 0.5",
+        id="point-fractions-not-list",
+    ),
+    pytest.param(
+        '[seat]\npoint_fractions = [0.2, "x"]\n',
+        "seat.point_fractions[1] must be a number, got 'x' (str)",
+        id="point-fraction-string",
+    ),
+    pytest.param(
+        '[seat]\ndamping_Ns_per_m = "300"\n',
+        "seat.damping_Ns_per_m must be a number in N s/m, got '300' (str)",
+        id="string-damping",
+    ),
+    pytest.param(
+        "[seat]\nstiffness = 5.0e4\n",
+        "seat.stiffness is not a known key; allowed: stiffness_N_per_m, damping_Ns_per_m",
+        id="unknown-seat-key",
+    ),
+    pytest.param("seat = 3\n", "subject.seat is not a known key", id="seat-misplaced"),
+]
+
+
+@pytest.mark.parametrize(("text", "expected"), BAD_FILES)
+def test_bad_subject_file(tmp_path, text, expected):
+    path = write(tmp_path, VALID + text, "bad_subject.toml")
+    with pytest.raises(SubjectError) as info:
+        Subject.from_toml(path)
+    message = str(info.value)
+    assert expected in message
+    assert message.endswith(f"(subject file {path})")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "expected"),
+    [
+        ({"muscles": {"knee_extensors": {"weight": 1.0}}}, "unknown override 'weight'"),
+        ({"muscles": {"knee_extensors": 0.4}}, "muscles.knee_extensors must be a table"),
+        ({"muscles": [("all", {})]}, "muscles must be a mapping"),
+        ({"muscles": {"all": {"c3": 4.0}}}, "muscles.all.optimal_angle_deg must lie within"),
+        ({"electrodes": "knee_extensors"}, "electrodes.groups must be a list"),
+        ({"electrodes": ["knee_flexors", "knee_flexors"]}, "at most once"),
+        ({"seat": {"stiff": 1.0}}, "seat has unknown override 'stiff'"),
+        ({"seat": {"point_fractions": []}}, "seat.point_fractions must be a non-empty list"),
+        ({"seat": {"smoothing": 0.0}}, "seat.smoothing_m must be a finite number > 0 m"),
+    ],
+)
+def test_invalid_python_overrides(kwargs, expected):
+    with pytest.raises(SubjectError) as info:
+        Subject(source="test dict", **kwargs)
+    assert expected in str(info.value)
+    assert str(info.value).endswith("(test dict)")
