@@ -9,7 +9,7 @@ import numpy as np
 
 from emsmpc.models.lower_limb import LowerLimb
 from emsmpc.models.muscle import default_muscle_parameters, muscle_group
-from emsmpc.models.subject import JOINT_NAMES
+from emsmpc.models.subject import JOINT_NAMES, Subject
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -81,12 +81,17 @@ def frame_table(leg: LowerLimb, q: np.ndarray) -> str:
     )
 
 
-def muscle_table() -> str:
-    """The ten muscle groups with their default parameters and sources."""
+def muscle_table(subject: Subject | None = None) -> str:
+    """The ten muscle groups with the subject's parameters (defaults scaled to its mass
+    and height, then its file's overrides), electrodes and sources."""
+    params = subject.muscle_parameters() if subject is not None else default_muscle_parameters()
+    electrodes = subject.electrodes if subject is not None else None
     rows = []
-    for p in default_muscle_parameters().values():
+    for p in params.values():
         group = muscle_group(p.name)
         source = "Anderson 2007 T3" if p.c4 is not None else "placeholder [U]"
+        if electrodes is not None:
+            source += "; electrode" if p.name in electrodes else "; no electrode"
         rows.append([
             p.name, JOINT_NAMES[group.joint], f"{group.sign:+d}", f"{p.T_max_able:.1f}",
             f"{p.T_max_able * p.fes_fraction:.1f}", f"{p.u_thr:.3f}", f"{p.u_sat:.3f}",
@@ -95,6 +100,7 @@ def muscle_table() -> str:
     header = ["group", "joint", "sign", "T_max_able_Nm", "T_max_fes_Nm", "u_thr", "u_sat",
               "tau_act_s", "tau_deact_s", "T_max source"]
     notes = (
+        "T_max_able: Anderson's values are for 75 kg x 1.75 m and scale with mass x height. "
         "T_max_fes = T_max_able x fes_fraction (0.45, Riener & Fuhr-style [T/U]); u_thr/u_sat: "
         "Veltink 1992 via cocofest, 20/60 mA\non a 0-130 mA RehaStim2 [T]; tau_act/tau_deact: "
         "engineering default inside the FES range 0.03-0.26 s [U]."
@@ -131,8 +137,8 @@ def model_report(leg: LowerLimb, q: np.ndarray) -> str:
         "Mass matrix D(q) at that pose",
         mass_matrix_table(leg, q),
         "",
-        "Muscle groups (defaults; the actuated ODE arrives with issue 3)",
-        muscle_table(),
+        "Muscle groups",
+        muscle_table(s),
         "",
         f"Functions built in {leg.build_time_s * 1e3:.0f} ms",
     ]

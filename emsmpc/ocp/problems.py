@@ -24,7 +24,7 @@ from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel, Recruitment
 from emsmpc.models.muscle import MUSCLE_GROUP_NAMES, DeviceProfile
 from emsmpc.models.subject import JOINT_NAMES, Subject
-from emsmpc.ocp.references import ViaPoseReference, via_pose_reference_deg
+from emsmpc.ocp.references import Reference, via_pose_reference_deg
 
 
 def _positive(obj: object, name: str) -> None:
@@ -135,7 +135,7 @@ class Problem:
     name: str
     model: LegModel
     x0: np.ndarray
-    reference: ViaPoseReference
+    reference: Reference
     settings: ControllerSettings = field(default_factory=ControllerSettings)
     closed_loop: ClosedLoopSettings = field(default_factory=ClosedLoopSettings)
     q_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -168,10 +168,15 @@ def _split_settings(kw: Mapping[str, Any]) -> tuple[ControllerSettings, ClosedLo
 
 
 def _assemble(
-    name: str, model: LegModel, reference: ViaPoseReference, description: str,
+    name: str, model: LegModel, reference: Reference, description: str,
     settings: Mapping[str, Any],
 ) -> Problem:
     ctrl, loop = _split_settings(settings)
+    if tuple(reference.joint_names) != model.free_joints:
+        raise ConfigError(
+            f"{name}'s reference must give the joints {list(model.free_joints)} in this order, "
+            f"got {list(reference.joint_names)}"
+        )
     reference.check_within(model.q_min, model.q_max)
     return Problem(
         name=name,
@@ -204,6 +209,7 @@ def k1(
     fatigue: bool = False,
     recruitment: str | Recruitment = Recruitment.SMOOTH,
     device: DeviceProfile | None = None,
+    reference: Reference | None = None,
     **settings: Any,
 ) -> Problem:
     """K1: seated knee extension, knee only; quadriceps and hamstrings stimulated.
@@ -212,6 +218,7 @@ def k1(
     ``knee_target_deg`` along a minimum-jerk move of ``move_s``, holds ``hold_s`` and
     returns in ``move_s``, repeated (period 5 s by default). Why 30 deg and not 10:
     reference-problems.md (the stretched hamstrings' passive moment).
+    ``reference``: another exercise for the knee (e.g. loaded from a file) instead.
     ``settings``: any field of :class:`ControllerSettings` or :class:`ClosedLoopSettings`.
     """
     pose = [math.radians(v) for v in SEATED_POSE_DEG]
@@ -227,7 +234,7 @@ def k1(
         device=device or DeviceProfile(frequency_hz=STIMULATION_FREQUENCY_HZ),
         start_pose=pose,
     )
-    reference = via_pose_reference_deg(
+    reference = reference or via_pose_reference_deg(
         ("knee_flexion",),
         (knee_start_deg,),
         [((knee_target_deg,), move_s, hold_s), ((knee_start_deg,), move_s, 0.0)],
@@ -255,10 +262,12 @@ def l5(
     fatigue: bool = False,
     recruitment: str | Recruitment = Recruitment.SMOOTH,
     device: DeviceProfile | None = None,
+    reference: Reference | None = None,
     **settings: Any,
 ) -> Problem:
     """L5: all five joints free, all ten groups stimulated, seated with the thigh on the
     seat; the via-poses of reference-problems.md (period 11.5 s), repeated.
+    ``reference``: another exercise for the five joints (e.g. loaded from a file) instead.
     ``settings``: any field of :class:`ControllerSettings` or :class:`ClosedLoopSettings`.
     """
     model = LegModel(
@@ -270,7 +279,7 @@ def l5(
         device=device or DeviceProfile(frequency_hz=STIMULATION_FREQUENCY_HZ),
         start_pose=[math.radians(v) for v in SEATED_POSE_DEG],
     )
-    reference = via_pose_reference_deg(JOINT_NAMES, SEATED_POSE_DEG, moves_deg)
+    reference = reference or via_pose_reference_deg(JOINT_NAMES, SEATED_POSE_DEG, moves_deg)
     desc = "L5: full leg, rotation then abduction with knee extension and plantarflexion"
     return _assemble("L5", model, reference, desc, settings)
 

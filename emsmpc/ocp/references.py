@@ -15,10 +15,27 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from emsmpc.errors import ConfigError
+
+
+class Reference(Protocol):
+    """What every exercise reference provides (angles rad, times s)."""
+
+    joint_names: tuple[str, ...]
+
+    def __call__(self, t: float | Sequence[float] | np.ndarray) -> tuple[np.ndarray, ...]:
+        """(q, qd, qdd) at times t: each (len(t), n), or (n,) for a scalar t."""
+        ...
+
+    def check_within(
+        self, q_min: Sequence[float], q_max: Sequence[float], resolution: float = 0.01
+    ) -> None:
+        """Raise ConfigError naming joint, time and bound if q_ref leaves the range."""
+        ...
 
 
 @dataclass(frozen=True)
