@@ -114,6 +114,10 @@ class ClosedLoopSettings:
                     f"noise must be one of {list(NOISE_CASES)}, got {self.noise!r}"
                 )
             object.__setattr__(self, "noise", NOISE_CASES[self.noise])
+        elif not isinstance(self.noise, NoiseCase):
+            raise ConfigError(
+                f"noise must be a NoiseCase or one of {list(NOISE_CASES)}, got {self.noise!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -153,14 +157,16 @@ class Problem:
         return self.settings.N
 
 
-def _split_settings(kw: Mapping[str, Any]) -> tuple[ControllerSettings, ClosedLoopSettings]:
+def _split_settings(
+    kw: Mapping[str, Any], own: tuple[str, ...] = ()
+) -> tuple[ControllerSettings, ClosedLoopSettings]:
     ctrl_names = {f.name for f in fields(ControllerSettings)}
     loop_names = {f.name for f in fields(ClosedLoopSettings)}
     unknown = set(kw) - ctrl_names - loop_names
     if unknown:
         raise ConfigError(
             f"unknown problem setting(s) {sorted(unknown)}; allowed: "
-            f"{sorted(ctrl_names | loop_names)} and the factory's own keywords"
+            f"{sorted(ctrl_names | loop_names | set(own))}"
         )
     ctrl = replace(ControllerSettings(), **{k: v for k, v in kw.items() if k in ctrl_names})
     loop = replace(ClosedLoopSettings(), **{k: v for k, v in kw.items() if k in loop_names})
@@ -169,9 +175,9 @@ def _split_settings(kw: Mapping[str, Any]) -> tuple[ControllerSettings, ClosedLo
 
 def _assemble(
     name: str, model: LegModel, reference: Reference, description: str,
-    settings: Mapping[str, Any],
+    settings: Mapping[str, Any], own: tuple[str, ...] = (),
 ) -> Problem:
-    ctrl, loop = _split_settings(settings)
+    ctrl, loop = _split_settings(settings, own)
     if tuple(reference.joint_names) != model.free_joints:
         raise ConfigError(
             f"{name}'s reference must give the joints {list(model.free_joints)} in this order, "
@@ -243,7 +249,7 @@ def k1(
         f"K1: seated knee extension {knee_start_deg:g} -> {knee_target_deg:g} deg "
         f"({move_s:g} s, hold {hold_s:g} s, back {move_s:g} s), knee extensors and flexors"
     )
-    return _assemble("K1", model, reference, desc, settings)
+    return _assemble("K1", model, reference, desc, settings, _K1_KEYWORDS)
 
 
 #: L5 via-poses (rotation, abduction, flexion, knee, ankle) deg, (target, move s, hold s).
@@ -281,7 +287,7 @@ def l5(
     )
     reference = reference or via_pose_reference_deg(JOINT_NAMES, SEATED_POSE_DEG, moves_deg)
     desc = "L5: full leg, rotation then abduction with knee extension and plantarflexion"
-    return _assemble("L5", model, reference, desc, settings)
+    return _assemble("L5", model, reference, desc, settings, _L5_KEYWORDS)
 
 
 def _electrodes(subject: Subject | None, wanted: tuple[str, ...]) -> tuple[str, ...]:
@@ -298,4 +304,7 @@ def _electrodes(subject: Subject | None, wanted: tuple[str, ...]) -> tuple[str, 
     return groups
 
 
+_COMMON_KEYWORDS = ("subject", "fatigue", "recruitment", "device", "reference")
+_K1_KEYWORDS = (*_COMMON_KEYWORDS, "knee_start_deg", "knee_target_deg", "move_s", "hold_s")
+_L5_KEYWORDS = (*_COMMON_KEYWORDS, "moves_deg")
 PROBLEMS = {"K1": k1, "L5": l5}

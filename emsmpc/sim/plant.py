@@ -4,7 +4,11 @@
 with CasADi's CVODES (BDF, variable step and order; the light foot makes the full leg
 stiff), reporting the state on a fine output grid (1 ms by default). The intensity is
 held over each output interval, so a stimulation-to-activation delay is a shift of the
-command by whole output intervals (the delay is rounded to the grid).
+command by whole output intervals (the delay is rounded to the grid). Each run of
+constant intensity is one CVODES call over its output grid: CVODES fails its error test
+when a piecewise-constant input jumps inside one multi-point call (casadi #3189,
+reproduced with casadi 3.8.2), and restarting at the jump is what a variable-step
+method wants anyway.
 
 What a plant may differ in from the controller's model, without rebuilding anything:
 the parameter vector ``p`` (strength per group, disturbance torques), its own
@@ -90,13 +94,19 @@ class Plant:
         self.sensor = sensor
         x, u, p_sym = (ca.SX.sym(s, n) for s, n in (("x", model.nx), ("u", model.nu),
                                                      ("p", model.np_)))
-        dae = {"x": x, "u": u, "p": p_sym, "ode": model.ode(x, u, p_sym)}
-        grid = [self.output_dt * (i + 1) for i in range(self.n_sub)]
-        self._integrator = ca.integrator(
-            "plant", "cvodes", dae, 0.0, grid,
-            {"abstol": atol, "reltol": rtol, "max_num_steps": 100000},
-        )
+        self._dae = {"x": x, "p": ca.vertcat(u, p_sym), "ode": model.ode(x, u, p_sym)}
+        self._tolerances = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
+        self._integrators: dict[int, ca.Function] = {}
         self.reset(model.state())
+
+    def _integrator(self, steps: int) -> ca.Function:
+        """CVODES over ``steps`` output intervals at constant input (built once per length)."""
+        if steps not in self._integrators:
+            grid = [self.output_dt * (i + 1) for i in range(steps)]
+            self._integrators[steps] = ca.integrator(
+                f"plant_{steps}", "cvodes", self._dae, 0.0, grid, self._tolerances
+            )
+        return self._integrators[steps]
 
     @classmethod
     def from_problem(
@@ -171,7 +181,7 @@ class Plant:
 
     def step(self, u: np.ndarray) -> PlantStep:
         """Apply intensities u (nu,) in [0, 1] for one sample (after the delay)."""
-        u = np.asarray(u, dtype=float).ravel()
+        u = np.array(u, dtype=float).ravel()  # a copy: the delay line must own its commands
         m = self.model
         if u.shape != (m.nu,):
             raise PlantError(f"u must have {m.nu} entries ({m.u_names}), got shape {u.shape}")
@@ -185,12 +195,26 @@ class Plant:
         for _ in range(self.n_sub):
             self._pending.append(u)
         applied = np.array([self._pending.popleft() for _ in range(self.n_sub)])
-        try:
-            res = self._integrator(x0=self.x, u=applied.T, p=self.p)
-        except RuntimeError as exc:
-            raise PlantError(f"plant integration failed at t = {self.t:.3f} s: {exc}") from None
-        xs = np.array(res["xf"], dtype=float).T
-        self._check_state(xs[-1], f"state at t = {self.t + self.dt:.3f} s")
+        pieces, x_start, start = [], self.x, 0
+        # Runs of equal intensity: one CVODES call each.
+        change = np.flatnonzero(np.any(np.diff(applied, axis=0) != 0.0, axis=1)) + 1
+        for stop in [*change.tolist(), self.n_sub]:
+            try:
+                res = self._integrator(stop - start)(
+                    x0=x_start, p=np.concatenate([applied[start], self.p])
+                )
+            except RuntimeError as exc:
+                raise PlantError(
+                    f"plant integration failed at t = {self.t + start * self.output_dt:.3f} s: "
+                    f"{exc}"
+                ) from None
+            xs_piece = np.array(res["xf"], dtype=float).T
+            self._check_state(
+                xs_piece[-1], f"state at t = {self.t + stop * self.output_dt:.3f} s"
+            )
+            pieces.append(xs_piece)
+            x_start, start = xs_piece[-1], stop
+        xs = np.vstack(pieces)
         t = self.t + self.output_dt * np.arange(1, self.n_sub + 1)
         self.x = xs[-1].copy()
         self.t = float(self.t + self.dt)
