@@ -2,6 +2,7 @@
 
     emsmpc model [--subject FILE] [--posture seated|supine|standing]
                  [--q-deg Q1 Q2 Q3 Q4 Q5] [--urdf PATH]
+    emsmpc check --problem K1|L5 [--subject FILE] [--out DIR]
 """
 
 from __future__ import annotations
@@ -46,6 +47,54 @@ def _model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check(args: argparse.Namespace) -> int:
+    """``emsmpc check``: the static reachability check of a reference problem.
+
+    Prints the table, writes reachability.json and reachability.png to --out; exit code
+    0 if the exercise is reachable in the (20 %-weaker) plant, 1 if not, 2 on bad input.
+    """
+    from emsmpc.errors import ConfigError
+    from emsmpc.io.reachability_report import (
+        plot_reachability,
+        reachability_text,
+        write_reachability_json,
+    )
+    from emsmpc.ocp.problems import PROBLEMS
+    from emsmpc.ocp.reachability import check_reachability
+
+    name = args.problem.strip().upper()
+    if name not in PROBLEMS:
+        raise ConfigError(f"--problem must be one of {sorted(PROBLEMS)}, got {args.problem!r}")
+    subject = Subject.from_toml(args.subject) if args.subject else None
+    factory_kwargs: dict[str, object] = {}
+    # Hook for `--exercise FILE`: once file references exist, load the file here into a
+    # Reference for the problem's free joints and pass it as factory_kwargs["reference"]
+    # (k1() and l5() both accept reference=...).
+    problem = PROBLEMS[name](subject, **factory_kwargs)
+    report = check_reachability(problem)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        json_path = write_reachability_json(report, out / "reachability.json")
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
+    print(reachability_text(report))
+    print()
+    print(f"{json_path} written")
+    try:
+        png_path = plot_reachability(report, out / "reachability.png")
+        print(f"{png_path} written")
+    except ModuleNotFoundError as exc:  # matplotlib is an optional extra
+        print(f"emsmpc check: warning: reachability.png not written: {exc}", file=sys.stderr)
+    if report.reachable:
+        print(f"{report.problem} is reachable for this subject (strength "
+              f"x{report.strength_scale:g}): exit code 0")
+        return 0
+    print(f"{report.problem} is NOT reachable for this subject (strength "
+          f"x{report.strength_scale:g}): exit code 1")
+    return 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="emsmpc", description="Optimal control and MPC of FES for the lower limb."
@@ -66,6 +115,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     m.add_argument("--urdf", metavar="PATH", help="write the model as URDF to PATH")
     m.set_defaults(func=_model)
+
+    c = sub.add_parser(
+        "check",
+        help="static reachability check: can the stimulated muscles hold the exercise at all "
+        "(exit code 0 reachable, 1 not)",
+    )
+    c.add_argument("--problem", required=True, metavar="K1|L5", help="the reference problem")
+    c.add_argument(
+        "--subject", metavar="FILE", help="subject TOML file (default: 75 kg, 1.75 m male)"
+    )
+    # `--exercise FILE` goes here once file references exist (see _check).
+    c.add_argument(
+        "--out", metavar="DIR", default="emsmpc-out/check",
+        help="directory for reachability.json and reachability.png (default: %(default)s)",
+    )
+    c.set_defaults(func=_check)
     return parser
 
 

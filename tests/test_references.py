@@ -181,21 +181,7 @@ def test_reference_time_must_be_finite(ref):
         ref([0.0, math.nan])
 
 
-@pytest.mark.parametrize(
-    "start",
-    [
-        0.0,
-        pytest.param(
-            math.pi / 2,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="the end-at-start check uses np.allclose with its default rtol 1e-5 "
-                "next to atol 1e-12, so the allowed mismatch grows with the angle: 1e-6 rad "
-                "is rejected at 0 rad but accepted at pi/2 rad",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("start", [0.0, math.pi / 2])
 def test_end_at_start_tolerance_does_not_depend_on_the_angle(start):
     moves = (Move((start + 0.3,), 1.0), Move((start + 1e-6,), 1.0))
     with pytest.raises(ConfigError, match="must end at its start pose"):

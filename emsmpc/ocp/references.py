@@ -8,18 +8,24 @@ A :class:`ViaPoseReference` starts at a pose and visits targets; each move takes
 which starts and ends at rest with zero acceleration, and is followed by a hold of
 ``hold`` seconds at the target. A repeated reference must end where it starts; it is
 then periodic with the sum of all durations and holds. Angles in rad, times in s.
+
+A :class:`SampledReference` holds samples q(t_k) (e.g. read from a file by
+:mod:`emsmpc.io.opensim`) and interpolates them with a C2 cubic spline: clamped
+(zero velocity) at both ends, so that it joins the holds outside the samples without
+a jump in qd_ref, or periodic when the reference repeats.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
-from emsmpc.errors import ConfigError
+from emsmpc.errors import ConfigError, describe_source
 
 
 class Reference(Protocol):
@@ -80,7 +86,7 @@ class ViaPoseReference:
         if not moves:
             raise ConfigError("a via-pose reference needs at least one move")
         object.__setattr__(self, "moves", tuple(moves))
-        if self.repeat and not np.allclose(moves[-1].target, self.start, atol=1e-12):
+        if self.repeat and not np.allclose(moves[-1].target, self.start, rtol=0.0, atol=1e-12):
             raise ConfigError(
                 "a repeated reference must end at its start pose; last target "
                 f"{np.degrees(moves[-1].target).round(3).tolist()} deg, start "
@@ -135,17 +141,7 @@ class ViaPoseReference:
         """ConfigError naming the joint, time and bound if q_ref leaves [q_min, q_max]."""
         t = np.arange(0.0, self.period + resolution, resolution)
         q, _, _ = self(t)
-        lo, hi = np.asarray(q_min, float), np.asarray(q_max, float)
-        for j, name in enumerate(self.joint_names):
-            for bad, bound, word in ((q[:, j] < lo[j] - 1e-12, lo[j], "below"),
-                                     (q[:, j] > hi[j] + 1e-12, hi[j], "above")):
-                if np.any(bad):
-                    k = int(np.argmax(bad))
-                    raise ConfigError(
-                        f"reference for {name} is {word} its range of motion at t = "
-                        f"{t[k]:.2f} s: {math.degrees(q[k, j]):.2f} deg against the bound "
-                        f"{math.degrees(bound):.2f} deg"
-                    )
+        _check_samples_within(self.joint_names, t, q, q_min, q_max)
 
 
 def via_pose_reference_deg(
@@ -171,3 +167,255 @@ def _pose(values: Sequence[float], n: int, name: str) -> tuple[float, ...]:
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise ConfigError(f"{name} must be {n} finite angles (rad), got {values!r}")
     return tuple(float(v) for v in arr)
+
+
+def _check_samples_within(
+    joint_names: Sequence[str],
+    t: np.ndarray,
+    q: np.ndarray,
+    q_min: Sequence[float],
+    q_max: Sequence[float],
+    source: str | None = None,
+) -> None:
+    """ConfigError naming the joint, the first time and the bound where q leaves [q_min, q_max].
+
+    t (K,) s, q (K, n) rad, q_min and q_max (n,) rad; ``source`` (e.g. "file knee.csv")
+    is added to the message.
+    """
+    lo, hi = np.asarray(q_min, float).ravel(), np.asarray(q_max, float).ravel()
+    n = len(joint_names)
+    if lo.shape != (n,) or hi.shape != (n,):
+        raise ConfigError(
+            f"q_min and q_max must give {n} bounds (rad), one per joint {list(joint_names)}; "
+            f"got {lo.size} and {hi.size}"
+        )
+    where = describe_source(source)
+    for j, name in enumerate(joint_names):
+        for bad, bound, word in ((q[:, j] < lo[j] - 1e-12, lo[j], "below"),
+                                 (q[:, j] > hi[j] + 1e-12, hi[j], "above")):
+            if np.any(bad):
+                k = int(np.argmax(bad))
+                raise ConfigError(
+                    f"reference for {name}{where} is {word} its range of motion at t = "
+                    f"{t[k]:.2f} s: {math.degrees(q[k, j]):.2f} deg against the bound "
+                    f"{math.degrees(bound):.2f} deg"
+                )
+
+
+#: rad, how far apart the first and last pose of a repeated sampled reference may be.
+REPEAT_TOLERANCE = 1e-9
+#: s, how far past its last sample a non-repeating reference may be asked to reach.
+COVER_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class SampledReference:
+    """q_ref(t), qd_ref(t), qdd_ref(t) interpolated from samples (angles rad, times s).
+
+    Interpolation: a cubic spline through every sample (it reproduces them exactly),
+    C2 between the first and the last sample; qd_ref and qdd_ref are its first and second
+    derivatives. Boundary conditions:
+
+    - ``repeat=False``: *clamped* (qd = 0 at the first and last sample). Outside
+      [t[0], t[-1]] the end poses are held with zero velocity and acceleration, so q_ref and
+      qd_ref are continuous everywhere (qdd_ref may jump at the two ends). Chosen over
+      'not-a-knot' because the reference velocity is tracked by the controller: a
+      'not-a-knot' spline ends with the data's last slope and qd_ref would jump to zero
+      where the hold starts. The price: a file that does not start and end at rest is
+      bent to rest within its first and last few samples (the clamping's effect decays by
+      about 0.27 per sample interval).
+    - ``repeat=True``: *periodic* (q, qd, qdd continuous across the wrap), period
+      t[-1] - t[0]; the first and last pose must agree within :data:`REPEAT_TOLERANCE` rad
+      (the last is then set to the first). Times outside one period wrap.
+
+    Attributes:
+        joint_names: names of the n joints the reference gives.
+        t: (K,) s, sample times, finite and strictly increasing, K >= 2.
+        q: (K, n) rad, the samples (a (K,) array is accepted for n = 1).
+        repeat: periodic (True) or held at the ends (False).
+        source: where the samples come from (e.g. "file knee.csv"), for messages.
+    """
+
+    joint_names: tuple[str, ...]
+    t: np.ndarray
+    q: np.ndarray
+    repeat: bool = False
+    source: str | None = None
+    _spline: CubicSpline = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        where = describe_source(self.source)
+        names = tuple(self.joint_names)
+        if not names or not all(isinstance(j, str) and j for j in names):
+            raise ConfigError(f"joint_names must be non-empty names, got {self.joint_names!r}")
+        if len(set(names)) != len(names):
+            dup = sorted({j for j in names if names.count(j) > 1})
+            raise ConfigError(f"joint_names must be distinct, got {dup} twice{where}")
+        n = len(names)
+        t = np.array(self.t, dtype=float)
+        q = np.array(self.q, dtype=float)
+        if t.ndim != 1:
+            raise ConfigError(f"t must be a 1-D array of times (s), got shape {t.shape}{where}")
+        if t.size < 2:
+            raise ConfigError(
+                f"a sampled reference needs at least 2 samples, got {t.size}{where}"
+            )
+        if q.ndim == 1 and n == 1:
+            q = q[:, None]
+        if q.shape != (t.size, n):
+            raise ConfigError(
+                f"q must have shape (K, n) = ({t.size}, {n}) for {t.size} times and the joints "
+                f"{list(names)}, got {q.shape}{where}"
+            )
+        _check_times(t, where)
+        bad = ~np.isfinite(q)
+        if np.any(bad):
+            k = int(np.argmax(bad.any(axis=1)))
+            j = int(np.argmax(bad[k]))
+            raise ConfigError(
+                f"reference for {names[j]}{where} is {q[k, j]} at t = {t[k]:g} s (sample {k}); "
+                "every angle must be finite"
+            )
+        if self.repeat:
+            gap = np.abs(q[-1] - q[0])
+            if np.any(gap > REPEAT_TOLERANCE):
+                j = int(np.argmax(gap))
+                raise ConfigError(
+                    f"a repeated reference must end at its start pose: {names[j]}{where} is "
+                    f"{math.degrees(q[0, j]):.6g} deg at t = {t[0]:g} s and "
+                    f"{math.degrees(q[-1, j]):.6g} deg at t = {t[-1]:g} s (allowed difference "
+                    f"{REPEAT_TOLERANCE:g} rad)"
+                )
+            q[-1] = q[0]
+        t.setflags(write=False)
+        q.setflags(write=False)
+        object.__setattr__(self, "joint_names", names)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "repeat", bool(self.repeat))
+        bc = "periodic" if self.repeat else "clamped"
+        object.__setattr__(self, "_spline", CubicSpline(t, q, axis=0, bc_type=bc))
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def start_time(self) -> float:
+        """s, the first sample's time."""
+        return float(self.t[0])
+
+    @property
+    def end_time(self) -> float:
+        """s, the last sample's time."""
+        return float(self.t[-1])
+
+    @property
+    def period(self) -> float:
+        """s, t[-1] - t[0]: the period of a repeated reference, else the sampled span."""
+        return float(self.t[-1] - self.t[0])
+
+    def __call__(self, t: float | Sequence[float] | np.ndarray) -> tuple[np.ndarray, ...]:
+        """(q, qd, qdd) at times t (s): each (len(t), n) (or (n,) for a scalar t); rad."""
+        t_arr = np.asarray(t, dtype=float)
+        scalar = t_arr.ndim == 0
+        t_arr = np.atleast_1d(t_arr).ravel()
+        if not np.all(np.isfinite(t_arr)):
+            raise ConfigError("reference time must be finite")
+        t0, t1 = self.start_time, self.end_time
+        if self.repeat:
+            tt = t0 + np.mod(t_arr - t0, self.period)
+        else:
+            tt = np.clip(t_arr, t0, t1)
+        q = self._spline(tt)
+        qd = self._spline(tt, 1)
+        qdd = self._spline(tt, 2)
+        if not self.repeat:
+            held = (t_arr < t0) | (t_arr > t1)
+            qd[held] = 0.0
+            qdd[held] = 0.0
+        if scalar:
+            return q[0], qd[0], qdd[0]
+        return q, qd, qdd
+
+    def sample(self, t0: float, dt: float, count: int) -> tuple[np.ndarray, ...]:
+        """(q, qd, qdd) on the grid t0 + k dt, k = 0..count-1; each (count, n)."""
+        return self(t0 + dt * np.arange(count))
+
+    def check_within(
+        self, q_min: Sequence[float], q_max: Sequence[float], resolution: float = 0.01
+    ) -> None:
+        """ConfigError naming the joint, time and bound if q_ref leaves [q_min, q_max] (rad).
+
+        Checks every sample and the spline every ``resolution`` s between the first and
+        the last sample (the holds outside repeat the end poses).
+        """
+        if not (math.isfinite(resolution) and resolution > 0):
+            raise ConfigError(f"resolution must be a finite number > 0 s, got {resolution!r}")
+        grid = np.arange(self.start_time, self.end_time, resolution)
+        t = np.union1d(grid, self.t)
+        q, _, _ = self(t)
+        _check_samples_within(self.joint_names, t, q, q_min, q_max, self.source)
+
+    def covers(self, t_end: float) -> bool:
+        """True if the reference is defined from its samples up to t_end (s): always when
+        it repeats, else when t_end <= t[-1] (within :data:`COVER_TOLERANCE`)."""
+        return self.repeat or float(t_end) <= self.end_time + COVER_TOLERANCE
+
+    def check_covers(self, t0: float, t_end: float) -> None:
+        """ConfigError if a horizon from t0 to t_end (s; callers pass t0 + N dt) runs past
+        the last sample of a non-repeating reference."""
+        if not (math.isfinite(t0) and math.isfinite(t_end)) or t_end < t0:
+            raise ConfigError(
+                f"the horizon must run from t0 to t_end >= t0 (finite, s), got t0 = {t0!r}, "
+                f"t_end = {t_end!r}"
+            )
+        if not self.covers(t_end):
+            raise ConfigError(
+                f"reference for {', '.join(self.joint_names)}{describe_source(self.source)} "
+                f"ends at {self.end_time:g} s, shorter than the horizon needs ({t_end:g} s, "
+                f"from t0 = {t0:g} s); give a longer reference or repeat=True"
+            )
+
+    def select(self, joint_names: Sequence[str]) -> SampledReference:
+        """The reference of a subset of the joints, in the order of ``joint_names``."""
+        wanted = tuple(joint_names)
+        if not wanted:
+            raise ConfigError(f"select needs at least one joint of {list(self.joint_names)}")
+        missing = [j for j in wanted if j not in self.joint_names]
+        if missing:
+            raise ConfigError(
+                f"the reference{describe_source(self.source)} has no joint(s) {missing}; it "
+                f"has {list(self.joint_names)}"
+            )
+        cols = [self.joint_names.index(j) for j in wanted]
+        return SampledReference(wanted, self.t, self.q[:, cols], self.repeat, self.source)
+
+
+def sampled_reference_deg(
+    joint_names: Sequence[str],
+    t: Sequence[float] | np.ndarray,
+    q_deg: Sequence[Sequence[float]] | np.ndarray,
+    repeat: bool = False,
+    source: str | None = None,
+) -> SampledReference:
+    """Build a :class:`SampledReference` from degree-valued samples q_deg (K, n), t (K,) s."""
+    return SampledReference(
+        tuple(joint_names), np.asarray(t, float), np.radians(np.asarray(q_deg, float)),
+        repeat=repeat, source=source,
+    )
+
+
+def _check_times(t: np.ndarray, where: str = "") -> None:
+    """ConfigError naming the first non-finite or non-increasing sample time (s)."""
+    bad = ~np.isfinite(t)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ConfigError(f"time must be finite, got t[{k}] = {t[k]}{where}")
+    step = np.diff(t)
+    if np.any(step <= 0):
+        k = int(np.argmax(step <= 0)) + 1
+        raise ConfigError(
+            f"time must be strictly increasing: t[{k}] = {t[k]:g} s is not after "
+            f"t[{k - 1}] = {t[k - 1]:g} s{where}"
+        )

@@ -1,0 +1,185 @@
+"""NLP solvers built once from a Transcription: Ipopt, fatrop, CasADi's sqpmethod.
+
+Options are frozen dataclasses; raw CasADi/solver dicts only through the one ``raw``
+field. An unknown keyword is a TypeError from the dataclass itself, a bad value a
+ConfigError. :meth:`NlpSolver.solve` never raises on a failed solve: the result carries
+the solver's status text and a success flag.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from emsmpc.errors import ConfigError
+from emsmpc.ocp.transcription import Transcription
+
+
+@dataclass(frozen=True)
+class IpoptOptions:
+    """Ipopt (interior point, MUMPS). ``print_level`` 5 shows every iteration."""
+
+    max_iter: int = 500
+    tol: float = 1e-8
+    acceptable_tol: float = 1e-6
+    print_level: int = 0
+    hessian: str = "exact"  # or "limited-memory"
+    linear_solver: str = "mumps"
+    expand: bool = True  # MX -> SX before solving (faster evaluation, longer build)
+    raw: dict = field(default_factory=dict)
+
+    name = "ipopt"
+
+    def casadi_options(self, tr: Transcription) -> dict[str, Any]:
+        if self.hessian not in ("exact", "limited-memory"):
+            raise ConfigError(f"hessian must be 'exact' or 'limited-memory', got {self.hessian!r}")
+        ipopt = {
+            "max_iter": self.max_iter, "tol": self.tol, "acceptable_tol": self.acceptable_tol,
+            "print_level": self.print_level, "hessian_approximation": self.hessian,
+            "linear_solver": self.linear_solver, "sb": "yes",
+        }
+        return {"ipopt": {**ipopt, **self.raw}, "print_time": False, "expand": self.expand}
+
+
+@dataclass(frozen=True)
+class FatropOptions:
+    """fatrop (structure-exploiting interior point; the stage structure is detected)."""
+
+    max_iter: int = 500
+    tol: float = 1e-8
+    print_level: int = 0
+    expand: bool = True
+    raw: dict = field(default_factory=dict)
+
+    name = "fatrop"
+
+    def casadi_options(self, tr: Transcription) -> dict[str, Any]:
+        fatrop = {"max_iter": self.max_iter, "tol": self.tol, "print_level": self.print_level}
+        return {
+            "structure_detection": "auto",
+            "equality": [bool(v) for v in tr.equality],
+            "fatrop": {**fatrop, **self.raw},
+            "print_time": False,
+            "expand": self.expand,
+        }
+
+
+@dataclass(frozen=True)
+class SqpOptions:
+    """CasADi's sqpmethod with a QP solver shipped in the casadi wheel (qpoases, osqp,
+    hpipm), exact Hessian with regularisation."""
+
+    qpsol: str = "qpoases"
+    max_iter: int = 100
+    tol_pr: float = 1e-8
+    tol_du: float = 1e-8
+    expand: bool = True
+    raw: dict = field(default_factory=dict)
+
+    name = "sqp"
+
+    def casadi_options(self, tr: Transcription) -> dict[str, Any]:
+        if self.qpsol not in ("qpoases", "osqp", "hpipm", "qrqp"):
+            raise ConfigError(
+                f"qpsol must be one of ['qpoases', 'osqp', 'hpipm', 'qrqp'], got {self.qpsol!r}"
+            )
+        qp_opts: dict[str, Any] = {"error_on_fail": False}
+        if self.qpsol == "qpoases":
+            qp_opts.update({"printLevel": "none", "sparse": True})
+        elif self.qpsol == "osqp":
+            qp_opts.update({"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
+                                     "max_iter": 20000, "polish": True}})
+        opts = {
+            "qpsol": self.qpsol, "qpsol_options": qp_opts, "max_iter": self.max_iter,
+            "tol_pr": self.tol_pr, "tol_du": self.tol_du, "print_time": False,
+            "print_header": False, "print_iteration": False, "print_status": False,
+            "convexify_strategy": "regularize", "expand": self.expand, "error_on_fail": False,
+        }
+        return {**opts, **self.raw}
+
+
+SolverOptions = IpoptOptions | FatropOptions | SqpOptions
+SOLVERS: dict[str, type] = {"ipopt": IpoptOptions, "fatrop": FatropOptions, "sqp": SqpOptions}
+
+
+def solver_options(name: str, **kwargs: Any) -> SolverOptions:
+    """Options for a solver by name ('ipopt', 'fatrop', 'sqp')."""
+    if name not in SOLVERS:
+        raise ConfigError(f"solver must be one of {list(SOLVERS)}, got {name!r}")
+    return SOLVERS[name](**kwargs)
+
+
+@dataclass(frozen=True)
+class NlpResult:
+    """One solve: w (n_w,), multipliers, objective, status text, success, iterations, s."""
+
+    w: np.ndarray
+    lam_g: np.ndarray
+    lam_w: np.ndarray
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    solve_time_s: float
+
+
+class NlpSolver:
+    """A CasADi nlpsol built once for a transcription; :meth:`solve` per call."""
+
+    def __init__(self, tr: Transcription, options: SolverOptions | None = None) -> None:
+        t0 = time.perf_counter()
+        self.transcription = tr
+        self.options = options or IpoptOptions()
+        plugin = "sqpmethod" if self.options.name == "sqp" else self.options.name
+        self._solver = ca.nlpsol(
+            f"{self.options.name}_{tr.problem.name}", plugin, tr.nlp,
+            self.options.casadi_options(tr),
+        )
+        self.build_time_s = time.perf_counter() - t0
+
+    @property
+    def name(self) -> str:
+        return self.options.name
+
+    def solve(
+        self,
+        P: np.ndarray,
+        w0: np.ndarray,
+        lam_g0: np.ndarray | None = None,
+        lam_w0: np.ndarray | None = None,
+    ) -> NlpResult:
+        """Solve from w0 (and multipliers, if given) for the parameters P."""
+        tr = self.transcription
+        args = {"x0": w0, "p": P, "lbx": tr.lbw, "ubx": tr.ubw, "lbg": tr.lbg, "ubg": tr.ubg}
+        if lam_g0 is not None:
+            args["lam_g0"] = lam_g0
+        if lam_w0 is not None:
+            args["lam_x0"] = lam_w0
+        t0 = time.perf_counter()
+        try:
+            res = self._solver(**args)
+            stats = self._solver.stats()
+        except RuntimeError as exc:  # a solver that throws still gives a status
+            return NlpResult(
+                w=np.asarray(w0, float), lam_g=np.zeros(tr.lbg.size),
+                lam_w=np.zeros(tr.n_w), objective=float("nan"),
+                status=f"exception: {exc}".splitlines()[0], success=False, iterations=0,
+                solve_time_s=time.perf_counter() - t0,
+            )
+        elapsed = time.perf_counter() - t0
+        w = np.array(res["x"], dtype=float).ravel()
+        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(w)))
+        return NlpResult(
+            w=w,
+            lam_g=np.array(res["lam_g"], dtype=float).ravel(),
+            lam_w=np.array(res["lam_x"], dtype=float).ravel(),
+            objective=float(res["f"]),
+            status=str(stats.get("return_status", "unknown")),
+            success=ok,
+            iterations=int(stats.get("iter_count", -1)),
+            solve_time_s=elapsed,
+        )

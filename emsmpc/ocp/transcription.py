@@ -1,0 +1,358 @@
+"""Direct transcriptions of a problem into one parametric NLP, built once.
+
+Two schemes from the same description (model ODE, cost, bounds):
+
+* Multiple shooting (``"ms"``): x_{k+1} = F(x_k, u_k), F = M explicit RK4 substeps over
+  dt. The substep count defaults to the smallest M with |lambda_max| dt / M <= 2.5
+  (RK4's real-axis stability limit is 2.785), where lambda_max is the largest
+  eigenvalue modulus of the ODE Jacobian measured along the reference
+  (:func:`stiffness`). K1 measures ~59 1/s (M = 1); L5 ~3700 1/s (the seat's 5e4 N/m
+  under a light thigh and the light foot), which would need M = 30: collocation is the
+  better choice there.
+* Direct collocation (``"collocation"``): on each interval a degree-d polynomial through
+  x_k and d collocation states, Radau (default, stiffly accurate and L-stable) or
+  Legendre points; the ODE holds at the collocation points, continuity at the ends.
+
+Decision variables are ordered stage by stage, w = [x_0, u_0, (X^c_0), x_1, u_1, ...,
+x_N], and the constraints likewise, g = [x_0 - x0; per stage: collocation residuals,
+x_{k+1} - x_end,k], which is the structure fatrop detects. The NLP is parametric in
+
+    P = [x0 (nx), q_ref (nq, N+1), qd_ref (nq, N+1), u_prev (nu), p (np)]   (column-major)
+
+so one build serves every start state, reference window, previous control and model
+parameter. The stage Function is SX (the ODE inlined), mapped over the horizon.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import casadi as ca
+import numpy as np
+
+from emsmpc.errors import ConfigError
+from emsmpc.models.leg import LegModel
+from emsmpc.ocp.costs import TrackingCost, tracking_cost
+from emsmpc.ocp.problems import Problem
+
+RK4_STABILITY_MARGIN = 2.5  # |lambda h| allowed per substep (RK4 limit 2.785 on the real axis)
+
+
+class Scheme(str, Enum):
+    """Transcription scheme."""
+
+    MULTIPLE_SHOOTING = "ms"
+    COLLOCATION = "collocation"
+
+
+def _parse_scheme(value: object) -> Scheme:
+    try:
+        return Scheme(value)
+    except ValueError:
+        raise ConfigError(
+            f"transcription must be one of {[s.value for s in Scheme]}, got {value!r}"
+        ) from None
+
+
+def stiffness(problem: Problem, samples: int = 40) -> float:
+    """1/s, the largest |eigenvalue| of d xdot/dx along the reference (a in {0, 0.5, 1})."""
+    m = problem.model
+    x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
+    A = ca.Function("A", [x, u], [ca.jacobian(m.ode(x, u, ca.DM(m.p_nominal)), x)])
+    period = getattr(problem.reference, "period", 1.0)
+    t = np.linspace(0.0, period, samples)
+    q, qd, _ = problem.reference(t)
+    worst = 0.0
+    for i in range(samples):
+        for a in (0.0, 0.5, 1.0):
+            ev = np.linalg.eigvals(np.array(A(m.state(q[i], qd[i], a), np.full(m.nu, a))))
+            worst = max(worst, float(np.abs(ev).max()))
+    return worst
+
+
+def default_substeps(problem: Problem) -> int:
+    """The smallest RK4 substep count that is stable along the reference."""
+    return max(1, math.ceil(stiffness(problem) * problem.dt / RK4_STABILITY_MARGIN))
+
+
+@dataclass(frozen=True)
+class TranscriptionOptions:
+    """How to transcribe.
+
+    Attributes:
+        scheme: "ms" or "collocation".
+        substeps: RK4 substeps per interval (ms only); None = :func:`default_substeps`.
+        degree: collocation polynomial degree (collocation only), 1..9.
+        points: "radau" or "legendre" (collocation only).
+        periodic: add q_N = q_0 (cyclic exercises).
+        qd_max: rad/s, optional bound |qd| <= qd_max on every joint.
+    """
+
+    scheme: Scheme | str = Scheme.MULTIPLE_SHOOTING
+    substeps: int | None = None
+    degree: int = 3
+    points: str = "radau"
+    periodic: bool = False
+    qd_max: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scheme", _parse_scheme(self.scheme))
+        if self.substeps is not None and (
+            isinstance(self.substeps, bool) or not isinstance(self.substeps, int)
+            or self.substeps < 1
+        ):
+            raise ConfigError(f"substeps must be an integer >= 1 or None, got {self.substeps!r}")
+        if isinstance(self.degree, bool) or not isinstance(self.degree, int) or not (
+            1 <= self.degree <= 9
+        ):
+            raise ConfigError(f"degree must be an integer in [1, 9], got {self.degree!r}")
+        if self.points not in ("radau", "legendre"):
+            raise ConfigError(f"points must be 'radau' or 'legendre', got {self.points!r}")
+        if self.qd_max is not None and not (np.isfinite(self.qd_max) and self.qd_max > 0):
+            raise ConfigError(f"qd_max must be > 0 rad/s or None, got {self.qd_max!r}")
+
+
+def rk4(model: LegModel, dt: float, substeps: int) -> ca.Function:
+    """SX Function ``F(x, u, p) -> x_next``: ``substeps`` RK4 steps over dt (s)."""
+    x, u, p = (ca.SX.sym(s, n) for s, n in (("x", model.nx), ("u", model.nu),
+                                             ("p", model.np_)))
+    h = dt / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = model.ode(xk, u, p)
+        k2 = model.ode(xk + h / 2 * k1, u, p)
+        k3 = model.ode(xk + h / 2 * k2, u, p)
+        k4 = model.ode(xk + h * k3, u, p)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("rk4", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+
+
+def collocation_matrices(degree: int, points: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(tau (d+1,), C (d+1, d+1), D (d+1,)): points with tau_0 = 0, C[j, r] the derivative
+    of Lagrange basis j at tau_r, D[j] basis j at tau = 1."""
+    tau = np.array([0.0, *ca.collocation_points(degree, points)])
+    n = degree + 1
+    C = np.zeros((n, n))
+    D = np.zeros(n)
+    for j in range(n):
+        basis = np.poly1d([1.0])
+        for r in range(n):
+            if r != j:
+                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        D[j] = basis(1.0)
+        deriv = np.polyder(basis)
+        C[j] = [deriv(t) for t in tau]
+    return tau, C, D
+
+
+@dataclass
+class Transcription:
+    """A built parametric NLP: symbols, bounds, and index maps back to trajectories.
+
+    Attributes:
+        nlp: dict with x (w), p (P), f, g (MX).
+        lbw, ubw, lbg, ubg: bounds (numpy).
+        N, dt: horizon and interval.
+        x_idx (nx, N+1), u_idx (nu, N), xc_idx (d nx, N) or None: positions in w.
+        terms: Function P, w -> the cost terms (q, qd, u, du tracking, terminal).
+        build_time_s: s.
+        equality: (ng,) bool, which constraints are equalities (for fatrop).
+    """
+
+    problem: Problem
+    options: TranscriptionOptions
+    cost: TrackingCost
+    N: int
+    nlp: dict = field(repr=False)
+    lbw: np.ndarray = field(repr=False)
+    ubw: np.ndarray = field(repr=False)
+    lbg: np.ndarray = field(repr=False)
+    ubg: np.ndarray = field(repr=False)
+    x_idx: np.ndarray = field(repr=False)
+    u_idx: np.ndarray = field(repr=False)
+    xc_idx: np.ndarray | None = field(repr=False)
+    terms: ca.Function = field(repr=False)
+    equality: np.ndarray = field(repr=False)
+    substeps: int | None = None
+    build_time_s: float = 0.0
+
+    @property
+    def dt(self) -> float:
+        return self.problem.dt
+
+    @property
+    def n_w(self) -> int:
+        return int(self.lbw.size)
+
+    def parameters(
+        self,
+        x0: np.ndarray,
+        q_ref: np.ndarray,
+        qd_ref: np.ndarray,
+        u_prev: np.ndarray | None = None,
+        p: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """P from x0 (nx,), q_ref and qd_ref (N+1, nq) rad and rad/s, u_prev (nu,), p (np,)."""
+        m = self.problem.model
+        N = self.N
+        q_ref, qd_ref = np.asarray(q_ref, float), np.asarray(qd_ref, float)
+        for name, arr in (("q_ref", q_ref), ("qd_ref", qd_ref)):
+            if arr.shape != (N + 1, m.nq):
+                raise ConfigError(f"{name} must have shape ({N + 1}, {m.nq}), got {arr.shape}")
+        u_prev = np.zeros(m.nu) if u_prev is None else np.asarray(u_prev, float)
+        p = m.p_nominal if p is None else np.asarray(p, float)
+        x0 = np.asarray(x0, float).ravel()
+        if x0.shape != (m.nx,):
+            raise ConfigError(f"x0 must have {m.nx} entries, got {x0.shape}")
+        return np.concatenate([x0, q_ref.ravel(), qd_ref.ravel(), u_prev.ravel(), p.ravel()])
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x (N+1, nx), u (N, nu)) from a decision vector."""
+        w = np.asarray(w, float).ravel()
+        return w[self.x_idx].T.copy(), w[self.u_idx].T.copy()
+
+    def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """A decision vector from x (N+1, nx) and u (N, nu); collocation states are set to
+        the interval's start state."""
+        w = np.zeros(self.n_w)
+        w[self.x_idx] = np.asarray(x, float).T
+        w[self.u_idx] = np.asarray(u, float).T
+        if self.xc_idx is not None:
+            d = self.xc_idx.shape[0] // self.problem.model.nx
+            w[self.xc_idx] = np.tile(np.asarray(x, float)[:-1].T, (d, 1))
+        return w
+
+
+def transcribe(
+    problem: Problem,
+    N: int | None = None,
+    options: TranscriptionOptions | None = None,
+    cost: TrackingCost | None = None,
+) -> Transcription:
+    """Build the NLP of ``problem`` over N intervals of problem.dt (default problem.N)."""
+    t0 = time.perf_counter()
+    opts = options or TranscriptionOptions()
+    m = problem.model
+    s = problem.settings
+    N = s.N if N is None else N
+    if isinstance(N, bool) or not isinstance(N, int) or N < 1:
+        raise ConfigError(f"N must be an integer >= 1, got {N!r}")
+    cost = cost or tracking_cost(m.nq, m.nu, s.Wq, s.Wv, s.R, s.S, s.terminal_factor)
+    nx, nu, nq = m.nx, m.nu, m.nq
+    dt = problem.dt
+    collocation = opts.scheme is Scheme.COLLOCATION
+    d = opts.degree if collocation else 0
+    nxc = d * nx
+
+    # Stage-wise layout of w: [x_k, u_k, xc_k] for k < N, then x_N.
+    stage_len = nx + nu + nxc
+    base = np.arange(N) * stage_len
+    x_idx = np.zeros((nx, N + 1), dtype=int)
+    x_idx[:, :N] = base + np.arange(nx)[:, None]
+    x_idx[:, N] = N * stage_len + np.arange(nx)
+    u_idx = base + nx + np.arange(nu)[:, None]
+    xc_idx = base + nx + nu + np.arange(nxc)[:, None] if collocation else None
+    n_w = N * stage_len + nx
+
+    w = ca.MX.sym("w", n_w)
+    n_p = nx + 2 * nq * (N + 1) + nu + m.np_
+    P = ca.MX.sym("P", n_p)
+    x0 = P[:nx]
+    off = nx
+    q_ref = ca.reshape(P[off : off + nq * (N + 1)], nq, N + 1)
+    off += nq * (N + 1)
+    qd_ref = ca.reshape(P[off : off + nq * (N + 1)], nq, N + 1)
+    off += nq * (N + 1)
+    u_prev = P[off : off + nu]
+    p_mod = P[off + nu :]
+
+    X = _take(w, x_idx)
+    U = _take(w, u_idx)
+    XC = _take(w, xc_idx) if collocation else None
+
+    xs, us, ps = (ca.SX.sym(n, k) for n, k in (("x", nx), ("u", nu), ("p", m.np_)))
+    up = ca.SX.sym("u_prev", nu)
+    qr, qdr = ca.SX.sym("q_ref", nq), ca.SX.sym("qd_ref", nq)
+    l_k, l_terms = cost.stage(xs[:nq], xs[nq : 2 * nq], us, us - up, qr, qdr)
+    substeps = None
+    if collocation:
+        xcs = ca.SX.sym("xc", nxc)
+        _, C, D = collocation_matrices(d, opts.points)
+        states = [xs] + [xcs[j * nx : (j + 1) * nx] for j in range(d)]
+        residuals = []
+        for r in range(1, d + 1):
+            slope = sum(C[j, r] * states[j] for j in range(d + 1))
+            residuals.append(slope - dt * m.ode(states[r], us, ps))
+        x_end = sum(D[j] * states[j] for j in range(d + 1))
+        stage = ca.Function(
+            "stage", [xs, us, xcs, ps, up, qr, qdr],
+            [x_end, ca.vertcat(*residuals), l_k, ca.vertcat(*l_terms)],
+        )
+        x_end_all, res_all, l_all, terms_all = stage.map(N)(
+            X[:, :N], U, XC, ca.repmat(p_mod, 1, N), ca.horzcat(u_prev, U[:, : N - 1]),
+            q_ref[:, :N], qd_ref[:, :N],
+        )
+        gaps = X[:, 1:] - x_end_all
+        dyn = ca.reshape(ca.vertcat(res_all, gaps), -1, 1)
+    else:
+        substeps = opts.substeps or default_substeps(problem)
+        F = rk4(m, dt, substeps)
+        stage = ca.Function(
+            "stage", [xs, us, ps, up, qr, qdr],
+            [F(xs, us, ps), l_k, ca.vertcat(*l_terms)],
+        )
+        x_next, l_all, terms_all = stage.map(N)(
+            X[:, :N], U, ca.repmat(p_mod, 1, N), ca.horzcat(u_prev, U[:, : N - 1]),
+            q_ref[:, :N], qd_ref[:, :N],
+        )
+        dyn = ca.reshape(X[:, 1:] - x_next, -1, 1)
+
+    xN = X[:, N]
+    terminal = cost.terminal(xN[:nq], xN[nq : 2 * nq], q_ref[:, N], qd_ref[:, N])
+    J = ca.sum2(l_all) + terminal
+    g_parts = [X[:, 0] - x0, dyn]
+    lbg = [np.zeros(nx), np.zeros(dyn.shape[0])]
+    ubg = [np.zeros(nx), np.zeros(dyn.shape[0])]
+    equality = [np.ones(nx, bool), np.ones(dyn.shape[0], bool)]
+    if opts.periodic:
+        g_parts.append(X[:nq, N] - X[:nq, 0])
+        lbg.append(np.zeros(nq))
+        ubg.append(np.zeros(nq))
+        equality.append(np.ones(nq, bool))
+    g = ca.vertcat(*g_parts)
+
+    # Bounds: RoM on q, optional |qd|, a and fitness in [0, 1], u in [u_min, u_max].
+    x_lb = np.concatenate([problem.q_min, np.full(nq, -np.inf), np.zeros(nx - 2 * nq)])
+    x_ub = np.concatenate([problem.q_max, np.full(nq, np.inf), np.ones(nx - 2 * nq)])
+    if opts.qd_max is not None:
+        x_lb[nq : 2 * nq] = -opts.qd_max
+        x_ub[nq : 2 * nq] = opts.qd_max
+    lbw, ubw = np.empty(n_w), np.empty(n_w)
+    lbw[x_idx] = x_lb[:, None]
+    ubw[x_idx] = x_ub[:, None]
+    lbw[u_idx] = problem.u_min[:, None]
+    ubw[u_idx] = problem.u_max[:, None]
+    if collocation:
+        lbw[xc_idx] = np.tile(x_lb, d)[:, None]
+        ubw[xc_idx] = np.tile(x_ub, d)[:, None]
+
+    terms = ca.Function(
+        "cost_terms", [w, P], [ca.vertcat(ca.sum2(terms_all), terminal)], ["w", "P"], ["terms"]
+    )
+    return Transcription(
+        problem=problem, options=opts, cost=cost, N=N,
+        nlp={"x": w, "p": P, "f": J, "g": g},
+        lbw=lbw, ubw=ubw, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
+        x_idx=x_idx, u_idx=u_idx, xc_idx=xc_idx, terms=terms,
+        equality=np.concatenate(equality), substeps=substeps,
+        build_time_s=time.perf_counter() - t0,
+    )
+
+
+def _take(w: ca.MX, idx: np.ndarray) -> ca.MX:
+    """The (rows, cols) MX block of w at the integer index matrix idx."""
+    rows, cols = idx.shape
+    return ca.reshape(w[ca.DM(idx.T.ravel().tolist())], rows, cols)
