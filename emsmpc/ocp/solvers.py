@@ -47,7 +47,8 @@ class IpoptOptions:
 
 @dataclass(frozen=True)
 class FatropOptions:
-    """fatrop (structure-exploiting interior point; the stage structure is detected)."""
+    """fatrop (structure-exploiting interior point). The transcription passes its stage
+    structure (``structure_detection="manual"``: nx, nu, ng per stage)."""
 
     max_iter: int = 500
     tol: float = 1e-8
@@ -60,7 +61,8 @@ class FatropOptions:
     def casadi_options(self, tr: Transcription) -> dict[str, Any]:
         fatrop = {"max_iter": self.max_iter, "tol": self.tol, "print_level": self.print_level}
         return {
-            "structure_detection": "auto",
+            "structure_detection": "manual",
+            **tr.stages,
             "equality": [bool(v) for v in tr.equality],
             "fatrop": {**fatrop, **self.raw},
             "print_time": False,

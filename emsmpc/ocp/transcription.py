@@ -13,9 +13,14 @@ Two schemes from the same description (model ODE, cost, bounds):
   x_k and d collocation states, Radau (default, stiffly accurate and L-stable) or
   Legendre points; the ODE holds at the collocation points, continuity at the ends.
 
-Decision variables are ordered stage by stage, w = [x_0, u_0, (X^c_0), x_1, u_1, ...,
-x_N], and the constraints likewise, g = [x_0 - x0; per stage: collocation residuals,
-x_{k+1} - x_end,k], which is the structure fatrop detects. The NLP is parametric in
+Decision variables are ordered stage by stage, w = [x_0, v_0, u_0, (X^c_0), x_1, v_1,
+u_1, ..., x_N, v_N], and the constraints likewise: per stage k the gap x_{k+1} - x_end,k,
+v_{k+1} - u_k, then stage k's path constraints (for k = 0 first x_0 - x0, v_0 - u_prev;
+the collocation residuals), then stage N's (periodicity). v_k is the previous
+control lifted into the stage state, so the smoothness term du_k = u_k - v_k lives in
+one stage: the cost and constraints then couple only neighbouring stages through the
+dynamics, which is the optimal-control structure fatrop (and a Riccati-based QP)
+exploits. The NLP is parametric in
 
     P = [x0 (nx), q_ref (nq, N+1), qd_ref (nq, N+1), u_prev (nu), p (np)]   (column-major)
 
@@ -131,21 +136,31 @@ def rk4(model: LegModel, dt: float, substeps: int) -> ca.Function:
 
 
 def collocation_matrices(degree: int, points: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(tau (d+1,), C (d+1, d+1), D (d+1,)): points with tau_0 = 0, C[j, r] the derivative
-    of Lagrange basis j at tau_r, D[j] basis j at tau = 1."""
+    """(tau (d+1,), C (d+1, d+1), B (d,)): points with tau_0 = 0; C[j, r] the derivative of
+    Lagrange basis j (over all d+1 points) at tau_r; B[j] the quadrature weight of
+    collocation point j+1, the integral over [0, 1] of the Lagrange basis on the d
+    collocation points, so that x(1) = x(0) + h sum_j B_j f(x_j) once the collocation
+    equations hold (the polynomial's derivative is that degree d-1 interpolant)."""
     tau = np.array([0.0, *ca.collocation_points(degree, points)])
     n = degree + 1
     C = np.zeros((n, n))
-    D = np.zeros(n)
     for j in range(n):
         basis = np.poly1d([1.0])
         for r in range(n):
             if r != j:
                 basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
-        D[j] = basis(1.0)
         deriv = np.polyder(basis)
         C[j] = [deriv(t) for t in tau]
-    return tau, C, D
+    B = np.zeros(degree)
+    pts = tau[1:]
+    for j in range(degree):
+        basis = np.poly1d([1.0])
+        for r in range(degree):
+            if r != j:
+                basis *= np.poly1d([1.0, -pts[r]]) / (pts[j] - pts[r])
+        integral = np.polyint(basis)
+        B[j] = integral(1.0) - integral(0.0)
+    return tau, C, B
 
 
 @dataclass
@@ -156,10 +171,12 @@ class Transcription:
         nlp: dict with x (w), p (P), f, g (MX).
         lbw, ubw, lbg, ubg: bounds (numpy).
         N, dt: horizon and interval.
-        x_idx (nx, N+1), u_idx (nu, N), xc_idx (d nx, N) or None: positions in w.
+        x_idx (nx, N+1), u_idx (nu, N), v_idx (nu, N+1) (previous control),
+            xc_idx (d nx, N) or None: positions in w.
         terms: Function P, w -> the cost terms (q, qd, u, du tracking, terminal).
         build_time_s: s.
         equality: (ng,) bool, which constraints are equalities (for fatrop).
+        stages: the stage structure {N, nx, nu, ng} (lists per stage) for fatrop.
     """
 
     problem: Problem
@@ -173,9 +190,11 @@ class Transcription:
     ubg: np.ndarray = field(repr=False)
     x_idx: np.ndarray = field(repr=False)
     u_idx: np.ndarray = field(repr=False)
+    v_idx: np.ndarray = field(repr=False)
     xc_idx: np.ndarray | None = field(repr=False)
     terms: ca.Function = field(repr=False)
     equality: np.ndarray = field(repr=False)
+    stages: dict = field(repr=False, default_factory=dict)
     substeps: int | None = None
     build_time_s: float = 0.0
 
@@ -214,12 +233,18 @@ class Transcription:
         w = np.asarray(w, float).ravel()
         return w[self.x_idx].T.copy(), w[self.u_idx].T.copy()
 
-    def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """A decision vector from x (N+1, nx) and u (N, nu); collocation states are set to
-        the interval's start state."""
+    def pack(
+        self, x: np.ndarray, u: np.ndarray, u_prev: np.ndarray | None = None
+    ) -> np.ndarray:
+        """A decision vector from x (N+1, nx), u (N, nu) and the control before u[0]
+        (default zero); collocation states are set to the interval's start state."""
         w = np.zeros(self.n_w)
+        u = np.asarray(u, float)
+        nu = u.shape[1]
+        u_prev = np.zeros(nu) if u_prev is None else np.asarray(u_prev, float)
         w[self.x_idx] = np.asarray(x, float).T
-        w[self.u_idx] = np.asarray(u, float).T
+        w[self.u_idx] = u.T
+        w[self.v_idx] = np.vstack([u_prev, u]).T
         if self.xc_idx is not None:
             d = self.xc_idx.shape[0] // self.problem.model.nx
             w[self.xc_idx] = np.tile(np.asarray(x, float)[:-1].T, (d, 1))
@@ -247,15 +272,14 @@ def transcribe(
     d = opts.degree if collocation else 0
     nxc = d * nx
 
-    # Stage-wise layout of w: [x_k, u_k, xc_k] for k < N, then x_N.
-    stage_len = nx + nu + nxc
-    base = np.arange(N) * stage_len
-    x_idx = np.zeros((nx, N + 1), dtype=int)
-    x_idx[:, :N] = base + np.arange(nx)[:, None]
-    x_idx[:, N] = N * stage_len + np.arange(nx)
-    u_idx = base + nx + np.arange(nu)[:, None]
-    xc_idx = base + nx + nu + np.arange(nxc)[:, None] if collocation else None
-    n_w = N * stage_len + nx
+    # Stage-wise layout of w: [x_k, v_k, u_k, xc_k] for k < N, then [x_N, v_N].
+    stage_len = nx + 2 * nu + nxc
+    base = np.arange(N + 1) * stage_len
+    x_idx = base + np.arange(nx)[:, None]
+    v_idx = base + nx + np.arange(nu)[:, None]
+    u_idx = base[:N] + nx + nu + np.arange(nu)[:, None]
+    xc_idx = base[:N] + nx + 2 * nu + np.arange(nxc)[:, None] if collocation else None
+    n_w = N * stage_len + nx + nu
 
     w = ca.MX.sym("w", n_w)
     n_p = nx + 2 * nq * (N + 1) + nu + m.np_
@@ -271,6 +295,7 @@ def transcribe(
 
     X = _take(w, x_idx)
     U = _take(w, u_idx)
+    V = _take(w, v_idx)
     XC = _take(w, xc_idx) if collocation else None
 
     xs, us, ps = (ca.SX.sym(n, k) for n, k in (("x", nx), ("u", nu), ("p", m.np_)))
@@ -280,23 +305,28 @@ def transcribe(
     substeps = None
     if collocation:
         xcs = ca.SX.sym("xc", nxc)
-        _, C, D = collocation_matrices(d, opts.points)
+        _, C, B = collocation_matrices(d, opts.points)
         states = [xs] + [xcs[j * nx : (j + 1) * nx] for j in range(d)]
-        residuals = []
+        residuals, slopes = [], []
         for r in range(1, d + 1):
-            slope = sum(C[j, r] * states[j] for j in range(d + 1))
-            residuals.append(slope - dt * m.ode(states[r], us, ps))
-        x_end = sum(D[j] * states[j] for j in range(d + 1))
+            f_r = m.ode(states[r], us, ps)
+            slopes.append(f_r)
+            residuals.append(sum(C[j, r] * states[j] for j in range(d + 1)) - dt * f_r)
+        # The end state by quadrature of the collocated slopes (equal to the polynomial's
+        # end value once the residuals vanish). Written this way, x_{k+1} is an explicit
+        # function of the stage's (x_k, u_k, X^c_k), the form fatrop's detection expects;
+        # the polynomial form x_end = sum D_j x_j makes Radau's x_{k+1} = x^c_d look like
+        # a new stage to it.
+        x_end = xs + dt * sum(B[j] * slopes[j] for j in range(d))
         stage = ca.Function(
             "stage", [xs, us, xcs, ps, up, qr, qdr],
             [x_end, ca.vertcat(*residuals), l_k, ca.vertcat(*l_terms)],
         )
         x_end_all, res_all, l_all, terms_all = stage.map(N)(
-            X[:, :N], U, XC, ca.repmat(p_mod, 1, N), ca.horzcat(u_prev, U[:, : N - 1]),
-            q_ref[:, :N], qd_ref[:, :N],
+            X[:, :N], U, XC, ca.repmat(p_mod, 1, N), V[:, :N], q_ref[:, :N], qd_ref[:, :N],
         )
         gaps = X[:, 1:] - x_end_all
-        dyn = ca.reshape(ca.vertcat(res_all, gaps), -1, 1)
+        dyn = ca.reshape(ca.vertcat(gaps, V[:, 1:] - U, res_all), -1, 1)
     else:
         substeps = opts.substeps or default_substeps(problem)
         F = rk4(m, dt, substeps)
@@ -305,24 +335,33 @@ def transcribe(
             [F(xs, us, ps), l_k, ca.vertcat(*l_terms)],
         )
         x_next, l_all, terms_all = stage.map(N)(
-            X[:, :N], U, ca.repmat(p_mod, 1, N), ca.horzcat(u_prev, U[:, : N - 1]),
-            q_ref[:, :N], qd_ref[:, :N],
+            X[:, :N], U, ca.repmat(p_mod, 1, N), V[:, :N], q_ref[:, :N], qd_ref[:, :N],
         )
-        dyn = ca.reshape(X[:, 1:] - x_next, -1, 1)
+        dyn = ca.reshape(ca.vertcat(X[:, 1:] - x_next, V[:, 1:] - U), -1, 1)
 
     xN = X[:, N]
     terminal = cost.terminal(xN[:nq], xN[nq : 2 * nq], q_ref[:, N], qd_ref[:, N])
     J = ca.sum2(l_all) + terminal
-    g_parts = [X[:, 0] - x0, dyn]
-    lbg = [np.zeros(nx), np.zeros(dyn.shape[0])]
-    ubg = [np.zeros(nx), np.zeros(dyn.shape[0])]
-    equality = [np.ones(nx, bool), np.ones(dyn.shape[0], bool)]
+    # fatrop's order: per stage k the gap to k+1, then stage k's path constraints (for
+    # k = 0 these start with the initial-state constraints), then stage N's.
+    ns = nx + nu
+    g_parts = [dyn[:ns], X[:, 0] - x0, V[:, 0] - u_prev, dyn[ns:]]
+    n_eq = nx + nu + dyn.shape[0]
+    lbg, ubg, equality = [np.zeros(n_eq)], [np.zeros(n_eq)], [np.ones(n_eq, bool)]
+    ng_last = 0
     if opts.periodic:
         g_parts.append(X[:nq, N] - X[:nq, 0])
         lbg.append(np.zeros(nq))
         ubg.append(np.zeros(nq))
         equality.append(np.ones(nq, bool))
+        ng_last = nq
     g = ca.vertcat(*g_parts)
+    stages = {
+        "N": N,
+        "nx": [ns] * (N + 1),
+        "nu": [nu + nxc] * N + [0],
+        "ng": [ns + nxc] + [nxc] * (N - 1) + [ng_last],
+    }
 
     # Bounds: RoM on q, optional |qd|, a and fitness in [0, 1], u in [u_min, u_max].
     x_lb = np.concatenate([problem.q_min, np.full(nq, -np.inf), np.zeros(nx - 2 * nq)])
@@ -335,6 +374,8 @@ def transcribe(
     ubw[x_idx] = x_ub[:, None]
     lbw[u_idx] = problem.u_min[:, None]
     ubw[u_idx] = problem.u_max[:, None]
+    lbw[v_idx] = problem.u_min[:, None]
+    ubw[v_idx] = problem.u_max[:, None]
     if collocation:
         lbw[xc_idx] = np.tile(x_lb, d)[:, None]
         ubw[xc_idx] = np.tile(x_ub, d)[:, None]
@@ -346,8 +387,8 @@ def transcribe(
         problem=problem, options=opts, cost=cost, N=N,
         nlp={"x": w, "p": P, "f": J, "g": g},
         lbw=lbw, ubw=ubw, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
-        x_idx=x_idx, u_idx=u_idx, xc_idx=xc_idx, terms=terms,
-        equality=np.concatenate(equality), substeps=substeps,
+        x_idx=x_idx, u_idx=u_idx, v_idx=v_idx, xc_idx=xc_idx, terms=terms,
+        equality=np.concatenate(equality), stages=stages, substeps=substeps,
         build_time_s=time.perf_counter() - t0,
     )
 

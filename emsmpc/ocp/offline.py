@@ -1,0 +1,177 @@
+"""Offline trajectory optimisation: the whole exercise as one NLP.
+
+    from emsmpc.ocp import problems
+    from emsmpc.ocp.offline import OfflineOptimizer
+    opt = OfflineOptimizer(problems.k1())          # build once (transcription + solver)
+    sol = opt.solve()                              # Solution, with status
+    sol2 = opt.solve(warm_start=sol)               # reuse primal and dual values
+
+The horizon covers ``duration`` seconds (default one period of the reference) on the
+problem's grid dt. The initial guess is the reference itself (q, qd on the reference,
+no activation, no stimulation) or, with ``initial_guess="simulate"``, the model run from
+x0 with no stimulation.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from emsmpc.errors import ConfigError
+from emsmpc.ocp.problems import Problem
+from emsmpc.ocp.solution import COST_TERM_NAMES, Solution
+from emsmpc.ocp.solvers import IpoptOptions, NlpSolver, SolverOptions
+from emsmpc.ocp.transcription import Transcription, TranscriptionOptions, transcribe
+
+INITIAL_GUESSES = ("reference", "simulate")
+
+
+def horizon_for(problem: Problem, duration: float | None) -> int:
+    """Intervals covering ``duration`` s (default: one reference period, else 5 s)."""
+    if duration is None:
+        duration = float(getattr(problem.reference, "period", 5.0))
+    if not (np.isfinite(duration) and duration > 0):
+        raise ConfigError(f"duration must be > 0 s, got {duration!r}")
+    return max(1, round(duration / problem.dt))
+
+
+class OfflineOptimizer:
+    """Transcription and solver of one problem over a fixed horizon, built once.
+
+    Args:
+        problem: the reference problem.
+        duration: s, horizon length (default one period of the reference).
+        transcription: how to transcribe (default multiple shooting).
+        solver: solver options (default Ipopt).
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        duration: float | None = None,
+        transcription: TranscriptionOptions | None = None,
+        solver: SolverOptions | None = None,
+    ) -> None:
+        t0 = time.perf_counter()
+        self.problem = problem
+        self.N = horizon_for(problem, duration)
+        self.transcription: Transcription = transcribe(problem, self.N, transcription)
+        self.solver = NlpSolver(self.transcription, solver or IpoptOptions())
+        m = problem.model
+        xs, us = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
+        out = m.outputs(x=xs, u=us, p=ca.DM(m.p_nominal))
+        self._torques = ca.Function(
+            "node_torques", [xs, us], [out["tau_muscle"], out["tau_passive"], out["tau_seat"]]
+        ).map(self.N + 1)
+        self.build_time_s = time.perf_counter() - t0
+
+    def reference_window(self, t0: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t (N+1,), q_ref, qd_ref (N+1, nq)) from t0."""
+        t = t0 + self.problem.dt * np.arange(self.N + 1)
+        q, qd, _ = self.problem.reference(t)
+        return t, q, qd
+
+    def initial_guess(self, how: str, x0: np.ndarray, t0: float = 0.0) -> np.ndarray:
+        """A decision vector: the reference ("reference") or an unstimulated run ("simulate")."""
+        tr, m = self.transcription, self.problem.model
+        if how not in INITIAL_GUESSES:
+            raise ConfigError(f"initial_guess must be one of {list(INITIAL_GUESSES)}, got {how!r}")
+        _, q, qd = self.reference_window(t0)
+        if how == "reference":
+            x = np.tile(np.asarray(x0, float), (self.N + 1, 1))
+            x[:, : m.nq] = q
+            x[:, m.nq : 2 * m.nq] = qd
+            x[0] = x0
+        else:
+            sim = ca.integrator(
+                "guess", "cvodes",
+                {"x": (xs := ca.SX.sym("x", m.nx)), "ode": m.ode(xs, ca.DM.zeros(m.nu),
+                                                                   ca.DM(m.p_nominal))},
+                0.0, list(self.problem.dt * np.arange(1, self.N + 1)),
+            )
+            traj = np.array(sim(x0=x0)["xf"], dtype=float).T
+            x = np.vstack([x0, traj])
+        x = np.clip(x, tr.lbw[tr.x_idx].T, tr.ubw[tr.x_idx].T)
+        return tr.pack(x, np.zeros((self.N, m.nu)))
+
+    def solve(
+        self,
+        x0: np.ndarray | None = None,
+        t0: float = 0.0,
+        *,
+        warm_start: Solution | None = None,
+        initial_guess: str = "reference",
+        p: np.ndarray | None = None,
+    ) -> Solution:
+        """Solve from state x0 (default the problem's) at reference time t0 (s)."""
+        pr, tr = self.problem, self.transcription
+        x0 = pr.x0 if x0 is None else np.asarray(x0, float)
+        t, q_ref, qd_ref = self.reference_window(t0)
+        P = tr.parameters(x0, q_ref, qd_ref, None, p)
+        if warm_start is not None:
+            if warm_start.w.shape != (tr.n_w,):
+                raise ConfigError(
+                    f"warm start has {warm_start.w.size} variables, this problem {tr.n_w}"
+                )
+            res = self.solver.solve(P, warm_start.w, warm_start.lam_g, warm_start.lam_w)
+        else:
+            res = self.solver.solve(P, self.initial_guess(initial_guess, x0, t0))
+        return self._solution(res, t, q_ref, qd_ref, P)
+
+    def _solution(self, res, t, q_ref, qd_ref, P) -> Solution:
+        pr, tr, m = self.problem, self.transcription, self.problem.model
+        x, u = tr.unpack(res.w)
+        u_nodes = np.vstack([u, u[-1:]])
+        tau_m, tau_p, tau_s = (
+            np.array(v, dtype=float).T.reshape(self.N + 1, m.nq)
+            for v in self._torques(x.T, u_nodes.T)
+        )
+        terms = np.array(tr.terms(res.w, P), dtype=float).ravel()
+        sl = m.slices()
+        return Solution(
+            problem=pr.name,
+            joint_names=m.free_joints,
+            group_names=m.stimulated,
+            t=t,
+            x=x,
+            u=u,
+            q=x[:, sl["q"]],
+            qd=x[:, sl["qd"]],
+            a=x[:, sl["a"]],
+            fit=x[:, sl["fit"]] if "fit" in sl else None,
+            q_ref=q_ref,
+            qd_ref=qd_ref,
+            tau_muscle=tau_m,
+            tau_passive=tau_p,
+            tau_seat=tau_s,
+            q_min=pr.q_min,
+            q_max=pr.q_max,
+            cost_terms={n: float(v) for n, v in zip(COST_TERM_NAMES, terms, strict=True)},
+            objective=res.objective,
+            solver=self.solver.name,
+            transcription=tr.options.scheme.value,
+            status=res.status,
+            success=res.success,
+            iterations=res.iterations,
+            build_time_s=self.build_time_s,
+            solve_time_s=res.solve_time_s,
+            w=res.w,
+            lam_g=res.lam_g,
+            lam_w=res.lam_w,
+        )
+
+
+def optimize(
+    problem: Problem,
+    duration: float | None = None,
+    transcription: TranscriptionOptions | None = None,
+    solver: SolverOptions | None = None,
+    **solve_kwargs: object,
+) -> Solution:
+    """Build and solve once: ``OfflineOptimizer(...).solve(**solve_kwargs)``."""
+    return OfflineOptimizer(problem, duration, transcription, solver).solve(**solve_kwargs)
+
+
+__all__ = ["INITIAL_GUESSES", "OfflineOptimizer", "horizon_for", "optimize"]
