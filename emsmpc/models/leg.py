@@ -412,6 +412,18 @@ class LegModel:
         dist = np.broadcast_to(np.asarray(tau_dist, float), self.nq)
         return np.concatenate([scale - 1.0, dist])
 
+    @property
+    def x_min(self) -> np.ndarray:
+        """(nx,) lower state bounds: q_min, -inf velocities, 0 activation and fitness."""
+        return np.concatenate([self.q_min, np.full(self.nq, -np.inf),
+                               np.zeros(self.nx - 2 * self.nq)])
+
+    @property
+    def x_max(self) -> np.ndarray:
+        """(nx,) upper state bounds: q_max, +inf velocities, 1 activation and fitness."""
+        return np.concatenate([self.q_max, np.full(self.nq, np.inf),
+                               np.ones(self.nx - 2 * self.nq)])
+
     def slices(self) -> dict[str, slice]:
         """Where q, qd, a (and fit) sit in x."""
         nq, ns = self.nq, self.n_stim

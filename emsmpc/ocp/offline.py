@@ -68,8 +68,12 @@ class OfflineOptimizer:
         self.build_time_s = time.perf_counter() - t0
 
     def reference_window(self, t0: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t (N+1,), q_ref, qd_ref (N+1, nq)) from t0."""
+        """(t (N+1,), q_ref, qd_ref (N+1, nq)) from t0; a sampled reference that ends
+        before the horizon does is a ConfigError naming both times."""
         t = t0 + self.problem.dt * np.arange(self.N + 1)
+        check = getattr(self.problem.reference, "check_covers", None)
+        if check is not None:
+            check(float(t[0]), float(t[-1]))
         q, qd, _ = self.problem.reference(t)
         return t, q, qd
 

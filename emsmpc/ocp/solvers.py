@@ -72,13 +72,20 @@ class FatropOptions:
 
 @dataclass(frozen=True)
 class SqpOptions:
-    """CasADi's sqpmethod with a QP solver shipped in the casadi wheel (qpoases, osqp,
-    hpipm), exact Hessian with regularisation."""
+    """CasADi's sqpmethod with a QP solver shipped in the casadi wheel (qrqp, qpoases,
+    osqp, hpipm), exact Hessian with regularisation and a merit line search.
 
-    qpsol: str = "qpoases"
-    max_iter: int = 100
+    Measured on K1 over 1 s (N = 50) from the reference guess: with the default 3
+    line-search steps the second iterate leaves the region where the model is finite
+    (NaN from the exponentials) and the solve stops; with 10 it converges in ~230
+    iterations to Ipopt's optimum (1e-7 relative): qrqp 0.95 s, osqp 1.8 s, qpoases 33 s.
+    """
+
+    qpsol: str = "qrqp"
+    max_iter: int = 500
+    max_iter_ls: int = 10
     tol_pr: float = 1e-8
-    tol_du: float = 1e-8
+    tol_du: float = 1e-6
     expand: bool = True
     raw: dict = field(default_factory=dict)
 
@@ -92,11 +99,14 @@ class SqpOptions:
         qp_opts: dict[str, Any] = {"error_on_fail": False}
         if self.qpsol == "qpoases":
             qp_opts.update({"printLevel": "none", "sparse": True})
+        elif self.qpsol == "qrqp":
+            qp_opts.update({"print_iter": False, "print_header": False})
         elif self.qpsol == "osqp":
             qp_opts.update({"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
                                      "max_iter": 20000, "polish": True}})
         opts = {
             "qpsol": self.qpsol, "qpsol_options": qp_opts, "max_iter": self.max_iter,
+            "max_iter_ls": self.max_iter_ls,
             "tol_pr": self.tol_pr, "tol_du": self.tol_du, "print_time": False,
             "print_header": False, "print_iteration": False, "print_status": False,
             "convexify_strategy": "regularize", "expand": self.expand, "error_on_fail": False,

@@ -363,9 +363,11 @@ def transcribe(
         "ng": [ns + nxc] + [nxc] * (N - 1) + [ng_last],
     }
 
-    # Bounds: RoM on q, optional |qd|, a and fitness in [0, 1], u in [u_min, u_max].
-    x_lb = np.concatenate([problem.q_min, np.full(nq, -np.inf), np.zeros(nx - 2 * nq)])
-    x_ub = np.concatenate([problem.q_max, np.full(nq, np.inf), np.ones(nx - 2 * nq)])
+    # Bounds: the model's state bounds with the problem's RoM on q, optional |qd|, u in
+    # [u_min, u_max].
+    x_lb = np.array(m.x_min, dtype=float)
+    x_ub = np.array(m.x_max, dtype=float)
+    x_lb[:nq], x_ub[:nq] = problem.q_min, problem.q_max
     if opts.qd_max is not None:
         x_lb[nq : 2 * nq] = -opts.qd_max
         x_ub[nq : 2 * nq] = opts.qd_max
