@@ -6,6 +6,10 @@
     emsmpc optimize --problem K1|L5 [--exercise FILE] [--subject FILE]
                     [--transcription ms|collocation] [--solver ipopt|fatrop|sqp]
                     [--duration S] [--out DIR] [--quiet]
+    emsmpc simulate [--problem K1|L5] [--controller rti|nmpc] [--qp osqp|NAME]
+                    [--solver ipopt|fatrop|sqp] [--noise nominal|imu] [--duration S]
+                    [--seed N] [--subject FILE] [--out DIR] [--quiet]
+    emsmpc demo [--out DIR] [--duration S]
 """
 
 from __future__ import annotations
@@ -240,6 +244,133 @@ def _check(args: argparse.Namespace) -> int:
     return 1
 
 
+#: Defaults of ``emsmpc simulate`` (and the demo): problem, controller, QP, noise, s.
+SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver": "fatrop",
+                     "noise": "nominal", "duration": 20.0}
+
+
+def _build_controller(problem, controller: str, qp: str | None, solver: str | None):
+    """The closed-loop controller by name: ``rti`` (RtiController with the QP solver
+    ``qp``) or ``nmpc`` (NmpcController with the NLP solver ``solver``, expanded to SX).
+    ConfigError for an unknown name or an option of the other controller."""
+    from emsmpc.errors import ConfigError
+
+    if controller == "rti":
+        if solver is not None:
+            raise ConfigError("--solver is for --controller nmpc; rti takes --qp")
+        from emsmpc.controllers.rti import RtiController
+
+        return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"])
+    if controller == "nmpc":
+        if qp is not None:
+            raise ConfigError("--qp is for --controller rti; nmpc takes --solver")
+        from emsmpc.controllers.nmpc import NmpcController
+        from emsmpc.ocp.solvers import solver_options
+
+        name = solver or SIMULATE_DEFAULTS["solver"]
+        return NmpcController(problem, solver=solver_options(name, expand=True))
+    raise ConfigError(f"--controller must be one of ['nmpc', 'rti'], got {controller!r}")
+
+
+def _progress_printer(problem, every_s: float = 1.0):
+    """A ``closed_loop`` progress callback: one line per ``every_s`` of simulated time
+    (sim time, the sample's solve time, the largest so far, fallbacks so far, wall time)."""
+    import time
+
+    every = max(1, round(every_s / problem.dt))
+    state = {"max": 0.0, "fallbacks": 0, "t0": time.perf_counter()}
+
+    def progress(k: int, K: int, cmd) -> None:
+        state["max"] = max(state["max"], cmd.solve_time_s)
+        state["fallbacks"] += cmd.fallback_reason is not None
+        if (k + 1) % every == 0 or k + 1 == K:
+            print(f"  t = {(k + 1) * problem.dt:5.1f} / {K * problem.dt:g} s: solve "
+                  f"{1e3 * cmd.solve_time_s:6.2f} ms (max so far {1e3 * state['max']:.2f}), "
+                  f"{cmd.status.value}, fallbacks so far {state['fallbacks']}, wall "
+                  f"{time.perf_counter() - state['t0']:.1f} s", flush=True)
+
+    return progress
+
+
+def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
+    """Build the problem and controller, run the closed loop, write files and plots,
+    print the summary and the paths. Exit code 0 once the run completed."""
+    import math
+    import time
+
+    from emsmpc.errors import ConfigError
+    from emsmpc.io.closed_loop_files import trace_summary_text, write_trace
+    from emsmpc.io.closed_loop_plots import plot_trace
+    from emsmpc.ocp.problems import NOISE_CASES
+    from emsmpc.sim.closed_loop import closed_loop
+
+    if args.noise not in NOISE_CASES:
+        raise ConfigError(f"--noise must be one of {sorted(NOISE_CASES)}, got {args.noise!r}")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(f"--duration must be a finite number of seconds > 0, got "
+                          f"{args.duration!r}")
+    problem = _build_problem(args.problem, args.subject, None)
+    # The noise case is a setting of the closed-loop test: the plant's sensor and delay,
+    # and the sensor noise the controller's estimator assumes.
+    problem = replace(problem, closed_loop=replace(problem.closed_loop,
+                                                   noise=NOISE_CASES[args.noise]))
+    if args.duration < problem.dt:
+        raise ConfigError(f"--duration must be at least one sample ({problem.dt:g} s), "
+                          f"got {args.duration!r}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
+    quiet = getattr(args, "quiet", False)
+    if not quiet:
+        print(problem.description)
+        print(f"building the {args.controller} controller ...", flush=True)
+    t0 = time.perf_counter()
+    controller = _build_controller(problem, args.controller, args.qp, args.solver)
+    if not quiet:
+        print(f"{controller.name} built in {time.perf_counter() - t0:.2f} s; running "
+              f"{args.duration:g} s of closed loop (noise {args.noise}, seed {args.seed}) "
+              "...", flush=True)
+    trace = closed_loop(problem, controller, duration=args.duration, seed=args.seed,
+                        progress=None if quiet else _progress_printer(problem))
+    _flush_c_stdout()
+    if not quiet:
+        print()
+    print(trace_summary_text(trace))
+    rti = args.controller == "rti"
+    extra = {"subject_file": args.subject, "requested_duration_s": args.duration,
+             "description": problem.description,
+             "qp": (args.qp or SIMULATE_DEFAULTS["qp"]) if rti else None,
+             "solver": None if rti else (args.solver or SIMULATE_DEFAULTS["solver"])}
+    paths = list(write_trace(trace, out, extra=extra).values())
+    try:
+        paths += plot_trace(trace, out)
+    except ModuleNotFoundError as exc:  # matplotlib is an optional extra
+        print(f"emsmpc {command}: warning: plots not written: {exc}", file=sys.stderr)
+    for path in paths:
+        print(f"{path} written")
+    return 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    """``emsmpc simulate``: one closed-loop run of a controller on the test plant."""
+    name = args.problem.strip().upper()
+    out = Path(args.out or f"emsmpc-out/simulate-{name}-{args.controller}")
+    return _run_closed_loop(args, out, "simulate")
+
+
+def _demo(args: argparse.Namespace) -> int:
+    """``emsmpc demo``: K1 with RTI/OSQP, nominal noise, the closed-loop test."""
+    d = SIMULATE_DEFAULTS
+    run = argparse.Namespace(problem=d["problem"], controller=d["controller"], qp=d["qp"],
+                             solver=None, noise=d["noise"], duration=args.duration,
+                             seed=0, subject=None, quiet=True)
+    print(f"emsmpc demo: {d['problem']} (seated knee extension) in closed loop with RTI and "
+          f"{d['qp'].upper()}, {d['noise']} sensor noise, {args.duration:g} s on the "
+          f"mismatched plant (20 % weaker muscles); files to {args.out}", flush=True)
+    return _run_closed_loop(run, Path(args.out), "demo")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="emsmpc", description="Optimal control and MPC of FES for the lower limb."
@@ -327,6 +458,60 @@ def build_parser() -> argparse.ArgumentParser:
         help="do not print the solver's iteration table",
     )
     o.set_defaults(func=_optimize)
+
+    d = SIMULATE_DEFAULTS
+    s = sub.add_parser(
+        "simulate",
+        help="closed loop: an MPC controller drives the simulated leg (mismatched plant, "
+        "sensor noise); writes the trace, metrics and plots",
+        description="Closed-loop test of a reference problem: the controller (RTI or "
+        "converged NMPC, with estimation and the safety layer) drives the plant (muscles "
+        "20 % weaker than the controller's model, the noise case's sensor) at 50 Hz. "
+        "Prints a progress line per simulated second and the summary (RMSE, stimulation, "
+        "solve times against the deadline, fallbacks); writes trace.npz, metrics.json, "
+        "summary.txt and angles/stimulation/activations/solve_times.png to --out. Exit "
+        "code 0 when the run completed (whatever the tracking), 2 on bad input.",
+    )
+    s.add_argument("--problem", default=d["problem"], metavar="K1|L5",
+                   help="the reference problem (default: %(default)s)")
+    s.add_argument("--controller", default=d["controller"], choices=["rti", "nmpc"],
+                   help="rti: one Gauss-Newton QP per sample; nmpc: the NLP solved to "
+                   "convergence per sample (default: %(default)s)")
+    s.add_argument("--qp", metavar="osqp|NAME",
+                   help="rti's QP solver: osqp, or an installed qpsolvers backend "
+                   f"(default: {d['qp']})")
+    s.add_argument("--solver", choices=["ipopt", "fatrop", "sqp"],
+                   help=f"nmpc's NLP solver, expanded to SX (default: {d['solver']})")
+    s.add_argument("--noise", default=d["noise"], choices=["nominal", "imu"],
+                   help="sensor case: nominal 0.5 deg / 5 deg/s; imu 3 deg, a drifting "
+                   "bias up to 3 deg and a 25 ms plant delay (default: %(default)s)")
+    s.add_argument("--duration", type=float, default=d["duration"], metavar="S",
+                   help="simulated time in s (default: %(default)g)")
+    s.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the sensor noise (default: %(default)s)")
+    s.add_argument(
+        "--subject", metavar="FILE", help="subject TOML file (default: 75 kg, 1.75 m male)"
+    )
+    s.add_argument("--out", metavar="DIR",
+                   help="directory for the files (default: "
+                   "emsmpc-out/simulate-<problem>-<controller>)")
+    s.add_argument("--quiet", action="store_true",
+                   help="print only the summary and the paths, no progress lines")
+    s.set_defaults(func=_simulate)
+
+    dm = sub.add_parser(
+        "demo",
+        help="the main job: K1 knee extension in closed loop with RTI/OSQP, nominal "
+        "noise, 20 s",
+        description="The closed-loop demo: emsmpc simulate --problem K1 --controller rti "
+        "--qp osqp --noise nominal --duration 20, quietly; prints the summary and writes "
+        "the files and plots to --out.",
+    )
+    dm.add_argument("--out", metavar="DIR", default="emsmpc-out/demo",
+                    help="directory for the files (default: %(default)s)")
+    dm.add_argument("--duration", type=float, default=d["duration"], metavar="S",
+                    help="simulated time in s (default: %(default)g)")
+    dm.set_defaults(func=_demo)
     return parser
 
 

@@ -185,12 +185,16 @@ class NlpSolver:
         elapsed = time.perf_counter() - t0
         w = np.array(res["x"], dtype=float).ravel()
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(w)))
+        status = str(stats.get("return_status", "unknown"))
+        if self.options.name == "fatrop" and status.lstrip("-").isdigit():
+            # fatrop reports a bare return code; 0 is success.
+            status = "Solve_Succeeded" if status == "0" else f"fatrop_return_code_{status}"
         return NlpResult(
             w=w,
             lam_g=np.array(res["lam_g"], dtype=float).ravel(),
             lam_w=np.array(res["lam_x"], dtype=float).ravel(),
             objective=float(res["f"]),
-            status=str(stats.get("return_status", "unknown")),
+            status=status,
             success=ok,
             iterations=int(stats.get("iter_count", -1)),
             solve_time_s=elapsed,

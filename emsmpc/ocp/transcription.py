@@ -195,6 +195,8 @@ class Transcription:
     terms: ca.Function = field(repr=False)
     equality: np.ndarray = field(repr=False)
     stages: dict = field(repr=False, default_factory=dict)
+    g_gap_idx: np.ndarray | None = field(repr=False, default=None)
+    g_path_idx: np.ndarray | None = field(repr=False, default=None)
     substeps: int | None = None
     build_time_s: float = 0.0
 
@@ -232,6 +234,30 @@ class Transcription:
         """(x (N+1, nx), u (N, nu)) from a decision vector."""
         w = np.asarray(w, float).ravel()
         return w[self.x_idx].T.copy(), w[self.u_idx].T.copy()
+
+    def _shift_columns(self, vec: np.ndarray, idx: np.ndarray | None) -> None:
+        if idx is not None and idx.shape[1] > 1:
+            vec[idx[:, :-1]] = vec[idx[:, 1:]]
+
+    def shift(
+        self, w: np.ndarray, lam_g: np.ndarray | None = None, lam_w: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Warm start for the next sample: every stage takes the values of the one after
+        it (the last stage keeps its own), primal and dual; the initial-state rows keep
+        their multipliers."""
+        w = np.array(w, dtype=float)
+        for idx in (self.x_idx, self.v_idx, self.u_idx, self.xc_idx):
+            self._shift_columns(w, idx)
+        out_g = out_w = None
+        if lam_g is not None:
+            out_g = np.array(lam_g, dtype=float)
+            for idx in (self.g_gap_idx, self.g_path_idx):
+                self._shift_columns(out_g, idx)
+        if lam_w is not None:
+            out_w = np.array(lam_w, dtype=float)
+            for idx in (self.x_idx, self.v_idx, self.u_idx, self.xc_idx):
+                self._shift_columns(out_w, idx)
+        return w, out_g, out_w
 
     def pack(
         self, x: np.ndarray, u: np.ndarray, u_prev: np.ndarray | None = None
@@ -356,6 +382,13 @@ def transcribe(
         equality.append(np.ones(nq, bool))
         ng_last = nq
     g = ca.vertcat(*g_parts)
+    block = np.arange(N) * (ns + nxc)
+
+    def g_row(i: np.ndarray) -> np.ndarray:  # row of dyn -> row of g (init rows inserted)
+        return np.where(i < ns, i, i + ns)
+
+    g_gap_idx = g_row(block + np.arange(ns)[:, None])
+    g_path_idx = g_row(block + ns + np.arange(nxc)[:, None]) if nxc else None
     stages = {
         "N": N,
         "nx": [ns] * (N + 1),
@@ -391,6 +424,7 @@ def transcribe(
         lbw=lbw, ubw=ubw, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
         x_idx=x_idx, u_idx=u_idx, v_idx=v_idx, xc_idx=xc_idx, terms=terms,
         equality=np.concatenate(equality), stages=stages, substeps=substeps,
+        g_gap_idx=g_gap_idx, g_path_idx=g_path_idx,
         build_time_s=time.perf_counter() - t0,
     )
 

@@ -15,22 +15,15 @@ over tens of seconds, like the orientation drift of IMU-based joint angles (Open
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from emsmpc.controllers.base import Measurement
 from emsmpc.ocp.problems import NoiseCase
 
 BIAS_PERIOD_RANGE_S = (20.0, 60.0)
 
-
-@dataclass(frozen=True)
-class Measurement:
-    """What a controller sees: time s, q (nq,) rad, qd (nq,) rad/s."""
-
-    t: float
-    q: np.ndarray
-    qd: np.ndarray
+__all__ = ["BIAS_PERIOD_RANGE_S", "JointSensor", "Measurement"]
 
 
 class JointSensor:

@@ -1,0 +1,92 @@
+"""The controller protocol and the command every controller returns.
+
+A controller is built once from a problem, then driven by its owner's loop:
+
+    ctrl.reset(x0)
+    for k in range(K):
+        cmd = ctrl.step(t_k, Measurement(t_meas, q, qd))   # -> Command; never raises
+        stimulator.apply(cmd.u)                # cmd.u is already safety-limited
+
+``Command.u`` is always inside the safety limits (see :mod:`emsmpc.controllers.safety`);
+``status`` says what happened and ``fallback_reason`` why, when the controller did not
+use its fresh solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+
+class Status(str, Enum):
+    """What a step produced."""
+
+    OK = "ok"  # a fresh, valid solution was applied
+    FALLBACK_SHIFTED = "fallback_shifted"  # the previous plan, shifted by one sample
+    FALLBACK_RAMP = "fallback_ramp"  # stimulation ramping to zero
+    STOPPED = "stopped"  # groups pushing a joint beyond its RoM were stopped
+
+
+class FallbackReason(str, Enum):
+    """Why a step did not use a fresh solution (None when it did)."""
+
+    SOLVER_FAILED = "solver_failed"
+    DEADLINE_MISSED = "deadline_missed"
+    INVALID_MEASUREMENT = "invalid_measurement"
+    STALE_MEASUREMENT = "stale_measurement"
+    ROM_EXCEEDED = "rom_exceeded"
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a controller receives: the time stamp t (s) of the reading, q (nq,) rad and
+    qd (nq,) rad/s of the free joints."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+
+
+@dataclass(frozen=True)
+class Command:
+    """One sample's output.
+
+    Attributes:
+        u: (nu,) stimulation intensity in [0, 1], already safety-limited.
+        status: see :class:`Status`.
+        fallback_reason: see :class:`FallbackReason`, or None.
+        solve_time_s: s, wall time of the solver in this step (0 if none ran).
+        prep_time_s, feedback_time_s: s, RTI's preparation and feedback phases.
+        iterations: solver iterations in this step.
+        message: free text (the solver's status, a measurement problem...).
+        limited: (nu,) bool, which channels the safety layer changed.
+        current_ma, pulse_width_us, charge_uc: (nu,) the command in device units.
+    """
+
+    u: np.ndarray
+    status: Status = Status.OK
+    fallback_reason: FallbackReason | None = None
+    solve_time_s: float = 0.0
+    prep_time_s: float = 0.0
+    feedback_time_s: float = 0.0
+    iterations: int = 0
+    message: str = ""
+    limited: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    current_ma: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pulse_width_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    charge_uc: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+class Controller(Protocol):
+    """What the closed-loop runner and a user's own loop need."""
+
+    def reset(self, x0: np.ndarray) -> None:
+        """Start (or restart) from the state estimate x0 (model.nx,)."""
+        ...
+
+    def step(self, t: float, measurement: Measurement) -> Command:
+        """The command for time t (s) from a measurement of q and qd."""
+        ...

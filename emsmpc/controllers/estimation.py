@@ -1,0 +1,482 @@
+"""State and disturbance estimation for offset-free MPC: an extended Kalman filter.
+
+An MPC controller needs the full state x = [q, qd, a, (fit)] of the leg model every
+sample, but only q and qd are measured, and the plant is not the model (weaker muscles,
+fatigue, another recruitment curve). :class:`DisturbanceEKF` estimates the augmented
+state
+
+    z = [x; d],   d = tau_dist (n_q,) N m, one disturbance torque per free joint,
+
+with the discrete model (one sample dt, the intensity u held)
+
+    x+ = F(x, u, p(d)),   d+ = d + w_d,      y = [q; qd] + v,
+
+where F is the model's ODE over dt by explicit RK4 (:func:`emsmpc.ocp.transcription.rk4`)
+and p(d) = [dstrength, d] the model's parameter vector with the estimated disturbance in
+its tau_dist slots. Activations are predicted from the applied stimulation by the
+model's own activation dynamics; the q, qd corrections then move d until the model,
+driven by the estimated disturbance, reproduces the measured motion, so d absorbs the
+torque mismatch (offset-free MPC: the controller passes :attr:`DisturbanceEKF.p` to the
+prediction model's ``p``, no rebuild).
+
+Noise units: the process noises are random walks given per square root of time, so the
+tuning does not depend on dt: over one sample the increment of d has standard deviation
+``disturbance_std * sqrt(dt)`` (N m / sqrt(s)), and likewise ``process_std_q`` rad/sqrt(s),
+``process_std_qd`` rad/s/sqrt(s), ``process_std_a`` and ``process_std_fit`` 1/sqrt(s).
+The sensor noises q_std (rad) and qd_std (rad/s) are per sample.
+
+Substeps and stiffness: RK4 over dt is stable while |lambda| dt / M <= 2.5 (its real-axis
+limit is 2.785). The stiffness is measured on the model (:func:`model_stiffness`, the
+largest |eigenvalue| of d xdot / dx over poses in the range of motion, at rest, with all
+activations and intensities at 0, 0.5 and 1). K1 measures ~60 1/s, so one substep at
+20 ms. L5 measures ~3700 1/s along its reference (M = 30, what
+:meth:`DisturbanceEKF.from_problem` uses) and 3770 1/s over sampled poses (M = 31).
+That stiff mode is *not* the activation dynamics (time constants 0.1 and 0.15 s,
+~10 1/s): it is the ankle velocity, damped by the active ankle muscles' force-velocity
+slope on the light foot (the eigenvector is 99.98 % ankle_dorsiflexion_rate, and
+|lambda| grows with activation: 65 1/s at a = 0, 1856 at 0.5, 3700 at 1). Integrating
+the activations exactly would therefore not help, and the prediction keeps plain RK4
+with M substeps (~1.1 ms of the L5 update).
+
+Covariance propagation needs A = dz+/dz. Two ways, both one CasADi Function call per
+step (built once):
+
+* ``jacobian="exact"``: the Jacobian of the RK4 map itself. Its cost grows with
+  M x (nx + nq) directional ODE sweeps: ~0.35 ms per K1 update (M = 1), 20 to 40 ms per
+  L5 update (M = 30, 25 directions): more than a 20 ms sample.
+* ``jacobian="averaged"``: the continuous Jacobian J = d zdot/dz at the start and at the
+  predicted end of the step, averaged (first Magnus term, trapezoid rule), turned into
+  the transition matrix of the RK4 scheme itself, A = R(h J_avg)^M with R the RK4
+  stability polynomial and h = dt / M (small numpy algebra). Stable for the same M; an L5
+  update costs ~1.8 ms (median), 10 to 20 times less than "exact". Near rest on K1
+  it is within 5 % of the exact Jacobian (tests); on L5 far from equilibrium (all
+  groups at a = 0.3) entries differ by up to half a column's scale.
+
+"auto" (the default) takes "exact" when M = 1 and "averaged" otherwise. The mean
+prediction is the exact RK4 map in both cases; only the gain differs, so the steady
+state of the estimate does not depend on the choice.
+
+Measurements that are not finite (or have the wrong shape) are not used: the filter
+predicts only and says so in the result (``corrected=False`` and a reason); intensities
+that are NaN or outside [0, 1] are clipped (NaN as 0) and noted in the result's message.
+:meth:`DisturbanceEKF.update` raises only for a u_applied of the wrong length, a
+programming error. Estimated activations and fitness are clipped to
+[0, 1] after every step. Angles are not clipped to the range of motion: the RoM is a
+soft limit of the passive moment, the plant does cross it (K1 open loop at u = 0.5
+overshoots to -0.6 deg knee flexion), and clipping there was measured to put a 0.01 rad
+error in q and a 0.5 N m spike in d on a plant equal to the model.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from emsmpc.controllers.base import Measurement
+from emsmpc.errors import ConfigError
+from emsmpc.models.leg import LegModel
+from emsmpc.ocp.problems import NoiseCase, Problem
+from emsmpc.ocp.transcription import RK4_STABILITY_MARGIN, default_substeps, rk4
+
+JACOBIAN_MODES = ("auto", "exact", "averaged")
+_A_LEVELS = (0.0, 0.5, 1.0)
+
+
+def model_stiffness(model: LegModel, poses: int = 6, seed: int = 0) -> float:
+    """1/s, the largest |eigenvalue| of d xdot/dx over the start pose and ``poses`` poses
+    drawn uniformly in the range of motion, at rest, with activation, intensity (and
+    fitness) all at 0, 0.5 and 1 (nominal p)."""
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    jac = ca.Function("A", [x, u], [ca.jacobian(model.ode(x, u, ca.DM(model.p_nominal)), x)])
+    rng = np.random.default_rng(seed)
+    sl = model.slices()
+    q0 = model.state()[sl["q"]]
+    qs = [q0] + [rng.uniform(model.q_min, model.q_max) for _ in range(poses)]
+    worst = 0.0
+    for q in qs:
+        for level in _A_LEVELS:
+            xs = model.state(q=q, a=level, fit=max(level, 0.1))
+            ev = np.linalg.eigvals(np.array(jac(xs, np.full(model.nu, level))))
+            worst = max(worst, float(np.abs(ev).max()))
+    return worst
+
+
+def stable_substeps(stiffness: float, dt: float) -> int:
+    """The smallest RK4 substep count with stiffness * dt / M <= RK4_STABILITY_MARGIN."""
+    return max(1, math.ceil(stiffness * dt / RK4_STABILITY_MARGIN))
+
+
+@dataclass(frozen=True)
+class EstimateResult:
+    """What one filter step produced.
+
+    Attributes:
+        x_hat: (nx,) state estimate [q rad, qd rad/s, a, (fit)].
+        d_hat: (nq,) N m, disturbance torque estimate on each free joint.
+        p_hat: (np_,) the model's parameter vector [dstrength, d_hat], for the MPC.
+        innovation: (2 nq,) y - y_predicted [rad, rad/s]; NaN when not corrected.
+        covariance_diag: (nx + nq,) the diagonal of the posterior covariance of [x; d].
+        corrected: whether the measurement was used.
+        reason: why it was not ("invalid_measurement", "rejected", ...), else None.
+        nis: normalised innovation squared y' S^-1 y (chi^2 with 2 nq dof if the
+            filter is consistent); NaN when not corrected.
+        t: s, the measurement's time stamp (NaN without a measurement).
+        time_s: s, wall time of the step.
+        message: free text (what was sanitised or went wrong).
+    """
+
+    x_hat: np.ndarray
+    d_hat: np.ndarray
+    p_hat: np.ndarray
+    innovation: np.ndarray
+    covariance_diag: np.ndarray
+    corrected: bool
+    reason: str | None = None
+    nis: float = math.nan
+    t: float = math.nan
+    time_s: float = 0.0
+    message: str = ""
+
+
+def _stds(name: str, value: object, n: int, *, allow_zero: bool = False) -> np.ndarray:
+    """(n,) standard deviations from a scalar or n numbers, finite and > 0 (>= 0)."""
+    arr = np.asarray(value, dtype=float)
+    arr = np.full(n, float(arr)) if arr.ndim == 0 else arr.ravel()
+    low_ok = np.all(arr >= 0) if allow_zero else np.all(arr > 0)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or not low_ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name} must be {n} finite numbers {bound} (or one), got {value!r}")
+    return arr
+
+
+def _positive_std(name: str, value: object, n: int) -> np.ndarray:
+    return _stds(name, value, n)
+
+
+def _non_negative_std(name: str, value: object, n: int) -> np.ndarray:
+    return _stds(name, value, n, allow_zero=True)
+
+
+class DisturbanceEKF:
+    """Extended Kalman filter over z = [x; d] (see the module docstring).
+
+    Args:
+        model: the controller's model (nominal; its p's dstrength part is fixed).
+        dt: s, sample time (one :meth:`update` advances this much).
+        q_std: rad, sensor noise std of q (scalar or (nq,)).
+        qd_std: rad/s, sensor noise std of qd.
+        substeps: RK4 substeps per dt; None = :func:`stable_substeps` of the measured
+            :func:`model_stiffness`.
+        process_std_q: rad/sqrt(s), random-walk intensity on q.
+        process_std_qd: rad/s/sqrt(s), on qd.
+        process_std_a: 1/sqrt(s), on the activations.
+        process_std_fit: 1/sqrt(s), on fitness (models with fatigue).
+        disturbance_std: N m/sqrt(s), random-walk intensity of d; larger tracks a
+            changing mismatch faster, noisier.
+        initial_disturbance_std: N m, prior std of d at :meth:`reset`.
+        strength_scale: the strength multiplier per stimulated group the controller
+            believes in (scalar or (n_stim,)); None = nominal (1).
+        jacobian: "auto", "exact" or "averaged" (module docstring).
+
+    Attributes:
+        transition: Function ``(z, u, s) -> (z_next, A)`` ("exact") or
+            ``(z_next, J_start, J_end)`` ("averaged"); s = dstrength (n_stim,).
+        substeps, jacobian_mode, nz, build_time_s.
+    """
+
+    def __init__(
+        self,
+        model: LegModel,
+        dt: float,
+        *,
+        q_std: float | np.ndarray,
+        qd_std: float | np.ndarray,
+        substeps: int | None = None,
+        process_std_q: float = 1e-3,
+        process_std_qd: float = 0.1,
+        process_std_a: float = 0.02,
+        process_std_fit: float = 0.01,
+        disturbance_std: float = 2.0,
+        initial_disturbance_std: float = 5.0,
+        strength_scale: float | np.ndarray | None = None,
+        jacobian: str = "auto",
+    ) -> None:
+        t0 = time.perf_counter()
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ConfigError(f"dt must be a finite number > 0 s, got {dt!r}")
+        if substeps is not None and (
+            isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1
+        ):
+            raise ConfigError(f"substeps must be an integer >= 1 or None, got {substeps!r}")
+        if jacobian not in JACOBIAN_MODES:
+            raise ConfigError(f"jacobian must be one of {list(JACOBIAN_MODES)}, got {jacobian!r}")
+        self.model = model
+        self.dt = float(dt)
+        nq, ns, nx = model.nq, model.n_stim, model.nx
+        self.nq, self.nx, self.nz = nq, nx, nx + nq
+        self._sl = model.slices()
+        self.substeps = (
+            substeps if substeps is not None
+            else stable_substeps(model_stiffness(model), self.dt)
+        )
+        self.jacobian_mode = (
+            ("exact" if self.substeps == 1 else "averaged") if jacobian == "auto" else jacobian
+        )
+
+        q_std_v = _positive_std("q_std", q_std, nq)
+        qd_std_v = _positive_std("qd_std", qd_std, nq)
+        self.R = np.diag(np.concatenate([q_std_v, qd_std_v]) ** 2)
+        rate = np.zeros(self.nz)
+        rate[self._sl["q"]] = _non_negative_std("process_std_q", process_std_q, nq)
+        rate[self._sl["qd"]] = _non_negative_std("process_std_qd", process_std_qd, nq)
+        rate[self._sl["a"]] = _non_negative_std("process_std_a", process_std_a, ns)
+        if "fit" in self._sl:
+            rate[self._sl["fit"]] = _non_negative_std("process_std_fit", process_std_fit, ns)
+        rate[nx:] = _non_negative_std("disturbance_std", disturbance_std, nq)
+        self.Q = np.diag(rate**2 * self.dt)
+        d0 = _positive_std("initial_disturbance_std", initial_disturbance_std, nq)
+        prior = np.zeros(self.nz)
+        prior[self._sl["q"]] = q_std_v
+        prior[self._sl["qd"]] = qd_std_v
+        prior[self._sl["a"]] = 0.05
+        if "fit" in self._sl:
+            prior[self._sl["fit"]] = 0.05
+        prior[nx:] = d0
+        self._P0_default = np.diag(prior**2)
+
+        if strength_scale is None:
+            self._dstrength = np.zeros(ns)
+        else:
+            self._dstrength = model.parameters(strength_scale=strength_scale)[:ns]
+        self.H = np.zeros((2 * nq, self.nz))
+        self.H[:, : 2 * nq] = np.eye(2 * nq)
+        # Bounds kept after every step: a and fit in [0, 1]; q, qd and d are free.
+        self._z_min = np.full(self.nz, -np.inf)
+        self._z_max = np.full(self.nz, np.inf)
+        self._z_min[2 * nq : nx] = model.x_min[2 * nq :]
+        self._z_max[2 * nq : nx] = model.x_max[2 * nq :]
+        self.transition = self._build_transition()
+        self._eye = np.eye(self.nz)
+        self.reset(model.state())
+        self.build_time_s = time.perf_counter() - t0
+
+    @classmethod
+    def from_problem(
+        cls, problem: Problem, noise: NoiseCase | None = None, **kwargs: object
+    ) -> DisturbanceEKF:
+        """The filter for a problem: its model and dt, the sensor stds of its closed-loop
+        noise case (or ``noise``, a NoiseCase; deg converted to rad), the substeps of
+        :func:`emsmpc.ocp.transcription.default_substeps` (stiffness along the
+        reference); keywords override."""
+        case = problem.closed_loop.noise if noise is None else noise
+        kwargs.setdefault("q_std", math.radians(case.q_noise_deg))
+        kwargs.setdefault("qd_std", math.radians(case.qd_noise_deg_s))
+        kwargs.setdefault("substeps", default_substeps(problem))
+        ekf = cls(problem.model, problem.dt, **kwargs)
+        ekf.reset(problem.x0)
+        return ekf
+
+    # -- construction ------------------------------------------------------------------
+
+    def _build_transition(self) -> ca.Function:
+        m, M = self.model, self.substeps
+        nx = m.nx
+        step = rk4(m, self.dt / M, 1)
+        z = ca.MX.sym("z", self.nz)
+        u = ca.MX.sym("u", m.nu)
+        s = ca.MX.sym("s", m.n_stim)
+        p = ca.vertcat(s, z[nx:])
+        xk = z[:nx]
+        for _ in range(M):
+            xk = step(xk, u, p)
+        z_next = ca.vertcat(xk, z[nx:])
+        if self.jacobian_mode == "exact":
+            return ca.Function(
+                "ekf_transition", [z, u, s], [z_next, ca.jacobian(z_next, z)],
+                ["z", "u", "s"], ["z_next", "A"],
+            )
+        zs, us, ss = ca.SX.sym("z", self.nz), ca.SX.sym("u", m.nu), ca.SX.sym("s", m.n_stim)
+        zdot = ca.vertcat(m.ode(zs[:nx], us, ca.vertcat(ss, zs[nx:])), ca.SX.zeros(self.nq))
+        jac = ca.Function("ekf_jc", [zs, us, ss], [ca.jacobian(zdot, zs)])
+        return ca.Function(
+            "ekf_transition", [z, u, s], [z_next, jac(z, u, s), jac(z_next, u, s)],
+            ["z", "u", "s"], ["z_next", "J_start", "J_end"],
+        )
+
+    # -- state -------------------------------------------------------------------------
+
+    def reset(
+        self,
+        x0: np.ndarray,
+        d0: np.ndarray | None = None,
+        P0: np.ndarray | None = None,
+    ) -> None:
+        """Start from x0 (nx,), d0 (nq,) N m (default 0) and P0 ((nz, nz) or its (nz,)
+        diagonal; default from the sensor stds, 0.05 on a and fit and
+        initial_disturbance_std on d)."""
+        x0 = np.asarray(x0, dtype=float).ravel()
+        if x0.shape != (self.nx,) or not np.all(np.isfinite(x0)):
+            raise ConfigError(
+                f"x0 must be {self.nx} finite numbers ({self.model.x_names}), got {x0!r}"
+            )
+        d = np.zeros(self.nq) if d0 is None else np.asarray(d0, dtype=float).ravel()
+        if d.shape != (self.nq,) or not np.all(np.isfinite(d)):
+            raise ConfigError(f"d0 must be {self.nq} finite torques (N m), got {d0!r}")
+        if P0 is None:
+            P = self._P0_default.copy()
+        else:
+            P = np.asarray(P0, dtype=float)
+            if P.shape == (self.nz,):
+                P = np.diag(P)
+            if P.shape != (self.nz, self.nz) or not np.all(np.isfinite(P)):
+                raise ConfigError(
+                    f"P0 must be ({self.nz}, {self.nz}) or ({self.nz},) finite, got {P.shape}"
+                )
+            P = 0.5 * (P + P.T)
+        self._z = np.clip(np.concatenate([x0, d]), self._z_min, self._z_max)
+        self._P = P
+
+    @property
+    def x(self) -> np.ndarray:
+        """(nx,) the current state estimate."""
+        return self._z[: self.nx].copy()
+
+    @property
+    def d(self) -> np.ndarray:
+        """(nq,) N m, the current disturbance estimate."""
+        return self._z[self.nx :].copy()
+
+    @property
+    def p(self) -> np.ndarray:
+        """(np_,) the model's parameter vector with the disturbance estimate."""
+        return np.concatenate([self._dstrength, self._z[self.nx :]])
+
+    @property
+    def P(self) -> np.ndarray:
+        """(nz, nz) the current covariance of [x; d]."""
+        return self._P.copy()
+
+    # -- filtering ---------------------------------------------------------------------
+
+    def predict_only(self, u_applied: np.ndarray) -> EstimateResult:
+        """Advance one sample with the applied intensities (nu,), without correction."""
+        t0 = time.perf_counter()
+        message = self._predict(u_applied)
+        return self._result(False, "predict_only", t0, message=message)
+
+    def update(
+        self, u_applied: np.ndarray | None, measurement: Measurement
+    ) -> EstimateResult:
+        """Predict one sample with ``u_applied`` (the intensities held since the last
+        estimate; None = no time has passed, correction only), then correct with the
+        measurement of q, qd taken at the end of that sample. An invalid measurement
+        (not finite, wrong shape) is skipped: the result says ``corrected=False``."""
+        t0 = time.perf_counter()
+        message = "" if u_applied is None else self._predict(u_applied)
+        t_meas = float(getattr(measurement, "t", math.nan))
+        y = self._measurement_vector(measurement)
+        if y is None:
+            text = "measurement not finite or of the wrong shape; predicted only"
+            return self._result(
+                False, "invalid_measurement", t0, t_meas, _join(message, text)
+            )
+        H, z, P = self.H, self._z, self._P
+        innovation = y - H @ z
+        S = H @ P @ H.T + self.R
+        try:
+            PHt = P @ H.T
+            K = np.linalg.solve(S, PHt.T).T
+            nis = float(innovation @ np.linalg.solve(S, innovation))
+        except np.linalg.LinAlgError:
+            return self._result(
+                False, "singular_innovation", t0, t_meas,
+                _join(message, "innovation covariance singular; predicted only"),
+            )
+        z_new = z + K @ innovation
+        IKH = self._eye - K @ H
+        P_new = IKH @ P @ IKH.T + K @ self.R @ K.T  # Joseph form
+        if not (np.all(np.isfinite(z_new)) and np.all(np.isfinite(P_new))):
+            return self._result(
+                False, "correction_failed", t0, t_meas,
+                _join(message, "correction not finite; predicted only"),
+            )
+        self._z = np.clip(z_new, self._z_min, self._z_max)
+        self._P = 0.5 * (P_new + P_new.T)
+        return self._result(True, None, t0, t_meas, message, innovation, nis)
+
+    def _predict(self, u_applied: np.ndarray) -> str:
+        """One prediction step; returns a note when something was sanitised."""
+        m = self.model
+        message = ""
+        u = np.asarray(u_applied, dtype=float).ravel()
+        if u.shape != (m.nu,):
+            raise ConfigError(f"u_applied must have {m.nu} entries ({m.u_names}), got {u.shape}")
+        if not np.all(np.isfinite(u)) or np.any((u < 0) | (u > 1)):
+            message = "u_applied outside [0, 1] or not finite: clipped, NaN taken as 0"
+            u = np.clip(np.nan_to_num(u, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+        out = self.transition(self._z, u, self._dstrength)
+        z_next = np.array(out[0], dtype=float).ravel()
+        if self.jacobian_mode == "exact":
+            A = np.array(out[1], dtype=float)
+        else:
+            A = self._averaged_transition(np.array(out[1]), np.array(out[2]))
+        P_next = A @ self._P @ A.T + self.Q
+        if not (np.all(np.isfinite(z_next)) and np.all(np.isfinite(P_next))):
+            # Keep the last estimate and widen its uncertainty rather than propagate NaN.
+            self._P = self._P + self.Q
+            return _join(message, "prediction not finite: kept the previous estimate")
+        self._z = np.clip(z_next, self._z_min, self._z_max)
+        self._P = 0.5 * (P_next + P_next.T)
+        return message
+
+    def _averaged_transition(self, J0: np.ndarray, J1: np.ndarray) -> np.ndarray:
+        """R(h J)^M: RK4's own transition matrix for the averaged Jacobian."""
+        W = (0.5 * self.dt / self.substeps) * (J0 + J1)
+        W2 = W @ W
+        R = self._eye + W + W2 @ (0.5 * self._eye + W / 6.0 + W2 / 24.0)
+        return np.linalg.matrix_power(R, self.substeps)
+
+    def _measurement_vector(self, measurement: Measurement) -> np.ndarray | None:
+        try:
+            q = np.asarray(measurement.q, dtype=float).ravel()
+            qd = np.asarray(measurement.qd, dtype=float).ravel()
+        except (AttributeError, TypeError, ValueError):
+            return None
+        if q.shape != (self.nq,) or qd.shape != (self.nq,):
+            return None
+        y = np.concatenate([q, qd])
+        return y if np.all(np.isfinite(y)) else None
+
+    def _result(
+        self,
+        corrected: bool,
+        reason: str | None,
+        t0: float,
+        t: float = math.nan,
+        message: str = "",
+        innovation: np.ndarray | None = None,
+        nis: float = math.nan,
+    ) -> EstimateResult:
+        return EstimateResult(
+            x_hat=self.x,
+            d_hat=self.d,
+            p_hat=self.p,
+            innovation=(
+                np.full(2 * self.nq, np.nan) if innovation is None else innovation.copy()
+            ),
+            covariance_diag=np.diag(self._P).copy(),
+            corrected=corrected,
+            reason=reason,
+            nis=nis,
+            t=t,
+            time_s=time.perf_counter() - t0,
+            message=message,
+        )
+
+
+def _join(a: str, b: str) -> str:
+    return f"{a}; {b}" if a else b

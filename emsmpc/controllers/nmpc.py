@@ -1,0 +1,73 @@
+"""Nonlinear MPC: the horizon NLP built once, solved to convergence every sample.
+
+The NLP is the problem's transcription over N stages (parametric in the current state
+estimate, the reference window, the previous stimulation and the model parameters,
+which carry the estimated disturbance torque). Each step starts from the previous
+solution shifted by one stage, primal and dual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from emsmpc.controllers.receding import Plan, RecedingHorizonController
+from emsmpc.ocp.problems import Problem
+from emsmpc.ocp.solvers import FatropOptions, NlpSolver, SolverOptions
+from emsmpc.ocp.transcription import TranscriptionOptions, transcribe
+
+
+class NmpcController(RecedingHorizonController):
+    """Converged NMPC with Ipopt, fatrop or sqpmethod (see :mod:`emsmpc.ocp.solvers`).
+
+    Args:
+        problem: the reference problem; its settings give N, dt and the weights.
+        solver: solver options (default fatrop, expanded to SX: measured fastest).
+        transcription: default multiple shooting with the measured RK4 substeps.
+        **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
+    """
+
+    name = "nmpc"
+
+    def __init__(
+        self,
+        problem: Problem,
+        solver: SolverOptions | None = None,
+        transcription: TranscriptionOptions | None = None,
+        **kwargs: object,
+    ) -> None:
+        self.transcription = transcribe(problem, problem.N, transcription)
+        self.solver = NlpSolver(self.transcription, solver or FatropOptions(expand=True))
+        self.name = f"nmpc-{self.solver.name}"
+        super().__init__(problem, **kwargs)
+
+    def _reset_solver(self) -> None:
+        self._w: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._lam_w: np.ndarray | None = None
+
+    def _initial_guess(self, x_hat: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray,
+                       u_prev: np.ndarray) -> np.ndarray:
+        tr, m = self.transcription, self.problem.model
+        x = np.tile(x_hat, (self.N + 1, 1))
+        x[1:, : m.nq] = q_ref[1:]
+        x[1:, m.nq : 2 * m.nq] = qd_ref[1:]
+        x = np.clip(x, tr.lbw[tr.x_idx].T, tr.ubw[tr.x_idx].T)
+        return tr.pack(x, np.tile(u_prev, (self.N, 1)), u_prev)
+
+    def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
+        tr = self.transcription
+        q_ref, qd_ref = self.reference_window(t)
+        P = tr.parameters(x_hat, q_ref, qd_ref, u_prev, p_hat)
+        if self._w is None:
+            res = self.solver.solve(P, self._initial_guess(x_hat, q_ref, qd_ref, u_prev))
+        else:
+            w0, lam_g, lam_w = tr.shift(self._w, self._lam_g, self._lam_w)
+            w0[tr.x_idx[:, 0]] = x_hat  # the new initial state
+            w0 = np.clip(w0, tr.lbw, tr.ubw)
+            res = self.solver.solve(P, w0, lam_g, lam_w)
+        if res.success:
+            self._w, self._lam_g, self._lam_w = res.w, res.lam_g, res.lam_w
+        else:
+            self._reset_solver()
+        _, u = tr.unpack(res.w)
+        return Plan(u=u, success=res.success, message=res.status, iterations=res.iterations)

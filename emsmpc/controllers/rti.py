@@ -1,0 +1,230 @@
+"""Real-time iteration: one Gauss-Newton SQP step per sample, QP solved by OSQP.
+
+The horizon NLP (the same transcription as NMPC) has a quadratic cost, so its Hessian
+is exact, constant and is the Gauss-Newton Hessian. Each sample:
+
+* preparation (needs no new measurement): shift the previous solution by one stage,
+  evaluate the constraints g, their Jacobian J and the cost gradient there with one
+  compiled CasADi Function, and write J's values into the QP matrix (fixed sparsity);
+* feedback: solve the QP in dw with OSQP (set up once, warm-started) and apply u_0 of
+  w + dw. The new state estimate enters only the initial-state rows x_0 - x0, which are
+  linear in x0, so linearising before or after the measurement gives the same QP; the
+  reported split times the linearisation (preparation) and the QP (feedback).
+
+QP: min 1/2 dw' H dw + grad' dw  s.t.  lbg - g <= J dw <= ubg - g,  lbw - w <= dw <= ubw - w,
+passed to OSQP as A = [J; I] (the identity rows carry the variable bounds). Other QP
+solvers are reached through qpsolvers (``qp="proxqp"``, ``"daqp"``, ``"piqp"`` ...), one
+call per sample with the same matrices (qpsolvers keeps no state between calls).
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from emsmpc.controllers.receding import Plan, RecedingHorizonController
+from emsmpc.errors import ConfigError
+from emsmpc.ocp.problems import Problem
+from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
+from emsmpc.ocp.transcription import TranscriptionOptions, transcribe
+
+
+def _csc(M: ca.DM | ca.Sparsity, values: np.ndarray | None = None) -> sp.csc_matrix:
+    spars = M if isinstance(M, ca.Sparsity) else M.sparsity()
+    data = np.asarray(M.nonzeros(), float) if values is None else values
+    return sp.csc_matrix(
+        (data, np.asarray(spars.row()), np.asarray(spars.colind())), shape=spars.shape
+    )
+
+
+#: Largest primal residual of an OSQP iterate stopped at its iteration limit that is
+#: still used (rad, rad/s and activation units of the constraints).
+MAX_ACCEPTED_RESIDUAL = 1e-3
+
+
+class RtiController(RecedingHorizonController):
+    """RTI with OSQP (default) or any qpsolvers backend.
+
+    Args:
+        problem: the reference problem.
+        qp: "osqp" (set up once, updated each sample) or a qpsolvers solver name.
+        transcription: default multiple shooting with the measured RK4 substeps.
+        osqp_settings: extra OSQP settings (eps_abs, max_iter, ...).
+        **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
+    """
+
+    name = "rti"
+
+    def __init__(
+        self,
+        problem: Problem,
+        qp: str = "osqp",
+        transcription: TranscriptionOptions | None = None,
+        osqp_settings: dict | None = None,
+        **kwargs: object,
+    ) -> None:
+        tr = transcribe(problem, problem.N, transcription)
+        self.transcription = tr
+        self.qp = qp
+        self.name = f"rti-{qp}"
+        w, P = tr.nlp["x"], tr.nlp["p"]
+        f, g = tr.nlp["f"], tr.nlp["g"]
+        lin = ca.Function("rti_linearise", [w, P],
+                          [g, ca.jacobian(g, w), ca.gradient(f, w)], ["w", "P"],
+                          ["g", "J", "grad"])
+        self._lin = lin.expand()
+        H = ca.Function("H", [w, P], [ca.hessian(f, w)[0]]).expand()
+        n_w = tr.n_w
+        self._H = _csc(H(np.zeros(n_w), np.zeros(P.shape[0])))  # constant: the cost is quadratic
+        J_sp = self._lin.sparsity_out("J")
+        self._n_g = J_sp.size1()
+        colind = np.asarray(J_sp.colind())
+        cols = np.repeat(np.arange(n_w), np.diff(colind))
+        self._J_pos = np.arange(J_sp.nnz()) + cols  # J's nonzero k -> A = [J; I] data
+        self._I_pos = colind[1:] + np.arange(n_w)
+        self._Ax = np.zeros(J_sp.nnz() + n_w)
+        self._Ax[self._I_pos] = 1.0
+        A_rows = np.empty(self._Ax.size, int)
+        A_rows[self._J_pos] = np.asarray(J_sp.row())
+        A_rows[self._I_pos] = self._n_g + np.arange(n_w)
+        A_colind = colind + np.arange(n_w + 1)
+        self._A = sp.csc_matrix((self._Ax.copy(), A_rows, A_colind),
+                                shape=(self._n_g + n_w, n_w))
+        # Tolerances 1e-4: u to ~1e-4 is far finer than a stimulator's resolution, and
+        # the next sample's QP refines the linearisation anyway.
+        self._settings = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 1000, "verbose": False,
+                          "polishing": False, "warm_starting": True,
+                          **(osqp_settings or {})}
+        if qp != "osqp":
+            import qpsolvers
+
+            if qp not in qpsolvers.available_solvers:
+                raise ConfigError(
+                    f"qp must be 'osqp' or one of the installed qpsolvers backends "
+                    f"{sorted(qpsolvers.available_solvers)}, got {qp!r}"
+                )
+        # The QP drops the RoM bounds on q. In a full-step linearised QP they make it
+        # infeasible whenever the linear prediction crosses them for every u (measured on
+        # K1 with a cold start). The RoM is enforced instead by the reference check before
+        # a run, the NMPC's hard bounds, and the safety layer's RoM guard on every output.
+        # Activation bounds stay: without them the tangent of the recruitment curve lets
+        # the prediction use negative activation (measured: RMSE 7 deg instead of ~1).
+        self._lbw, self._ubw = tr.lbw.copy(), tr.ubw.copy()
+        m = problem.model
+        self._lbw[tr.x_idx[: m.nq]], self._ubw[tr.x_idx[: m.nq]] = -np.inf, np.inf
+        if tr.xc_idx is not None:
+            for j in range(tr.xc_idx.shape[0] // m.nx):
+                rows = tr.xc_idx[j * m.nx : j * m.nx + m.nq]
+                self._lbw[rows], self._ubw[rows] = -np.inf, np.inf
+        # A converged NLP solve initialises the linearisation trajectory at reset.
+        self._init_solver = NlpSolver(tr, IpoptOptions(expand=True, tol=1e-6))
+        super().__init__(problem, **kwargs)
+
+    def _reset_solver(self) -> None:
+        self._w: np.ndarray | None = None
+        self._osqp = None
+
+    def _initialise(self, x0: np.ndarray) -> None:
+        """Solve the horizon NLP to convergence at the start state before the loop begins
+        (Ipopt, no deadline), so the first real-time step linearises along a good
+        trajectory. From a cold guess at u = 0 the linearised recruitment has almost no
+        slope below threshold and OSQP hit its iteration limit on the first QP."""
+        tr, m = self.transcription, self.problem.model
+        q_ref, qd_ref = self.reference_window(0.0)
+        u0 = np.zeros(m.nu)
+        x = np.tile(x0, (self.N + 1, 1))
+        x[1:, : m.nq] = q_ref[1:]
+        x[1:, m.nq : 2 * m.nq] = qd_ref[1:]
+        w0 = np.clip(tr.pack(x, np.zeros((self.N, m.nu)), u0), tr.lbw, tr.ubw)
+        res = self._init_solver.solve(tr.parameters(x0, q_ref, qd_ref, u0, m.p_nominal), w0)
+        if res.success:
+            self._w = res.w
+            # One untimed QP at the optimum sets OSQP up and warms its iterates (a cold
+            # OSQP needed > 1000 iterations on this QP, a warm one ~50).
+            self._w = np.array(self._w)
+            w_keep = self._w.copy()
+            self._linearisation_point = lambda *args: w_keep.copy()  # type: ignore[method-assign]
+            try:
+                self._plan(0.0, x0, m.p_nominal, u0)
+            finally:
+                del self._linearisation_point
+            self._w = w_keep
+
+    def _setup_osqp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        import osqp
+
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(sp.triu(self._H, format="csc"), q, self._A.copy(), lo, hi,
+                         **self._settings)
+
+    def _linearisation_point(self, x_hat, q_ref, qd_ref, u_prev) -> np.ndarray:
+        tr, m = self.transcription, self.problem.model
+        if self._w is None:
+            x = np.tile(x_hat, (self.N + 1, 1))
+            x[1:, : m.nq] = q_ref[1:]
+            x[1:, m.nq : 2 * m.nq] = qd_ref[1:]
+            w = tr.pack(x, np.tile(u_prev, (self.N, 1)), u_prev)
+        else:
+            w, _, _ = tr.shift(self._w)
+        return np.clip(w, tr.lbw, tr.ubw)
+
+    def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
+        tr = self.transcription
+        t0 = time.perf_counter()
+        q_ref, qd_ref = self.reference_window(t)
+        w = self._linearisation_point(x_hat, q_ref, qd_ref, u_prev)
+        P = tr.parameters(x_hat, q_ref, qd_ref, u_prev, p_hat)
+        g, J, grad = self._lin(w, P)
+        g = np.asarray(g, float).ravel()
+        self._Ax[self._J_pos] = np.asarray(J.nonzeros(), float)
+        lo = np.concatenate([tr.lbg - g, self._lbw - w])
+        hi = np.concatenate([tr.ubg - g, self._ubw - w])
+        q = np.asarray(grad, float).ravel()
+        t1 = time.perf_counter()
+        if self.qp == "osqp":
+            import osqp
+
+            if self._osqp is None:
+                self._A.data[:] = self._Ax
+                self._setup_osqp(q, lo, hi)
+            else:
+                self._osqp.update(q=q, l=lo, u=hi, Ax=self._Ax)
+            res = self._osqp.solve()
+            status = str(res.info.status)
+            S = osqp.SolverStatus
+            # Solved (or solved inaccurate), or stopped at the iteration limit with an
+            # iterate whose constraint residual is small: ADMM's iterates converge slowly
+            # in the tail, and discarding a near-feasible one starts a spiral of ramp-downs
+            # and worse linearisations (measured on K1).
+            ok = res.x is not None and (
+                res.info.status_val in (S.OSQP_SOLVED, S.OSQP_SOLVED_INACCURATE)
+                or (res.info.status_val == S.OSQP_MAX_ITER_REACHED
+                    and res.info.prim_res < MAX_ACCEPTED_RESIDUAL)
+            )
+            dw = np.asarray(res.x, float) if ok else np.zeros(tr.n_w)
+            iters = int(res.info.iter)
+        else:
+            dw, status, ok, iters = self._solve_qpsolvers(q, g, w)
+        t2 = time.perf_counter()
+        ok = ok and bool(np.all(np.isfinite(dw)))
+        # On failure keep linearising along the shifted trajectory and keep OSQP's warm
+        # start: restarting from a cold guess makes the next QPs fail too (measured).
+        self._w = w + dw if ok else w
+        _, u = tr.unpack(w + dw)
+        return Plan(u=u, success=ok, message=status, iterations=iters,
+                    prep_time_s=t1 - t0, feedback_time_s=t2 - t1)
+
+    def _solve_qpsolvers(self, q, g, w):
+        import qpsolvers
+
+        tr = self.transcription
+        self._A.data[:] = self._Ax
+        J = self._A[: self._n_g]
+        dw = qpsolvers.solve_qp(self._H, q, A=J, b=tr.ubg - g, lb=self._lbw - w,
+                                ub=self._ubw - w, solver=self.qp)
+        if dw is None:
+            return np.zeros(tr.n_w), "failed", False, 0
+        return np.asarray(dw, float), "solved", True, 0

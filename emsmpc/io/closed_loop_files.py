@@ -1,0 +1,189 @@
+"""A closed-loop :class:`~emsmpc.sim.closed_loop.ClosedLoopTrace` as files.
+
+    paths = write_trace(trace, "out/")   # {"npz": trace.npz, "metrics": ..., "summary": ...}
+
+``trace.npz``: every array of :meth:`ClosedLoopTrace.arrays` under its name, the labels
+``joint_names`` and ``group_names``, and ``units``, a JSON string mapping each name to
+its unit. Two grids: the plant's fine grid (``t``, ``q``, ``qd``, ``a``, ``q_ref``,
+``u_applied``; 1 kHz, M rows) and the controller's samples (``t_s``, ``q_meas``,
+``qd_meas``, ``u``, the solve times, ``status``, ``fallback``; 50 Hz, K rows; ``u[k]``
+is held on [t_s[k], t_s[k] + dt)). ``fallback`` is "" where the fresh solution was used.
+Plain numeric and unicode data: ``np.load`` needs no ``allow_pickle``.
+
+``metrics.json``: ``trace.metrics`` (RMSE and peak error per joint in deg, total
+stimulation, solve-time quantiles, deadline misses, fallback and status counts) plus
+problem, controller, noise, seed, duration, the labels, ``units`` and any extra entries
+of the caller; NaN and inf are written as null (strict JSON).
+
+``summary.txt``: :func:`trace_summary_text`, the few lines the CLI prints.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from emsmpc.io.solution_files import _strict
+from emsmpc.sim.closed_loop import ClosedLoopTrace
+
+#: Unit of each array of trace.npz ("1" dimensionless, "label" text).
+TRACE_UNITS: dict[str, str] = {
+    "t": "s",
+    "q": "rad",
+    "qd": "rad/s",
+    "a": "1",
+    "q_ref": "rad",
+    "u_applied": "1",
+    "t_s": "s",
+    "q_meas": "rad",
+    "qd_meas": "rad/s",
+    "u": "1",
+    "solve_time_s": "s",
+    "prep_time_s": "s",
+    "feedback_time_s": "s",
+    "q_min": "rad",
+    "q_max": "rad",
+    "status": "label",
+    "fallback": "label",
+    "joint_names": "label",
+    "group_names": "label",
+}
+NPZ_NAME = "trace.npz"
+METRICS_NAME = "metrics.json"
+SUMMARY_NAME = "summary.txt"
+
+
+def trace_arrays(trace: ClosedLoopTrace) -> dict[str, np.ndarray]:
+    """:meth:`ClosedLoopTrace.arrays`, the labels, and ``units`` (a JSON string)."""
+    out = dict(trace.arrays())
+    out["joint_names"] = np.array(trace.joint_names, dtype=str)
+    out["group_names"] = np.array(trace.group_names, dtype=str)
+    out["units"] = np.array(json.dumps({k: TRACE_UNITS.get(k, "?") for k in out}))
+    return out
+
+
+def _duration(trace: ClosedLoopTrace) -> float:
+    return float(trace.t[-1]) if trace.t.size else 0.0
+
+
+def trace_metrics(trace: ClosedLoopTrace, extra: Mapping[str, Any] | None = None
+                  ) -> dict[str, Any]:
+    """The content of metrics.json (strict JSON: NaN and inf are None)."""
+    d: dict[str, Any] = {
+        "problem": trace.problem,
+        "controller": trace.controller,
+        "noise": trace.noise,
+        "seed": trace.seed,
+        "duration_s": _duration(trace),
+        "joint_names": list(trace.joint_names),
+        "group_names": list(trace.group_names),
+        **trace.metrics,
+        "units": {
+            "metrics": "in the key names: _deg deg, _s s (solve_time_s, prep_time_s and "
+                       "feedback_time_s hold median/p99/max in s); total_stimulation_s is "
+                       "the time integral of u summed over the groups (s); counts are samples",
+            "arrays": {k: v for k, v in TRACE_UNITS.items()},
+        },
+    }
+    if extra:
+        d.update(extra)
+    return _strict(d)
+
+
+def _ms(value: float) -> str:
+    return f"{1e3 * value:.2f}" if math.isfinite(value) else "n/a"
+
+
+def trace_summary_text(trace: ClosedLoopTrace) -> str:
+    """A short human summary: tracking, stimulation, solve times, fallbacks."""
+    m = trace.metrics
+    dt = float(trace.t_s[1] - trace.t_s[0]) if trace.t_s.size > 1 else float("nan")
+    steps = m.get("steps", len(trace.status))
+    lines = [
+        f"{trace.problem} closed loop, controller {trace.controller}, noise {trace.noise}, "
+        f"seed {trace.seed}: {_duration(trace):g} s simulated ({steps} samples of "
+        f"{1e3 * dt:g} ms) in {trace.wall_time_s:.1f} s wall time",
+        "tracking (true plant angle vs reference, deg):",
+    ]
+    width = max([len("overall"), *(len(j) for j in trace.joint_names)])
+    lines.append(f"  {'joint':<{width}}   RMSE   peak")
+    for j in trace.joint_names:
+        lines.append(f"  {j:<{width}} {m['rmse_deg'][j]:6.2f} {m['peak_error_deg'][j]:6.2f}")
+    if len(trace.joint_names) > 1:
+        lines.append(f"  {'overall':<{width}} {m['rmse_deg_overall']:6.2f}")
+    dt_fine = float(trace.t[1] - trace.t[0]) if trace.t.size > 1 else 0.0
+    per_group = np.sum(trace.u_applied, axis=0) * dt_fine
+    groups = ", ".join(f"{g} {v:.2f}" for g, v in zip(trace.group_names, per_group, strict=True))
+    lines.append(f"total stimulation (integral of u): {m['total_stimulation_s']:.2f} s "
+                 f"({groups})")
+    st, deadline = m["solve_time_s"], m["deadline_s"]
+    misses = m["deadline_misses"]
+    lines.append(
+        f"solve time (ms): median {_ms(st['median'])}, p99 {_ms(st['p99'])}, max "
+        f"{_ms(st['max'])}; deadline {_ms(deadline)} ms: {misses} miss{'es' if misses != 1 else ''}"
+        f" ({100.0 * misses / max(steps, 1):.1f} % of samples)"
+    )
+    prep, feed = m["prep_time_s"], m["feedback_time_s"]
+    if np.any(trace.prep_time_s > 0) or np.any(trace.feedback_time_s > 0):
+        lines.append(
+            f"  RTI split (ms): preparation median {_ms(prep['median'])} / max "
+            f"{_ms(prep['max'])}, feedback median {_ms(feed['median'])} / max {_ms(feed['max'])}"
+        )
+    fallbacks = m["fallbacks"]
+    total = sum(fallbacks.values())
+    if total:
+        detail = ", ".join(f"{k} {v}" for k, v in sorted(fallbacks.items()))
+        lines.append(f"fallbacks: {total} of {steps} samples ({detail})")
+    else:
+        lines.append(f"fallbacks: none (0 of {steps} samples)")
+    statuses = ", ".join(f"{k} {v}" for k, v in sorted(m["statuses"].items()))
+    lines.append(f"statuses: {statuses}")
+    return "\n".join(lines)
+
+
+def write_trace(
+    trace: ClosedLoopTrace,
+    out_dir: str | Path,
+    *,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Path]:
+    """Write ``trace.npz``, ``metrics.json`` and ``summary.txt`` into ``out_dir``
+    (created). ``extra``: further JSON-ready entries for metrics.json (the CLI adds the
+    subject file and the solver). Returns {"npz": path, "metrics": path, "summary": path}.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    npz = out / NPZ_NAME
+    with npz.open("wb") as fh:  # a file object: np.savez would append ".npz" to a str
+        np.savez_compressed(fh, **trace_arrays(trace))
+    metrics = out / METRICS_NAME
+    metrics.write_text(
+        json.dumps(trace_metrics(trace, extra), indent=1, allow_nan=False) + "\n"
+    )
+    summary = out / SUMMARY_NAME
+    summary.write_text(trace_summary_text(trace) + "\n")
+    return {"npz": npz, "metrics": metrics, "summary": summary}
+
+
+def read_trace_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a ``trace.npz`` by name (``units`` stays a 0-d JSON string)."""
+    with np.load(Path(path), allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+__all__ = [
+    "METRICS_NAME",
+    "NPZ_NAME",
+    "SUMMARY_NAME",
+    "TRACE_UNITS",
+    "read_trace_npz",
+    "trace_arrays",
+    "trace_metrics",
+    "trace_summary_text",
+    "write_trace",
+]

@@ -1,0 +1,167 @@
+"""The closed-loop test of reference-problems.md: one short loop you can copy.
+
+    trace = closed_loop(problem, controller, duration=20.0, seed=0)
+    print(trace.metrics["rmse_deg"])
+
+Each sample: the plant's sensor reading goes to ``controller.step``; the command's
+(already safety-limited) stimulation drives the plant for one sample, integrated with
+CVODES on its 1 kHz output grid. Metrics are computed on that fine grid.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from emsmpc.controllers.base import Command, Controller
+from emsmpc.ocp.problems import NoiseCase, Problem
+from emsmpc.sim.plant import Plant
+
+
+@dataclass
+class ClosedLoopTrace:
+    """Everything a closed-loop run produced (SI; ``*_deg`` in the metrics only).
+
+    Fine grid (plant output, 1 kHz): t (M,), q, qd (M, nq), a (M, nu), q_ref (M, nq),
+    u_applied (M, nu). Samples (controller, 50 Hz): t_s (K,), q_meas, qd_meas (K, nq),
+    u (K, nu), solve_time_s, prep_time_s, feedback_time_s (K,), status, fallback (K,).
+    """
+
+    problem: str
+    controller: str
+    noise: str
+    seed: int
+    joint_names: tuple[str, ...]
+    group_names: tuple[str, ...]
+    q_min: np.ndarray
+    q_max: np.ndarray
+    deadline_s: float
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    a: np.ndarray
+    q_ref: np.ndarray
+    u_applied: np.ndarray
+    t_s: np.ndarray
+    q_meas: np.ndarray
+    qd_meas: np.ndarray
+    u: np.ndarray
+    solve_time_s: np.ndarray
+    prep_time_s: np.ndarray
+    feedback_time_s: np.ndarray
+    status: list[str]
+    fallback: list[str | None]
+    wall_time_s: float
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The numeric arrays, for an NPZ file."""
+        names = ("t", "q", "qd", "a", "q_ref", "u_applied", "t_s", "q_meas", "qd_meas", "u",
+                 "solve_time_s", "prep_time_s", "feedback_time_s", "q_min", "q_max")
+        out = {n: np.asarray(getattr(self, n)) for n in names}
+        out["status"] = np.array(self.status)
+        out["fallback"] = np.array([f or "" for f in self.fallback])
+        return out
+
+
+def _quantiles(x: np.ndarray) -> dict[str, float]:
+    if x.size == 0:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+    return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)),
+            "max": float(np.max(x))}
+
+
+def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
+    """RMSE and peak error per joint (deg, after ``settle_s``), total stimulation (s),
+    solve-time quantiles (s), fallback counts, deadline misses."""
+    keep = trace.t >= settle_s
+    err = trace.q[keep] - trace.q_ref[keep]
+    rmse = np.degrees(np.sqrt(np.mean(err**2, axis=0)))
+    peak = np.degrees(np.abs(err).max(axis=0))
+    dt_fine = float(trace.t[1] - trace.t[0]) if trace.t.size > 1 else 0.0
+    fallbacks = Counter(f for f in trace.fallback if f)
+    return {
+        "rmse_deg": {j: float(v) for j, v in zip(trace.joint_names, rmse, strict=True)},
+        "rmse_deg_overall": float(math.sqrt(np.mean(rmse**2))),
+        "peak_error_deg": {j: float(v) for j, v in zip(trace.joint_names, peak, strict=True)},
+        "total_stimulation_s": float(np.sum(trace.u_applied) * dt_fine),
+        "solve_time_s": _quantiles(trace.solve_time_s),
+        "prep_time_s": _quantiles(trace.prep_time_s),
+        "feedback_time_s": _quantiles(trace.feedback_time_s),
+        "deadline_s": trace.deadline_s,
+        "deadline_misses": int(np.sum(trace.solve_time_s > trace.deadline_s)),
+        "fallbacks": dict(fallbacks),
+        "statuses": dict(Counter(trace.status)),
+        "steps": len(trace.status),
+        "settle_s": settle_s,
+        "wall_time_s": trace.wall_time_s,
+    }
+
+
+def closed_loop(
+    problem: Problem,
+    controller: Controller,
+    plant: Plant | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+    noise: NoiseCase | str | None = None,
+    progress: Callable[[int, int, Command], None] | None = None,
+) -> ClosedLoopTrace:
+    """Run ``controller`` on the problem's closed-loop plant for ``duration`` s (default
+    the problem's closed-loop duration, 20 s) and return the trace with its metrics."""
+    dt = problem.dt
+    duration = problem.closed_loop.duration if duration is None else float(duration)
+    K = max(1, round(duration / dt))
+    plant = plant or Plant.from_problem(problem, noise=noise, seed=seed)
+    plant.reset(problem.x0)
+    controller.reset(problem.x0)
+    m = plant.model
+    nq, nu = m.nq, m.nu
+    fine_t, fine_x, fine_u = [np.array([0.0])], [plant.x[None, :]], [np.zeros((1, nu))]
+    t_s, qm, qdm, us = np.zeros(K), np.zeros((K, nq)), np.zeros((K, nq)), np.zeros((K, nu))
+    solve, prep, feed = np.zeros(K), np.zeros(K), np.zeros(K)
+    status: list[str] = []
+    fallback: list[str | None] = []
+    t_start = time.perf_counter()
+    for k in range(K):
+        t = k * dt
+        meas = plant.measure()
+        cmd = controller.step(t, meas)
+        step = plant.step(cmd.u)
+        fine_t.append(step.t)
+        fine_x.append(step.x)
+        fine_u.append(step.u_applied)
+        t_s[k], qm[k], qdm[k], us[k] = t, meas.q, meas.qd, cmd.u
+        solve[k], prep[k], feed[k] = cmd.solve_time_s, cmd.prep_time_s, cmd.feedback_time_s
+        status.append(cmd.status.value)
+        fallback.append(cmd.fallback_reason.value if cmd.fallback_reason else None)
+        if progress is not None:
+            progress(k, K, cmd)
+    wall = time.perf_counter() - t_start
+    t_f = np.concatenate(fine_t)
+    x_f = np.vstack(fine_x)
+    sl = m.slices()
+    q_ref, _, _ = problem.reference(t_f)
+    trace = ClosedLoopTrace(
+        problem=problem.name,
+        controller=getattr(controller, "name", type(controller).__name__),
+        noise=plant.sensor.noise.name if plant.sensor is not None else "none",
+        seed=seed,
+        joint_names=m.free_joints,
+        group_names=m.stimulated,
+        q_min=problem.q_min,
+        q_max=problem.q_max,
+        deadline_s=float(getattr(controller, "deadline_s", dt)),
+        t=t_f, q=x_f[:, sl["q"]], qd=x_f[:, sl["qd"]], a=x_f[:, sl["a"]], q_ref=q_ref,
+        u_applied=np.vstack(fine_u), t_s=t_s, q_meas=qm, qd_meas=qdm, u=us,
+        solve_time_s=solve, prep_time_s=prep, feedback_time_s=feed,
+        status=status, fallback=fallback, wall_time_s=wall,
+    )
+    trace.metrics = metrics(trace)
+    return trace

@@ -1,0 +1,140 @@
+"""``emsmpc simulate`` and ``emsmpc demo``, run the way a user runs them (short runs)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from emsmpc.cli import main
+from emsmpc.io.closed_loop_files import read_trace_npz
+from emsmpc.io.closed_loop_plots import PLOT_NAMES
+
+HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def run(argv: list[str]) -> int:
+    """main()'s exit code, whether it returns it or argparse exits."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def _strict_json(path: Path) -> dict:
+    def no_constant(name: str) -> None:
+        raise AssertionError(f"{path.name} holds {name}: not strict JSON")
+
+    return json.loads(path.read_text(), parse_constant=no_constant)
+
+
+def _check_outputs(out: Path, samples: int, nq: int, nu: int) -> dict:
+    """The files exist with consistent shapes; returns metrics.json."""
+    arrays = read_trace_npz(out / "trace.npz")
+    fine = arrays["t"].size
+    assert fine == 20 * samples + 1  # 1 kHz plant grid over 20 ms samples, plus t = 0
+    for name in ("q", "qd", "q_ref"):
+        assert arrays[name].shape == (fine, nq), name
+    assert arrays["a"].shape == (fine, nu) and arrays["u_applied"].shape == (fine, nu)
+    assert arrays["t_s"].shape == (samples,) and arrays["u"].shape == (samples, nu)
+    assert arrays["q_meas"].shape == (samples, nq)
+    for name in ("solve_time_s", "prep_time_s", "feedback_time_s", "status", "fallback"):
+        assert arrays[name].shape == (samples,), name
+    assert np.all((arrays["u"] >= 0.0) & (arrays["u"] <= 1.0))
+    units = json.loads(str(arrays["units"]))
+    assert units["q"] == "rad" and units["t"] == "s" and units["u"] == "1"
+    assert units["solve_time_s"] == "s"
+
+    metrics = _strict_json(out / "metrics.json")
+    assert metrics["steps"] == samples
+    assert set(metrics["rmse_deg"]) == set(arrays["joint_names"].tolist())
+    assert metrics["units"]["arrays"]["q"] == "rad"
+    for key in ("median", "p99", "max"):
+        assert metrics["solve_time_s"][key] > 0.0
+    assert isinstance(metrics["fallbacks"], dict)
+    assert sum(metrics["statuses"].values()) == samples
+    assert metrics["deadline_s"] == pytest.approx(0.02)
+
+    summary = (out / "summary.txt").read_text()
+    assert "RMSE" in summary and "solve time (ms)" in summary and "fallbacks" in summary
+    if HAVE_MPL:
+        for name in PLOT_NAMES:
+            data = (out / name).read_bytes()
+            assert data[:8] == PNG_MAGIC and len(data) > 10_000, name
+    return metrics
+
+
+def test_simulate_k1_rti_writes_trace_metrics_summary_and_plots(tmp_path, capfd):
+    out = tmp_path / "k1-rti"
+    argv = ["simulate", "--problem", "k1", "--controller", "rti", "--duration", "1",
+            "--out", str(out)]
+    assert run(argv) == 0
+    stdout = capfd.readouterr().out
+    assert "rti-osqp built in" in stdout
+    assert "t =   1.0 / 1 s: solve" in stdout  # the progress line per simulated second
+    assert "knee_flexion" in stdout and "deadline 20.00 ms" in stdout
+    assert f"{out / 'metrics.json'} written" in stdout
+    metrics = _check_outputs(out, samples=50, nq=1, nu=2)
+    assert metrics["problem"] == "K1" and metrics["controller"] == "rti-osqp"
+    assert metrics["noise"] == "nominal" and metrics["seed"] == 0
+    assert metrics["qp"] == "osqp" and metrics["solver"] is None
+    assert metrics["rmse_deg"]["knee_flexion"] >= 0.0
+    assert metrics["prep_time_s"]["median"] > 0.0  # RTI reports its split
+    # the printed summary is summary.txt
+    assert (out / "summary.txt").read_text().strip() in stdout
+
+
+def test_simulate_quiet_imu_prints_only_summary_and_paths(tmp_path, capfd):
+    out = tmp_path / "imu"
+    assert run(["simulate", "--noise", "imu", "--seed", "3", "--duration", "0.5", "--quiet",
+                "--out", str(out)]) == 0
+    stdout = capfd.readouterr().out
+    assert "t = " not in stdout and "building" not in stdout
+    assert "noise imu, seed 3" in stdout
+    metrics = _strict_json(out / "metrics.json")
+    assert metrics["noise"] == "imu" and metrics["seed"] == 3 and metrics["steps"] == 25
+
+
+def test_simulate_k1_nmpc_fatrop(tmp_path, capfd):
+    out = tmp_path / "k1-nmpc"
+    assert run(["simulate", "--controller", "nmpc", "--solver", "fatrop", "--duration", "0.5",
+                "--out", str(out)]) == 0
+    stdout = capfd.readouterr().out
+    assert "nmpc-fatrop built in" in stdout
+    metrics = _check_outputs(out, samples=25, nq=1, nu=2)
+    assert metrics["controller"] == "nmpc-fatrop" and metrics["solver"] == "fatrop"
+    assert metrics["prep_time_s"]["max"] == 0.0  # no RTI split for NMPC
+
+
+def test_demo_runs_k1_rti_osqp(tmp_path, capfd):
+    out = tmp_path / "demo"
+    assert run(["demo", "--duration", "1", "--out", str(out)]) == 0
+    stdout = capfd.readouterr().out
+    first = stdout.splitlines()[0]
+    assert first.startswith("emsmpc demo: K1") and "RTI" in first and "OSQP" in first
+    assert "controller rti-osqp, noise nominal" in stdout
+    metrics = _check_outputs(out, samples=50, nq=1, nu=2)
+    assert metrics["controller"] == "rti-osqp"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["simulate", "--controller", "mpc"], "invalid choice: 'mpc'"),
+        (["simulate", "--noise", "loud"], "invalid choice: 'loud'"),
+        (["simulate", "--qp", "nosuchqp", "--duration", "0.1"], "nosuchqp"),
+        (["simulate", "--problem", "K9"], "--problem must be one of"),
+        (["simulate", "--duration", "-1"], "--duration must be"),
+        (["simulate", "--controller", "nmpc", "--qp", "osqp"], "--qp is for --controller rti"),
+        (["simulate", "--solver", "ipopt"], "--solver is for --controller nmpc"),
+        (["demo", "--duration", "nan"], "--duration must be"),
+    ],
+)
+def test_simulate_bad_input_exits_2_with_a_message(argv, message, tmp_path, capfd):
+    assert run([*argv, "--out", str(tmp_path / "x")]) == 2
+    err = capfd.readouterr().err
+    assert message in err
