@@ -95,7 +95,10 @@ class RecedingHorizonController:
         self.u_last = np.zeros(m.nu)
         self._fallback: np.ndarray | None = None  # remaining shifted plan (k, nu)
         self._reset_solver()
-        self._initialise(np.clip(np.asarray(x0, float), self._x_lo, self._x_hi))
+        try:
+            self._initialise(np.clip(np.asarray(x0, float), self._x_lo, self._x_hi))
+        except Exception:  # no initial plan: the first steps fall back and say so
+            self._reset_solver()
 
     def _initialise(self, x0: np.ndarray) -> None:
         """Prepare the first plan before the loop starts (no deadline applies here)."""

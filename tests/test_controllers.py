@@ -1,0 +1,126 @@
+"""Receding-horizon controllers in the closed loop: bounded output, fallbacks, tracking."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from emsmpc.controllers.base import FallbackReason, Measurement, Status
+from emsmpc.controllers.receding import Plan
+from emsmpc.controllers.rti import RtiController
+from emsmpc.ocp import problems
+from emsmpc.sim.closed_loop import closed_loop, metrics
+
+RELAXED = 1.0  # s: a deadline no solve misses, so runs do not depend on machine load
+
+
+@pytest.fixture(scope="module")
+def k1():
+    return problems.k1()
+
+
+@pytest.fixture(scope="module")
+def rti(k1):
+    return RtiController(k1, deadline_s=RELAXED)
+
+
+def test_every_command_is_bounded_and_in_device_limits(k1, rti):
+    trace = closed_loop(k1, rti, duration=2.0, seed=3)
+    assert np.all(np.isfinite(trace.u)) and trace.u.min() >= 0.0 and trace.u.max() <= 1.0
+    assert np.all(np.abs(np.diff(trace.u, axis=0)) <= rti.safety.limits.du_max + 1e-12)
+    cmd = rti.step(2.0, Measurement(2.0, trace.q_meas[-1], trace.qd_meas[-1]))
+    dev = k1.model.device
+    assert np.all(cmd.current_ma <= dev.max_current_ma + 1e-9)
+    assert np.all(cmd.pulse_width_us <= dev.max_pulse_width_us + 1e-9)
+
+
+def test_k1_rti_tracks_offset_free_within_the_stated_bound(k1, rti):
+    """Plant 20 % weaker, piecewise recruitment, fatigue, 0.5 deg / 5 deg/s noise.
+    After the first second (the disturbance estimate converging from zero), RMSE
+    < 2 deg: what is left is noise, activation lag and the recruitment threshold when
+    the flexors take over at the 90 deg end of each repetition. Without the disturbance
+    estimate the same controller lags the whole way (asserted worse)."""
+    with_d = metrics(closed_loop(k1, rti, duration=8.0, seed=0), settle_s=1.0)
+    plain = RtiController(k1, deadline_s=RELAXED, offset_free=False)
+    without = metrics(closed_loop(k1, plain, duration=8.0, seed=0), settle_s=1.0)
+    assert with_d["rmse_deg"]["knee_flexion"] < 2.0, with_d["rmse_deg"]
+    assert with_d["rmse_deg"]["knee_flexion"] < without["rmse_deg"]["knee_flexion"]
+    assert with_d["fallbacks"].get("solver_failed", 0) <= 5
+
+
+class _Failing(RtiController):
+    def _plan(self, t, x_hat, p_hat, u_prev):
+        raise RuntimeError("injected solver crash")
+
+
+class _Late(RtiController):
+    def _plan(self, t, x_hat, p_hat, u_prev):
+        plan = super()._plan(t, x_hat, p_hat, u_prev)
+        return Plan(plan.u, plan.success, plan.message, plan.iterations)
+
+
+def _measure(k1, q_deg=90.0):
+    return Measurement(0.0, np.radians([q_deg]), np.zeros(1))
+
+
+def test_solver_crash_ramps_down_and_never_raises(k1):
+    ctrl = _Failing(k1, deadline_s=RELAXED)
+    ctrl.u_last = np.array([0.35, 0.2])
+    seen = []
+    for k in range(6):
+        cmd = ctrl.step(0.02 * k, Measurement(0.02 * k, np.radians([90.0]), np.zeros(1)))
+        seen.append(cmd.u.copy())
+        assert cmd.status is Status.FALLBACK_RAMP
+        assert cmd.fallback_reason is FallbackReason.SOLVER_FAILED
+        assert "injected solver crash" in cmd.message
+    seen = np.array(seen)
+    assert np.all(np.diff(seen, axis=0) <= 0) and np.all(seen[-1] == 0.0)
+
+
+def test_missed_deadline_uses_the_shifted_plan_then_ramps(k1):
+    ctrl = RtiController(k1, deadline_s=RELAXED)
+    meas = Measurement(0.0, np.radians([90.0]), np.zeros(1))
+    ok = ctrl.step(0.0, meas)
+    ok = ctrl.step(0.02, replace(meas, t=0.02))
+    assert ok.status is Status.OK
+    ctrl.deadline_s = 0.0  # every solve is now late
+    statuses = [ctrl.step(0.02 * k, replace(meas, t=0.02 * k)) for k in range(2, 2 + k1.N + 3)]
+    assert statuses[0].status is Status.FALLBACK_SHIFTED
+    assert all(c.fallback_reason is FallbackReason.DEADLINE_MISSED for c in statuses)
+    assert statuses[-1].status is Status.FALLBACK_RAMP  # the plan ran out
+
+
+@pytest.mark.parametrize(
+    ("q", "qd", "t_meas", "reason"),
+    [
+        ([np.nan], [0.0], 0.0, FallbackReason.INVALID_MEASUREMENT),
+        ([1.5], [np.inf], 0.0, FallbackReason.INVALID_MEASUREMENT),
+        ([1.5], [100.0], 0.0, FallbackReason.INVALID_MEASUREMENT),
+        ([1.5], [0.0], -1.0, FallbackReason.STALE_MEASUREMENT),
+    ],
+)
+def test_bad_measurements_ramp_down_and_recover(k1, rti, q, qd, t_meas, reason):
+    rti.reset(k1.x0)
+    rti.u_last = np.array([0.3, 0.3])
+    cmd = rti.step(0.0, Measurement(t_meas, np.array(q), np.array(qd)))
+    assert cmd.status is Status.FALLBACK_RAMP and cmd.fallback_reason is reason
+    assert np.all(cmd.u <= 0.3 - rti.safety.limits.ramp_rate + 1e-12)
+    # The next valid measurements are used again (the first QP after a reset may need
+    # more than OSQP's iteration budget, so allow a few samples).
+    after = [rti.step(0.02 * k, Measurement(0.02 * k, np.radians([90.0]), np.zeros(1)))
+             for k in range(1, 5)]
+    assert any(c.status is Status.OK for c in after)
+
+
+def test_joint_beyond_its_range_stops_the_groups_pushing_it_further(k1, rti):
+    rti.reset(k1.x0)
+    beyond = k1.q_max + np.radians(8.0)  # knee flexed past 150 deg + margin
+    cmd = rti.step(0.0, Measurement(0.0, beyond, np.zeros(1)))
+    flexors = k1.model.stimulated.index("knee_flexors")
+    assert cmd.u[flexors] == 0.0
+    assert cmd.status in (Status.STOPPED, Status.OK, Status.FALLBACK_SHIFTED,
+                          Status.FALLBACK_RAMP)
+    if cmd.status is Status.STOPPED:
+        assert cmd.fallback_reason is FallbackReason.ROM_EXCEEDED
