@@ -192,7 +192,7 @@ class RtiController(RecedingHorizonController):
                 self._setup_osqp(q, lo, hi)
             else:
                 self._osqp.update(q=q, l=lo, u=hi, Ax=self._Ax)
-            res = self._osqp.solve()
+            res = self._osqp.solve(raise_error=False)  # a failure is a status here
             status = str(res.info.status)
             S = osqp.SolverStatus
             # Solved (or solved inaccurate), or stopped at the iteration limit with an
