@@ -13,7 +13,11 @@ import numpy as np
 from emsmpc.controllers.receding import Plan, RecedingHorizonController
 from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.solvers import FatropOptions, NlpSolver, SolverOptions
-from emsmpc.ocp.transcription import TranscriptionOptions, transcribe
+from emsmpc.ocp.transcription import (
+    TranscriptionOptions,
+    default_transcription,
+    transcribe,
+)
 
 
 class NmpcController(RecedingHorizonController):
@@ -22,7 +26,7 @@ class NmpcController(RecedingHorizonController):
     Args:
         problem: the reference problem; its settings give N, dt and the weights.
         solver: solver options (default fatrop, expanded to SX: measured fastest).
-        transcription: default multiple shooting with the measured RK4 substeps.
+        transcription: default :func:`default_transcription` (by measured stiffness).
         **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
     """
 
@@ -35,7 +39,9 @@ class NmpcController(RecedingHorizonController):
         transcription: TranscriptionOptions | None = None,
         **kwargs: object,
     ) -> None:
-        self.transcription = transcribe(problem, problem.N, transcription)
+        self.transcription = transcribe(
+            problem, problem.N, transcription or default_transcription(problem)
+        )
         self.solver = NlpSolver(self.transcription, solver or FatropOptions(expand=True))
         self.name = f"nmpc-{self.solver.name}"
         super().__init__(problem, **kwargs)

@@ -29,7 +29,11 @@ from emsmpc.controllers.receding import Plan, RecedingHorizonController
 from emsmpc.errors import ConfigError
 from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
-from emsmpc.ocp.transcription import TranscriptionOptions, transcribe
+from emsmpc.ocp.transcription import (
+    TranscriptionOptions,
+    default_transcription,
+    transcribe,
+)
 
 
 def _csc(M: ca.DM | ca.Sparsity, values: np.ndarray | None = None) -> sp.csc_matrix:
@@ -51,7 +55,7 @@ class RtiController(RecedingHorizonController):
     Args:
         problem: the reference problem.
         qp: "osqp" (set up once, updated each sample) or a qpsolvers solver name.
-        transcription: default multiple shooting with the measured RK4 substeps.
+        transcription: default :func:`default_transcription` (by measured stiffness).
         osqp_settings: extra OSQP settings (eps_abs, max_iter, ...).
         **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
     """
@@ -66,7 +70,7 @@ class RtiController(RecedingHorizonController):
         osqp_settings: dict | None = None,
         **kwargs: object,
     ) -> None:
-        tr = transcribe(problem, problem.N, transcription)
+        tr = transcribe(problem, problem.N, transcription or default_transcription(problem))
         self.transcription = tr
         self.qp = qp
         self.name = f"rti-{qp}"

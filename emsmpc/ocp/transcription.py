@@ -83,6 +83,18 @@ def default_substeps(problem: Problem) -> int:
     return max(1, math.ceil(stiffness(problem) * problem.dt / RK4_STABILITY_MARGIN))
 
 
+#: Above this many RK4 substeps per interval, collocation is the default transcription.
+MAX_DEFAULT_SUBSTEPS = 4
+
+
+def default_transcription(problem: Problem) -> TranscriptionOptions:
+    """Multiple shooting when a few RK4 substeps are stable along the reference (K1: 1),
+    Radau collocation otherwise (L5: 30 would be needed)."""
+    if default_substeps(problem) <= MAX_DEFAULT_SUBSTEPS:
+        return TranscriptionOptions(scheme=Scheme.MULTIPLE_SHOOTING)
+    return TranscriptionOptions(scheme=Scheme.COLLOCATION)
+
+
 @dataclass(frozen=True)
 class TranscriptionOptions:
     """How to transcribe.
