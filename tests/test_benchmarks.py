@@ -52,3 +52,29 @@ def test_ode_eval_quick(tmp_path):
         assert {"rel_tol", "max_rel_err", "agree"} <= set(r["c_vs_vm"])
         assert r["c_status"]
     assert (tmp_path / "ode_eval_quick.md").read_text().startswith("# Leg ODE")
+
+
+def test_offline_solve_quick(tmp_path):
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "offline_solve.py"), "--quick", "--out",
+         str(tmp_path)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads((tmp_path / "offline_solve_quick.json").read_text())
+    assert data["quick"] and data["machine"]["casadi"] and data["environment"]["OMP_NUM_THREADS"]
+    assert data["substeps"]["K1"]["default_substeps"] >= 1
+    cases = {(c["case"]["scheme"], c["case"]["solver"]): c for c in data["cases"]}
+    assert set(cases) == {(s, v) for s in ("ms", "collocation") for v in ("ipopt", "fatrop")}
+    for c in cases.values():
+        assert c["outcome"] == "completed", (c["label"], c["outcome"], c.get("error"))
+        numbers = [c["build_s"][k] for k in ("model", "transcription", "solver")]
+        numbers += [c["cold_summary"]["time_s"][s] for s in ("min", "median", "max")]
+        numbers += [c["warm"]["time_s"], *c["rmse_deg"].values()]
+        assert all(math.isfinite(v) and v > 0 for v in numbers), c["label"]
+        assert c["cold_summary"]["n"] == 1 and c["cold"][0]["iterations"] > 0
+        assert c["cold_summary"]["success"] and c["warm"]["success"]
+        assert c["reference"] and abs(c["agreement"]["rel_objective_diff"]) < 1e-6
+        if c["case"]["solver"] == "ipopt":
+            assert c["cold"][0]["ipopt_timing"]["OverallAlgorithm"]["wall"] > 0
+    assert (tmp_path / "offline_solve_quick.md").read_text().startswith("# Offline OCP")
