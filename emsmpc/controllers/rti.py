@@ -188,6 +188,14 @@ class RtiController(RecedingHorizonController):
         hi = np.concatenate([tr.ubg - g, self._ubw - w])
         q = np.asarray(grad, float).ravel()
         t1 = time.perf_counter()
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(self._Ax))
+                and np.all(np.isfinite(q)) and np.all(lo <= hi)):
+            # OSQP would reject the update and silently solve its previous QP. Start the
+            # next linearisation afresh from the estimate instead.
+            self._w = None
+            _, u = tr.unpack(w)
+            return Plan(u=u, success=False, message="linearisation not finite",
+                        prep_time_s=t1 - t0)
         if self.qp == "osqp":
             import osqp
 
