@@ -55,16 +55,6 @@ class _Failing(RtiController):
         raise RuntimeError("injected solver crash")
 
 
-class _Late(RtiController):
-    def _plan(self, t, x_hat, p_hat, u_prev):
-        plan = super()._plan(t, x_hat, p_hat, u_prev)
-        return Plan(plan.u, plan.success, plan.message, plan.iterations)
-
-
-def _measure(k1, q_deg=90.0):
-    return Measurement(0.0, np.radians([q_deg]), np.zeros(1))
-
-
 def test_solver_crash_ramps_down_and_never_raises(k1):
     ctrl = _Failing(k1, deadline_s=RELAXED)
     ctrl.u_last = np.array([0.35, 0.2])
@@ -114,13 +104,24 @@ def test_bad_measurements_ramp_down_and_recover(k1, rti, q, qd, t_meas, reason):
     assert any(c.status is Status.OK for c in after)
 
 
-def test_joint_beyond_its_range_stops_the_groups_pushing_it_further(k1, rti):
-    rti.reset(k1.x0)
-    beyond = k1.q_max + np.radians(8.0)  # knee flexed past 150 deg + margin
-    cmd = rti.step(0.0, Measurement(0.0, beyond, np.zeros(1)))
-    flexors = k1.model.stimulated.index("knee_flexors")
-    assert cmd.u[flexors] == 0.0
-    assert cmd.status in (Status.STOPPED, Status.OK, Status.FALLBACK_SHIFTED,
-                          Status.FALLBACK_RAMP)
-    if cmd.status is Status.STOPPED:
-        assert cmd.fallback_reason is FallbackReason.ROM_EXCEEDED
+class _Fixed(RtiController):
+    """Always plans both knee groups at 0.2 (a successful solve), to isolate the guard."""
+
+    def _plan(self, t, x_hat, p_hat, u_prev):
+        return Plan(np.full((self.N, 2), 0.2), True, "fixed")
+
+
+@pytest.mark.parametrize(("side", "stopped_group"), [("above", "knee_flexors"),
+                                                      ("below", "knee_extensors")])
+def test_joint_beyond_its_range_stops_the_groups_pushing_it_further(k1, side, stopped_group):
+    ctrl = _Fixed(k1, deadline_s=RELAXED)
+    margin = ctrl.safety.limits.rom_margin_rad + np.radians(1.0)
+    q = k1.q_max + margin if side == "above" else k1.q_min - margin
+    cmd = ctrl.step(0.0, Measurement(0.0, q, np.zeros(1)))
+    names = k1.model.stimulated
+    assert cmd.status is Status.STOPPED and cmd.fallback_reason is FallbackReason.ROM_EXCEEDED
+    assert cmd.u[names.index(stopped_group)] == 0.0
+    other = next(g for g in names if g != stopped_group)
+    assert cmd.u[names.index(other)] == pytest.approx(0.2)  # the group pushing back stays
+    inside = ctrl.step(0.02, Measurement(0.02, np.radians([90.0]), np.zeros(1)))
+    assert inside.status is Status.OK and np.allclose(inside.u, 0.2)

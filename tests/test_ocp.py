@@ -247,6 +247,20 @@ def test_warm_start_reuses_the_solution(k1):
     assert warm.objective == pytest.approx(cold.objective, rel=1e-7)
 
 
+def test_simulated_initial_guess_is_the_unstimulated_model_and_converges(k1):
+    opt = OfflineOptimizer(k1, 1.0, MS, IpoptOptions())
+    w = opt.initial_guess("simulate", k1.x0)
+    x, u = opt.transcription.unpack(w)
+    assert np.all(u == 0.0) and np.all(x[:, 2:] == 0.0)  # no stimulation, no activation
+    # The unstimulated knee at 90 deg is pushed toward extension by its passive moment.
+    assert x[-1, 0] < k1.x0[0] - np.radians(2.0)
+    sol = opt.solve(initial_guess="simulate")
+    assert sol.success
+    assert sol.objective == pytest.approx(opt.solve().objective, rel=1e-6)
+    with pytest.raises(ConfigError, match="initial_guess must be one of"):
+        opt.initial_guess("zeros", k1.x0)
+
+
 def test_solution_reports_terms_torques_and_status(k1_solutions):
     sol = k1_solutions[("ms", "ipopt")]
     assert sum(sol.cost_terms.values()) == pytest.approx(sol.objective, rel=1e-9)

@@ -51,21 +51,12 @@ class NmpcController(RecedingHorizonController):
         self._lam_g: np.ndarray | None = None
         self._lam_w: np.ndarray | None = None
 
-    def _initial_guess(self, x_hat: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray,
-                       u_prev: np.ndarray) -> np.ndarray:
-        tr, m = self.transcription, self.problem.model
-        x = np.tile(x_hat, (self.N + 1, 1))
-        x[1:, : m.nq] = q_ref[1:]
-        x[1:, m.nq : 2 * m.nq] = qd_ref[1:]
-        x = np.clip(x, tr.lbw[tr.x_idx].T, tr.ubw[tr.x_idx].T)
-        return tr.pack(x, np.tile(u_prev, (self.N, 1)), u_prev)
-
     def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
         tr = self.transcription
         q_ref, qd_ref = self.reference_window(t)
         P = tr.parameters(x_hat, q_ref, qd_ref, u_prev, p_hat)
         if self._w is None:
-            res = self.solver.solve(P, self._initial_guess(x_hat, q_ref, qd_ref, u_prev))
+            res = self.solver.solve(P, tr.reference_guess(x_hat, q_ref, qd_ref, u_prev))
         else:
             w0, lam_g, lam_w = tr.shift(self._w, self._lam_g, self._lam_w)
             w0[tr.x_idx[:, 0]] = x_hat  # the new initial state

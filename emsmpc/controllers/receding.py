@@ -73,9 +73,7 @@ class RecedingHorizonController:
         self.deadline_s = problem.dt if deadline_s is None else float(deadline_s)
         self.offset_free = offset_free
         self.N = problem.N
-        m = problem.model
-        self._x_lo, self._x_hi = np.array(m.x_min, float), np.array(m.x_max, float)
-        self._x_lo[: m.nq], self._x_hi[: m.nq] = problem.q_min, problem.q_max
+        self._x_lo, self._x_hi = problem.x_min, problem.x_max
         self.reset(problem.x0)
 
     # -- to implement --------------------------------------------------------------------

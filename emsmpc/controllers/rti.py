@@ -23,6 +23,7 @@ import time
 
 import casadi as ca
 import numpy as np
+import osqp
 import scipy.sparse as sp
 
 from emsmpc.controllers.receding import Plan, RecedingHorizonController
@@ -36,11 +37,12 @@ from emsmpc.ocp.transcription import (
 )
 
 
-def _csc(M: ca.DM | ca.Sparsity, values: np.ndarray | None = None) -> sp.csc_matrix:
-    spars = M if isinstance(M, ca.Sparsity) else M.sparsity()
-    data = np.asarray(M.nonzeros(), float) if values is None else values
+def _csc(M: ca.DM) -> sp.csc_matrix:
+    """A CasADi DM as a scipy CSC matrix with the same sparsity."""
+    spars = M.sparsity()
     return sp.csc_matrix(
-        (data, np.asarray(spars.row()), np.asarray(spars.colind())), shape=spars.shape
+        (np.asarray(M.nonzeros(), float), np.asarray(spars.row()), np.asarray(spars.colind())),
+        shape=spars.shape,
     )
 
 
@@ -139,48 +141,33 @@ class RtiController(RecedingHorizonController):
         tr, m = self.transcription, self.problem.model
         q_ref, qd_ref = self.reference_window(0.0)
         u0 = np.zeros(m.nu)
-        x = np.tile(x0, (self.N + 1, 1))
-        x[1:, : m.nq] = q_ref[1:]
-        x[1:, m.nq : 2 * m.nq] = qd_ref[1:]
-        w0 = np.clip(tr.pack(x, np.zeros((self.N, m.nu)), u0), tr.lbw, tr.ubw)
-        res = self._init_solver.solve(tr.parameters(x0, q_ref, qd_ref, u0, m.p_nominal), w0)
+        P = tr.parameters(x0, q_ref, qd_ref, u0, m.p_nominal)
+        res = self._init_solver.solve(P, tr.reference_guess(x0, q_ref, qd_ref, u0))
         if res.success:
-            self._w = res.w
             # One untimed QP at the optimum sets OSQP up and warms its iterates (a cold
             # OSQP needed > 1000 iterations on this QP, a warm one ~50).
-            self._w = np.array(self._w)
-            w_keep = self._w.copy()
-            self._linearisation_point = lambda *args: w_keep.copy()  # type: ignore[method-assign]
-            try:
-                self._plan(0.0, x0, m.p_nominal, u0)
-            finally:
-                del self._linearisation_point
-            self._w = w_keep
+            self._qp_step(res.w, P)
+            self._w = res.w
 
     def _setup_osqp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-        import osqp
-
         self._osqp = osqp.OSQP()
         self._osqp.setup(sp.triu(self._H, format="csc"), q, self._A.copy(), lo, hi,
                          **self._settings)
-
-    def _linearisation_point(self, x_hat, q_ref, qd_ref, u_prev) -> np.ndarray:
-        tr, m = self.transcription, self.problem.model
-        if self._w is None:
-            x = np.tile(x_hat, (self.N + 1, 1))
-            x[1:, : m.nq] = q_ref[1:]
-            x[1:, m.nq : 2 * m.nq] = qd_ref[1:]
-            w = tr.pack(x, np.tile(u_prev, (self.N, 1)), u_prev)
-        else:
-            w, _, _ = tr.shift(self._w)
-        return np.clip(w, tr.lbw, tr.ubw)
 
     def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
         tr = self.transcription
         t0 = time.perf_counter()
         q_ref, qd_ref = self.reference_window(t)
-        w = self._linearisation_point(x_hat, q_ref, qd_ref, u_prev)
-        P = tr.parameters(x_hat, q_ref, qd_ref, u_prev, p_hat)
+        if self._w is None:
+            w = tr.reference_guess(x_hat, q_ref, qd_ref, u_prev)
+        else:
+            w = np.clip(tr.shift(self._w)[0], tr.lbw, tr.ubw)
+        return self._qp_step(w, tr.parameters(x_hat, q_ref, qd_ref, u_prev, p_hat), t0)
+
+    def _qp_step(self, w: np.ndarray, P: np.ndarray, t0: float | None = None) -> Plan:
+        """One Gauss-Newton QP at the linearisation point w for parameters P."""
+        tr = self.transcription
+        t0 = time.perf_counter() if t0 is None else t0
         g, J, grad = self._lin(w, P)
         g = np.asarray(g, float).ravel()
         self._Ax[self._J_pos] = np.asarray(J.nonzeros(), float)
@@ -197,8 +184,6 @@ class RtiController(RecedingHorizonController):
             return Plan(u=u, success=False, message="linearisation not finite",
                         prep_time_s=t1 - t0)
         if self.qp == "osqp":
-            import osqp
-
             if self._osqp is None:
                 self._A.data[:] = self._Ax
                 self._setup_osqp(q, lo, hi)

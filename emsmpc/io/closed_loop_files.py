@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from emsmpc.io.solution_files import _strict
+from emsmpc.io.solution_files import _strict, read_npz
 from emsmpc.sim.closed_loop import ClosedLoopTrace
 
 #: Unit of each array of trace.npz ("1" dimensionless, "label" text).
@@ -170,10 +170,7 @@ def write_trace(
     return {"npz": npz, "metrics": metrics, "summary": summary}
 
 
-def read_trace_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a ``trace.npz`` by name (``units`` stays a 0-d JSON string)."""
-    with np.load(Path(path), allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+read_trace_npz = read_npz
 
 
 __all__ = [

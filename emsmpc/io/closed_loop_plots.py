@@ -25,6 +25,7 @@ import numpy as np
 
 from emsmpc.io.solution_plots import (
     _DPI,
+    _activation_panels,
     _finish,
     _group_colour,
     _groups_by_joint,
@@ -126,20 +127,9 @@ def plot_stimulation(trace: ClosedLoopTrace, path: str | Path) -> Path:
 
 def plot_activations(trace: ClosedLoopTrace, path: str | Path) -> Path:
     """``activations.png``: the plant's activations a (0..1) per group."""
-    Figure, FigureCanvasAgg, _ = _mpl()
-    tr = trace
-    panels = _groups_by_joint(tr)
-    fig, axes = _panels(Figure, FigureCanvasAgg, len(panels))
-    for ax, (label, idx) in zip(axes, panels, strict=True):
-        for i in idx:
-            g = tr.group_names[i]
-            ax.plot(tr.t, tr.a[:, i], color=_group_colour(g), lw=1.4,
-                    label=f"{g} (max {tr.a[:, i].max():.2f})")
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_ylabel("activation (0..1)")
-        ax.set_title(label, fontsize=9, loc="left")
-        ax.legend(fontsize=8, loc="upper right")
-    return _finish(fig, axes, tr, _title(tr, "muscle activation (plant, true)"), Path(path))
+    fig, axes = _activation_panels(trace)
+    return _finish(fig, axes, trace, _title(trace, "muscle activation (plant, true)"),
+                   Path(path))
 
 
 def _plain_log_ticks(axis: Any) -> None:

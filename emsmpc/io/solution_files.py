@@ -151,10 +151,14 @@ def write_solution(
     return {"npz": npz, "summary": summary}
 
 
-def read_solution_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a ``solution.npz`` by name (``units`` stays a 0-d JSON string)."""
+def read_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of an emsmpc ``.npz`` (solution or trace) by name; ``units`` stays a
+    0-d JSON string."""
     with np.load(Path(path), allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
+
+
+read_solution_npz = read_npz
 
 
 __all__ = [
@@ -162,6 +166,7 @@ __all__ = [
     "SOLUTION_ARRAYS",
     "SOLUTION_UNITS",
     "SUMMARY_NAME",
+    "read_npz",
     "read_solution_npz",
     "solution_arrays",
     "solution_summary",

@@ -149,20 +149,27 @@ def plot_stimulation(solution: Solution, path: str | Path, description: str = ""
 
 def plot_activations(solution: Solution, path: str | Path, description: str = "") -> Path:
     """``activations.png``: a (0..1) per group at the nodes, one panel per joint."""
-    Figure, FigureCanvasAgg, _ = _matplotlib()
     s = solution
-    panels = _groups_by_joint(s)
+    fig, axes = _activation_panels(s)
+    return _finish(fig, axes, s, _title(s, "muscle activation", description), Path(path))
+
+
+def _activation_panels(run: Any) -> tuple[Any, Any]:
+    """Figure and axes with a(t) (0..1) per group, one panel per joint; ``run`` is a
+    Solution or a closed-loop trace (both have t, a, group_names)."""
+    Figure, FigureCanvasAgg, _ = _matplotlib()
+    panels = _groups_by_joint(run)
     fig, axes = _panels(Figure, FigureCanvasAgg, len(panels))
     for ax, (label, idx) in zip(axes, panels, strict=True):
         for i in idx:
-            g = s.group_names[i]
-            ax.plot(s.t, s.a[:, i], color=_group_colour(g), lw=1.4,
-                    label=f"{g} (max {s.a[:, i].max():.2f})")
+            g = run.group_names[i]
+            ax.plot(run.t, run.a[:, i], color=_group_colour(g), lw=1.4,
+                    label=f"{g} (max {run.a[:, i].max():.2f})")
         ax.set_ylim(-0.03, 1.03)
         ax.set_ylabel("activation (0..1)")
         ax.set_title(label, fontsize=9, loc="left")
         ax.legend(fontsize=8, loc="upper right")
-    return _finish(fig, axes, s, _title(s, "muscle activation", description), Path(path))
+    return fig, axes
 
 
 def plot_torques(solution: Solution, path: str | Path, description: str = "") -> Path:

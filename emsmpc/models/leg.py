@@ -47,7 +47,6 @@ from emsmpc.models.muscle import (
     DeviceProfile,
     MuscleGroupParameters,
     activation_rate,
-    default_muscle_parameters,
     fitness_rate,
     frequency_factor,
     muscle_group,
@@ -201,8 +200,7 @@ class LegModel:
         self, muscles: Mapping[str, MuscleGroupParameters] | None
     ) -> dict[str, MuscleGroupParameters]:
         if muscles is None:
-            getter = getattr(self.subject, "muscle_parameters", None)
-            muscles = getter() if getter is not None else default_muscle_parameters()
+            muscles = self.subject.muscle_parameters()
         for name, prm in muscles.items():
             muscle_group(name)
             if prm.name != name:
@@ -211,7 +209,7 @@ class LegModel:
 
     def _checked_stimulated(self, stimulated: Sequence[str] | None) -> tuple[str, ...]:
         if stimulated is None:
-            stimulated = getattr(self.subject, "electrodes", None) or MUSCLE_GROUP_NAMES
+            stimulated = self.subject.electrodes or MUSCLE_GROUP_NAMES
             # Default set: only the groups whose joint is free.
             stimulated = [
                 g for g in stimulated if JOINT_NAMES[muscle_group(g).joint] not in self.locked
@@ -249,8 +247,7 @@ class LegModel:
         if seat is None:
             if self.posture is not Posture.SEATED:
                 return None
-            getter = getattr(self.subject, "seat_parameters", None)
-            return getter() if getter is not None else SeatParameters()
+            return self.subject.seat_parameters()
         if seat is True:
             return SeatParameters()
         if not isinstance(seat, SeatParameters):

@@ -84,20 +84,13 @@ class OfflineOptimizer:
             raise ConfigError(f"initial_guess must be one of {list(INITIAL_GUESSES)}, got {how!r}")
         _, q, qd = self.reference_window(t0)
         if how == "reference":
-            x = np.tile(np.asarray(x0, float), (self.N + 1, 1))
-            x[:, : m.nq] = q
-            x[:, m.nq : 2 * m.nq] = qd
-            x[0] = x0
-        else:
-            sim = ca.integrator(
-                "guess", "cvodes",
-                {"x": (xs := ca.SX.sym("x", m.nx)), "ode": m.ode(xs, ca.DM.zeros(m.nu),
-                                                                   ca.DM(m.p_nominal))},
-                0.0, list(self.problem.dt * np.arange(1, self.N + 1)),
-            )
-            traj = np.array(sim(x0=x0)["xf"], dtype=float).T
-            x = np.vstack([x0, traj])
-        x = np.clip(x, tr.lbw[tr.x_idx].T, tr.ubw[tr.x_idx].T)
+            return tr.reference_guess(x0, q, qd)
+        xs = ca.SX.sym("x", m.nx)
+        ode = m.ode(xs, ca.DM.zeros(m.nu), ca.DM(m.p_nominal))
+        grid = list(self.problem.dt * np.arange(1, self.N + 1))
+        sim = ca.integrator("guess", "cvodes", {"x": xs, "ode": ode}, 0.0, grid)
+        traj = np.array(sim(x0=x0)["xf"], dtype=float).T
+        x = np.clip(np.vstack([x0, traj]), tr.lbw[tr.x_idx].T, tr.ubw[tr.x_idx].T)
         return tr.pack(x, np.zeros((self.N, m.nu)))
 
     def solve(

@@ -153,6 +153,20 @@ class Problem:
         return self.settings.dt
 
     @property
+    def x_min(self) -> np.ndarray:
+        """(nx,) state lower bounds: the model's, with this problem's RoM on q."""
+        out = np.array(self.model.x_min, dtype=float)
+        out[: self.model.nq] = self.q_min
+        return out
+
+    @property
+    def x_max(self) -> np.ndarray:
+        """(nx,) state upper bounds: the model's, with this problem's RoM on q."""
+        out = np.array(self.model.x_max, dtype=float)
+        out[: self.model.nq] = self.q_max
+        return out
+
+    @property
     def N(self) -> int:
         return self.settings.N
 
@@ -292,7 +306,7 @@ def l5(
 
 def _electrodes(subject: Subject | None, wanted: tuple[str, ...]) -> tuple[str, ...]:
     """The problem's groups, limited to those the subject carries electrodes on."""
-    have = getattr(subject, "electrodes", None) if subject is not None else None
+    have = subject.electrodes if subject is not None else None
     if not have:
         return wanted
     groups = tuple(g for g in wanted if g in have)

@@ -271,6 +271,24 @@ class Transcription:
                 self._shift_columns(out_w, idx)
         return w, out_g, out_w
 
+    def reference_guess(
+        self,
+        x0: np.ndarray,
+        q_ref: np.ndarray,
+        qd_ref: np.ndarray,
+        u: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """A decision vector starting at x0 (nx,) and then on the reference (q_ref, qd_ref
+        (N+1, nq)), the other states held at x0's, every control u (nu,) (default 0),
+        clipped into the bounds."""
+        m = self.problem.model
+        x0 = np.asarray(x0, float)
+        u = np.zeros(m.nu) if u is None else np.asarray(u, float)
+        x = np.tile(x0, (self.N + 1, 1))
+        x[1:, : m.nq] = np.asarray(q_ref)[1:]
+        x[1:, m.nq : 2 * m.nq] = np.asarray(qd_ref)[1:]
+        return np.clip(self.pack(x, np.tile(u, (self.N, 1)), u), self.lbw, self.ubw)
+
     def pack(
         self, x: np.ndarray, u: np.ndarray, u_prev: np.ndarray | None = None
     ) -> np.ndarray:
@@ -410,9 +428,7 @@ def transcribe(
 
     # Bounds: the model's state bounds with the problem's RoM on q, optional |qd|, u in
     # [u_min, u_max].
-    x_lb = np.array(m.x_min, dtype=float)
-    x_ub = np.array(m.x_max, dtype=float)
-    x_lb[:nq], x_ub[:nq] = problem.q_min, problem.q_max
+    x_lb, x_ub = problem.x_min, problem.x_max
     if opts.qd_max is not None:
         x_lb[nq : 2 * nq] = -opts.qd_max
         x_ub[nq : 2 * nq] = opts.qd_max
