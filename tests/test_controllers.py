@@ -114,7 +114,7 @@ class _Fixed(RtiController):
 @pytest.mark.parametrize(("side", "stopped_group"), [("above", "knee_flexors"),
                                                       ("below", "knee_extensors")])
 def test_joint_beyond_its_range_stops_the_groups_pushing_it_further(k1, side, stopped_group):
-    ctrl = _Fixed(k1, deadline_s=RELAXED)
+    ctrl = _Fixed(k1, deadline_s=RELAXED, drive="stimulation")  # the plan is u itself
     margin = ctrl.safety.limits.rom_margin_rad + np.radians(1.0)
     q = k1.q_max + margin if side == "above" else k1.q_min - margin
     cmd = ctrl.step(0.0, Measurement(0.0, q, np.zeros(1)))

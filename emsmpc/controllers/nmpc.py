@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from emsmpc.controllers.receding import Plan, RecedingHorizonController
+from emsmpc.controllers.receding import Plan, RecedingHorizonController, planning_problem
 from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.solvers import FatropOptions, NlpSolver, SolverOptions
 from emsmpc.ocp.transcription import (
@@ -27,6 +27,7 @@ class NmpcController(RecedingHorizonController):
         problem: the reference problem; its settings give N, dt and the weights.
         solver: solver options (default fatrop, expanded to SX: measured fastest).
         transcription: default :func:`default_transcription` (by measured stiffness).
+        drive: "recruitment" (default) or "stimulation", what the NLP plans.
         **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
     """
 
@@ -37,14 +38,16 @@ class NmpcController(RecedingHorizonController):
         problem: Problem,
         solver: SolverOptions | None = None,
         transcription: TranscriptionOptions | None = None,
+        drive: str = "recruitment",
         **kwargs: object,
     ) -> None:
+        plan_problem = planning_problem(problem, drive)
         self.transcription = transcribe(
-            problem, problem.N, transcription or default_transcription(problem)
+            plan_problem, problem.N, transcription or default_transcription(plan_problem)
         )
         self.solver = NlpSolver(self.transcription, solver or FatropOptions(expand=True))
         self.name = f"nmpc-{self.solver.name}"
-        super().__init__(problem, **kwargs)
+        super().__init__(problem, drive=drive, **kwargs)
 
     def _reset_solver(self) -> None:
         self._w: np.ndarray | None = None

@@ -17,6 +17,7 @@ It never raises out of :meth:`step`: an exception inside the optimiser is a fail
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -25,12 +26,41 @@ import numpy as np
 from emsmpc.controllers.base import Command, FallbackReason, Measurement, Status
 from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
+from emsmpc.errors import ConfigError
 from emsmpc.ocp.problems import Problem
+
+#: What the optimiser's controls are: the recruited fraction r per group (default; the
+#: stimulation sent out is the model's inverse recruitment curve of the plan), or the
+#: stimulation intensity u itself.
+DRIVES = ("recruitment", "stimulation")
+
+
+def planning_problem(problem: Problem, drive: str = "recruitment") -> Problem:
+    """The problem the optimiser solves for a drive (see :data:`DRIVES`).
+
+    "stimulation": the problem itself. "recruitment": the same problem on the model's
+    DIRECT variant (controls r in [R(u_min), R(u_max)], R the model's recruitment
+    curve). Both predict the same motion for u = R^-1(r); planning in r keeps the
+    activation dynamics linear in the control, which a one-step (RTI) QP needs: with u
+    as control, the linearised smooth curve is flat below threshold and above
+    saturation, and on K1 RTI's QPs went infeasible (measured: RMSE 36 deg with a plant
+    equal to the model, against 0.8 deg in r).
+    """
+    if drive not in DRIVES:
+        raise ConfigError(f"drive must be one of {list(DRIVES)}, got {drive!r}")
+    if drive == "stimulation":
+        return problem
+    m = problem.model
+    return dataclasses.replace(
+        problem, model=m.variant(recruitment="direct"),
+        u_min=m.recruited(problem.u_min), u_max=m.recruited(problem.u_max),
+    )
 
 
 @dataclass(frozen=True)
 class Plan:
-    """A solve's outcome: u (N, nu) over the horizon, success, message, iterations."""
+    """A solve's outcome: u (N, nu) over the horizon (in the controller's drive: r or
+    u), success, message, iterations."""
 
     u: np.ndarray
     success: bool
@@ -50,6 +80,8 @@ class RecedingHorizonController:
         safety: the limiter; default :class:`SafetyLimits` on the problem's device.
         deadline_s: solve-time budget per step (default one sample, problem.dt).
         offset_free: feed the estimated disturbance torque to the prediction model.
+        drive: "recruitment" (default) or "stimulation", what the optimiser plans
+            (:func:`planning_problem`); the Command's u is always stimulation.
     """
 
     name = "receding"
@@ -62,8 +94,11 @@ class RecedingHorizonController:
         safety: SafetyLayer | None = None,
         deadline_s: float | None = None,
         offset_free: bool = True,
+        drive: str = "recruitment",
     ) -> None:
         self.problem = problem
+        self.drive = drive
+        self.plan_problem = planning_problem(problem, drive)
         m = problem.model
         self.estimator = estimator or DisturbanceEKF.from_problem(problem)
         self.safety = safety or SafetyLayer(
@@ -101,6 +136,16 @@ class RecedingHorizonController:
     def _initialise(self, x0: np.ndarray) -> None:
         """Prepare the first plan before the loop starts (no deadline applies here)."""
 
+    def to_drive(self, u: np.ndarray) -> np.ndarray:
+        """Stimulation (..., nu) -> the optimiser's controls (r for the recruitment drive)."""
+        u = np.asarray(u, dtype=float)
+        return self.problem.model.recruited(u) if self.drive == "recruitment" else u
+
+    def to_stimulation(self, v: np.ndarray) -> np.ndarray:
+        """The optimiser's controls (..., nu) -> stimulation intensities."""
+        v = np.asarray(v, dtype=float)
+        return self.problem.model.stimulation_for(v) if self.drive == "recruitment" else v
+
     def reference_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(q_ref, qd_ref) (N+1, nq) from t on the controller grid."""
         q, qd, _ = self.problem.reference(t + self.problem.dt * np.arange(self.N + 1))
@@ -121,7 +166,8 @@ class RecedingHorizonController:
         x_hat = np.clip(est.x_hat, self._x_lo, self._x_hi)
         t0 = time.perf_counter()
         try:
-            plan = self._plan(t, x_hat, p_hat, self.u_last)
+            plan = self._plan(t, x_hat, p_hat, self.to_drive(self.u_last))
+            plan = dataclasses.replace(plan, u=self.to_stimulation(plan.u))
         except Exception as exc:  # the loop must survive any solver error
             plan = Plan(np.zeros((self.N, self.problem.model.nu)), False,
                         f"exception: {exc}".splitlines()[0])

@@ -26,7 +26,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from emsmpc.controllers.receding import Plan, RecedingHorizonController
+from emsmpc.controllers.condensing import CollocationCondenser
+from emsmpc.controllers.receding import Plan, RecedingHorizonController, planning_problem
 from emsmpc.errors import ConfigError
 from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
@@ -59,6 +60,9 @@ class RtiController(RecedingHorizonController):
         qp: "osqp" (set up once, updated each sample) or a qpsolvers solver name.
         transcription: default :func:`default_transcription` (by measured stiffness).
         osqp_settings: extra OSQP settings (eps_abs, max_iter, ...).
+        condense: eliminate collocation states before the QP (:mod:`condensing`).
+        drive: what the QP plans, "recruitment" (default) or "stimulation"
+            (:func:`~emsmpc.controllers.receding.planning_problem`).
         **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
     """
 
@@ -70,9 +74,13 @@ class RtiController(RecedingHorizonController):
         qp: str = "osqp",
         transcription: TranscriptionOptions | None = None,
         osqp_settings: dict | None = None,
+        drive: str = "recruitment",
+        condense: bool = True,
         **kwargs: object,
     ) -> None:
-        tr = transcribe(problem, problem.N, transcription or default_transcription(problem))
+        plan_problem = planning_problem(problem, drive)
+        tr = transcribe(plan_problem, problem.N,
+                        transcription or default_transcription(plan_problem))
         self.transcription = tr
         self.qp = qp
         self.name = f"rti-{qp}"
@@ -84,21 +92,47 @@ class RtiController(RecedingHorizonController):
         self._lin = lin.expand()
         H = ca.Function("H", [w, P], [ca.hessian(f, w)[0]]).expand()
         n_w = tr.n_w
-        self._H = _csc(H(np.zeros(n_w), np.zeros(P.shape[0])))  # constant: the cost is quadratic
+        H_full = _csc(H(np.zeros(n_w), np.zeros(P.shape[0])))  # constant: quadratic cost
         J_sp = self._lin.sparsity_out("J")
-        self._n_g = J_sp.size1()
-        colind = np.asarray(J_sp.colind())
-        cols = np.repeat(np.arange(n_w), np.diff(colind))
-        self._J_pos = np.arange(J_sp.nnz()) + cols  # J's nonzero k -> A = [J; I] data
-        self._I_pos = colind[1:] + np.arange(n_w)
-        self._Ax = np.zeros(J_sp.nnz() + n_w)
+        self._n_g_full = J_sp.size1()
+        J_full = sp.csc_matrix(
+            (np.ones(J_sp.nnz()), np.asarray(J_sp.row()), np.asarray(J_sp.colind())),
+            shape=J_sp.shape,
+        )
+        # Collocation states are eliminated interval by interval (condensing.py); the
+        # QP then has the multiple-shooting structure and size.
+        self.condensed = condense and tr.xc_idx is not None
+        if self.condensed:
+            rows, cols = J_full.nonzero()
+            order = np.lexsort((rows, cols))  # CasADi's nonzero order is CSC
+            self._condenser = CollocationCondenser(tr, rows[order], cols[order])
+            J_pattern = self._condenser.sparsity
+            self._kept, self._rows = self._condenser.kept, self._condenser.rows
+            if np.any(H_full[tr.xc_idx.ravel()].data != 0):
+                raise ConfigError("the cost must not depend on the collocation states")
+        else:
+            self._condenser = None
+            J_pattern = J_full
+            self._kept, self._rows = np.arange(n_w), np.arange(self._n_g_full)
+        self._H = H_full[self._kept][:, self._kept].tocsc()
+        self._n_g = J_pattern.shape[0]
+        n_v = self._kept.size
+        self._n_v = n_v
+        # A = [J; I] with fixed sparsity; the positions of J's and I's values in A.data.
+        J_tag = J_pattern.copy()
+        J_tag.data = np.arange(1, J_pattern.nnz + 1, dtype=float)
+        A_tag = sp.vstack([J_tag, sp.diags(-np.arange(1, n_v + 1, dtype=float))], format="csc")
+        A_tag.sort_indices()
+        tags = A_tag.data.astype(int)
+        self._J_pos = np.empty(J_pattern.nnz, int)
+        self._J_pos[tags[tags > 0] - 1] = np.flatnonzero(tags > 0)
+        self._I_pos = np.empty(n_v, int)
+        self._I_pos[-tags[tags < 0] - 1] = np.flatnonzero(tags < 0)
+        self._Ax = np.zeros(A_tag.nnz)
         self._Ax[self._I_pos] = 1.0
-        A_rows = np.empty(self._Ax.size, int)
-        A_rows[self._J_pos] = np.asarray(J_sp.row())
-        A_rows[self._I_pos] = self._n_g + np.arange(n_w)
-        A_colind = colind + np.arange(n_w + 1)
-        self._A = sp.csc_matrix((self._Ax.copy(), A_rows, A_colind),
-                                shape=(self._n_g + n_w, n_w))
+        self._A = A_tag.copy()
+        self._A.data[:] = self._Ax
+        self._lbg, self._ubg = tr.lbg[self._rows], tr.ubg[self._rows]
         # Tolerances 1e-4: u to ~1e-4 is far finer than a stimulator's resolution, and
         # the next sample's QP refines the linearisation anyway.
         self._settings = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 1000, "verbose": False,
@@ -118,16 +152,17 @@ class RtiController(RecedingHorizonController):
         # a run, the NMPC's hard bounds, and the safety layer's RoM guard on every output.
         # Activation bounds stay: without them the tangent of the recruitment curve lets
         # the prediction use negative activation (measured: RMSE 7 deg instead of ~1).
-        self._lbw, self._ubw = tr.lbw.copy(), tr.ubw.copy()
+        lbw, ubw = tr.lbw.copy(), tr.ubw.copy()
         m = problem.model
-        self._lbw[tr.x_idx[: m.nq]], self._ubw[tr.x_idx[: m.nq]] = -np.inf, np.inf
+        lbw[tr.x_idx[: m.nq]], ubw[tr.x_idx[: m.nq]] = -np.inf, np.inf
         if tr.xc_idx is not None:
             for j in range(tr.xc_idx.shape[0] // m.nx):
                 rows = tr.xc_idx[j * m.nx : j * m.nx + m.nq]
-                self._lbw[rows], self._ubw[rows] = -np.inf, np.inf
+                lbw[rows], ubw[rows] = -np.inf, np.inf
+        self._lbw, self._ubw = lbw[self._kept], ubw[self._kept]
         # A converged NLP solve initialises the linearisation trajectory at reset.
         self._init_solver = NlpSolver(tr, IpoptOptions(expand=True, tol=1e-6))
-        super().__init__(problem, **kwargs)
+        super().__init__(problem, drive=drive, **kwargs)
 
     def _reset_solver(self) -> None:
         self._w: np.ndarray | None = None
@@ -170,10 +205,18 @@ class RtiController(RecedingHorizonController):
         t0 = time.perf_counter() if t0 is None else t0
         g, J, grad = self._lin(w, P)
         g = np.asarray(g, float).ravel()
-        self._Ax[self._J_pos] = np.asarray(J.nonzeros(), float)
-        lo = np.concatenate([tr.lbg - g, self._lbw - w])
-        hi = np.concatenate([tr.ubg - g, self._ubw - w])
-        q = np.asarray(grad, float).ravel()
+        J_values = np.asarray(J.nonzeros(), float)
+        q = np.asarray(grad, float).ravel()[self._kept]
+        M = None
+        if self._condenser is not None:
+            try:
+                g, J_values, M = self._condenser.condense(g, J_values)
+            except np.linalg.LinAlgError:
+                J_values = np.full(self._J_pos.size, np.nan)
+        self._Ax[self._J_pos] = J_values
+        w_v = w[self._kept]
+        lo = np.concatenate([self._lbg - g, self._lbw - w_v])
+        hi = np.concatenate([self._ubg - g, self._ubw - w_v])
         t1 = time.perf_counter()
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(self._Ax))
                 and np.all(np.isfinite(q)) and np.all(lo <= hi)):
@@ -201,12 +244,18 @@ class RtiController(RecedingHorizonController):
                 or (res.info.status_val == S.OSQP_MAX_ITER_REACHED
                     and res.info.prim_res < MAX_ACCEPTED_RESIDUAL)
             )
-            dw = np.asarray(res.x, float) if ok else np.zeros(tr.n_w)
+            dv = np.asarray(res.x, float) if ok else np.zeros(self._n_v)
             iters = int(res.info.iter)
         else:
-            dw, status, ok, iters = self._solve_qpsolvers(q, g, w)
+            dv, status, ok, iters = self._solve_qpsolvers(q, g, w_v)
+        ok = ok and bool(np.all(np.isfinite(dv)))
+        dw = np.zeros(tr.n_w)
+        if ok:
+            dw[self._kept] = dv
+            if M is not None:
+                cond = self._condenser
+                dw[cond.z_cols] = cond.collocation_step(M, dw[cond.xu_cols])
         t2 = time.perf_counter()
-        ok = ok and bool(np.all(np.isfinite(dw)))
         # On failure keep linearising along the shifted trajectory and keep OSQP's warm
         # start: restarting from a cold guess makes the next QPs fail too (measured).
         self._w = w + dw if ok else w
@@ -214,14 +263,13 @@ class RtiController(RecedingHorizonController):
         return Plan(u=u, success=ok, message=status, iterations=iters,
                     prep_time_s=t1 - t0, feedback_time_s=t2 - t1)
 
-    def _solve_qpsolvers(self, q, g, w):
+    def _solve_qpsolvers(self, q, g, w_v):
         import qpsolvers
 
-        tr = self.transcription
         self._A.data[:] = self._Ax
         J = self._A[: self._n_g]
-        dw = qpsolvers.solve_qp(self._H, q, A=J, b=tr.ubg - g, lb=self._lbw - w,
-                                ub=self._ubw - w, solver=self.qp)
-        if dw is None:
-            return np.zeros(tr.n_w), "failed", False, 0
-        return np.asarray(dw, float), "solved", True, 0
+        dv = qpsolvers.solve_qp(self._H, q, A=J, b=self._ubg - g, lb=self._lbw - w_v,
+                                ub=self._ubw - w_v, solver=self.qp)
+        if dv is None:
+            return np.zeros(self._n_v), "failed", False, 0
+        return np.asarray(dv, float), "solved", True, 0

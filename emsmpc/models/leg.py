@@ -51,8 +51,10 @@ from emsmpc.models.muscle import (
     frequency_factor,
     muscle_group,
     muscle_torque,
+    recruitment_inverse_table,
     recruitment_piecewise,
     recruitment_smooth,
+    stimulation_for_recruitment,
 )
 from emsmpc.models.passive import PassiveParameters, passive_torque
 from emsmpc.models.posture import Posture
@@ -70,10 +72,17 @@ class Recruitment(str, Enum):
 
     SMOOTH: the normalised softplus ramp (for optimisation: derivatives everywhere).
     PIECEWISE: Veltink's piecewise-linear ramp (for a plant).
+    DIRECT: no curve, the input *is* the recruited fraction r in [0, 1]. An MPC
+        prediction model in this form plans r; the smooth model's stimulation is then
+        :meth:`LegModel.stimulation_for` (the inverse curve), so the two give the same
+        motion. Planning in r keeps the activation dynamics linear in the control: the
+        smooth curve is flat below threshold and above saturation, where a linearised
+        QP sees no effect of u at all.
     """
 
     SMOOTH = "smooth"
     PIECEWISE = "piecewise"
+    DIRECT = "direct"
 
 
 def _parse_recruitment(value: object) -> Recruitment:
@@ -147,6 +156,7 @@ class LegModel:
         self.limb = LowerLimb(self.subject, posture, solve_method=solve_method)
         self.posture = self.limb.posture
         self.recruitment = _parse_recruitment(recruitment)
+        self._inverse_tables: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.fatigue = bool(fatigue)
         self.device = device if device is not None else DeviceProfile()
         self.passive = passive if passive is not None else PassiveParameters()
@@ -304,10 +314,11 @@ class LegModel:
         q, qd = self.full_q(q_f, qd_f)
         chain, gravity = self.limb.chain, self.limb.gravity
 
-        recruit = (
-            recruitment_smooth if self.recruitment is Recruitment.SMOOTH
-            else recruitment_piecewise
-        )
+        recruit = {
+            Recruitment.SMOOTH: recruitment_smooth,
+            Recruitment.PIECEWISE: recruitment_piecewise,
+            Recruitment.DIRECT: lambda v, _prm: v,
+        }[self.recruitment]
         lam = frequency_factor(self.device.frequency_hz)
         tau_m = ca.SX.zeros(5)
         adot, fitdot = [], []
@@ -376,6 +387,41 @@ class LegModel:
         return LegModel(args.pop("subject"), args.pop("posture"), **args)
 
     # -- helpers for callers -----------------------------------------------------------
+
+    def recruited(self, u: np.ndarray) -> np.ndarray:
+        """The recruitment r (..., nu) of intensities u (..., nu) by this model's curve
+        (u clipped to [0, 1], NaN read as 0)."""
+        u = np.clip(np.nan_to_num(np.asarray(u, dtype=float), nan=0.0), 0.0, 1.0)
+        if self.recruitment is Recruitment.DIRECT:
+            return u
+        curve = (recruitment_smooth if self.recruitment is Recruitment.SMOOTH
+                 else recruitment_piecewise)
+        out = np.empty_like(u)
+        for k, g in enumerate(self.stimulated):
+            out[..., k] = np.asarray(curve(u[..., k], self.muscles[g]), dtype=float).reshape(
+                u[..., k].shape
+            )
+        return out
+
+    def stimulation_for(self, r: np.ndarray) -> np.ndarray:
+        """The intensities u (..., nu) this model's curve recruits to r (..., nu): the
+        output map of a controller that plans on the DIRECT variant of this model. For
+        the piecewise curve, r = 0 maps to u = 0 (not to any u below threshold)."""
+        r = np.clip(np.nan_to_num(np.asarray(r, dtype=float), nan=0.0), 0.0, 1.0)
+        if self.recruitment is Recruitment.DIRECT:
+            return r
+        out = np.empty_like(r)
+        for k, g in enumerate(self.stimulated):
+            prm = self.muscles[g]
+            if self.recruitment is Recruitment.SMOOTH:
+                if g not in self._inverse_tables:
+                    self._inverse_tables[g] = recruitment_inverse_table(prm)
+                out[..., k] = stimulation_for_recruitment(r[..., k], prm,
+                                                          self._inverse_tables[g])
+            else:
+                out[..., k] = np.where(r[..., k] > 0, prm.u_thr + r[..., k] * (prm.u_sat
+                                                                             - prm.u_thr), 0.0)
+        return out
 
     def state(
         self,

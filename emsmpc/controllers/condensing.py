@@ -1,0 +1,156 @@
+"""Eliminating the collocation states from a real-time-iteration QP.
+
+A collocation transcription carries d nx collocation states z_k per interval. In the
+Gauss-Newton QP they appear only in their own interval: the collocation residual rows
+of stage k (R_k = 0) and the gap rows x_{k+1} - x_end,k, and the cost does not depend
+on them. Linearised at the current iterate,
+
+    r_k + R_xu dxu_k + R_z dz_k = 0   =>   dz_k = -R_z^-1 (r_k + R_xu dxu_k),
+
+with dxu_k = (dx_k, du_k), so the gap rows become
+
+    (g_k - G_z R_z^-1 r_k) + (G_xu - G_z R_z^-1 R_xu) dxu_k + dx_{k+1} = 0:
+
+the QP of a multiple-shooting problem with one dense (nx, nx + nu) block per stage. This
+is exactly the full QP with the collocation states' own bounds dropped, solved in
+(nx + 2 nu)(N + 1) instead of (nx + 2 nu + d nx) N + ... variables (L5: 1030 instead of
+2530), with a batched (N, d nx, d nx) solve to do it. After the QP, dz is recovered from
+the same factors. acados condenses its implicit integrators the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from emsmpc.ocp.transcription import Transcription
+
+
+class CollocationCondenser:
+    """Fixed index maps from the full QP's Jacobian to the condensed one, built once.
+
+    Args:
+        tr: a collocation transcription.
+        J_row, J_col: (nnz,) the row and column of each nonzero of d g / d w, in the
+            order the linearisation Function returns its values.
+
+    Attributes:
+        kept: (n_c,) positions in w of the condensed variables (all but the collocation
+            states), in w's order.
+        rows: (m_c,) rows of g kept (all but the collocation residuals), in g's order.
+        sparsity: scipy CSC (m_c, n_c) pattern of the condensed Jacobian; its data is
+            filled by :meth:`condense` in CSC order.
+    """
+
+    def __init__(self, tr: Transcription, J_row: np.ndarray, J_col: np.ndarray) -> None:
+        if tr.xc_idx is None or tr.g_path_idx is None:
+            raise ValueError("condensing needs a collocation transcription")
+        m = tr.problem.model
+        nx, nu, N = m.nx, m.nu, tr.N
+        self.N, self.nx, self.nu = N, nx, nu
+        z_cols = tr.xc_idx.T  # (N, nz)
+        xu_cols = np.vstack([tr.x_idx[:, :N], tr.u_idx]).T  # (N, nx + nu)
+        res_rows = tr.g_path_idx.T  # (N, nz)
+        gap_rows = tr.g_gap_idx[:nx].T  # (N, nx)
+        self.nz = z_cols.shape[1]
+        n_w, n_g = tr.n_w, tr.lbg.size
+        self._res_rows, self._gap_rows, self._z_cols = res_rows, gap_rows, z_cols
+        self.kept = np.setdiff1d(np.arange(n_w), z_cols.ravel())
+        self.rows = np.setdiff1d(np.arange(n_g), res_rows.ravel())
+        col_new = np.full(n_w, -1)
+        col_new[self.kept] = np.arange(self.kept.size)
+        row_new = np.full(n_g, -1)
+        row_new[self.rows] = np.arange(self.rows.size)
+
+        # Which stage, and which position inside its blocks, each row and column has.
+        stage_of_row = np.full(n_g, -1)
+        pos_res = np.full(n_g, -1)
+        pos_gap = np.full(n_g, -1)
+        for k in range(N):
+            stage_of_row[res_rows[k]] = k
+            pos_res[res_rows[k]] = np.arange(self.nz)
+            stage_of_row[gap_rows[k]] = k
+            pos_gap[gap_rows[k]] = np.arange(nx)
+        stage_of_col_z = np.full(n_w, -1)
+        pos_z = np.full(n_w, -1)
+        pos_xu = np.full((N, n_w), -1)
+        for k in range(N):
+            stage_of_col_z[z_cols[k]] = k
+            pos_z[z_cols[k]] = np.arange(self.nz)
+            pos_xu[k, xu_cols[k]] = np.arange(nx + nu)
+
+        J_row, J_col = np.asarray(J_row), np.asarray(J_col)
+        k_row = stage_of_row[J_row]
+        is_res = pos_res[J_row] >= 0
+        is_gap = pos_gap[J_row] >= 0
+        is_z = pos_z[J_col] >= 0
+        xu_pos = np.where(k_row >= 0, pos_xu[np.maximum(k_row, 0), J_col], -1)
+        # Every nonzero of a residual row, and every z column entry, must lie in its own
+        # interval's blocks; otherwise the elimination would not be stage-local.
+        bad = (is_res & ~((is_z & (stage_of_col_z[J_col] == k_row)) | (xu_pos >= 0))) | (
+            is_z & ~is_res & ~(is_gap & (stage_of_col_z[J_col] == k_row))
+        )
+        if np.any(bad):
+            raise ValueError("the Jacobian couples collocation states across intervals")
+        nz_, nxu = self.nz, nx + nu
+        res_pos = (k_row * nz_ + pos_res[J_row])
+        gap_pos = (k_row * nx + pos_gap[J_row])
+
+        def block(sel: np.ndarray, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return np.flatnonzero(sel), flat[sel]  # (nonzero index, flat block position)
+
+        self._Rz = block(is_res & is_z, res_pos * nz_ + pos_z[J_col])
+        self._Rxu = block(is_res & ~is_z, res_pos * nxu + xu_pos)
+        self._Gz = block(is_gap & is_z, gap_pos * nz_ + pos_z[J_col])
+        self._Gxu = block(is_gap & (xu_pos >= 0), gap_pos * nxu + xu_pos)
+        # Condensed pattern: the dense (nx, nx + nu) gap blocks plus every other nonzero
+        # of a kept row and a kept column.
+        direct = np.flatnonzero(~is_res & ~is_z & ~(is_gap & (xu_pos >= 0)))
+        kk, ii, jj = np.meshgrid(np.arange(N), np.arange(nx), np.arange(nxu), indexing="ij")
+        blk_rows = row_new[gap_rows[kk, ii]].ravel()
+        blk_cols = col_new[xu_cols[kk, jj]].ravel()
+        rows = np.concatenate([row_new[J_row[direct]], blk_rows])
+        cols = np.concatenate([col_new[J_col[direct]], blk_cols])
+        if np.any(rows < 0) or np.any(cols < 0):
+            raise ValueError("condensed pattern refers to an eliminated row or column")
+        order = sp.csc_matrix(
+            (np.arange(1, rows.size + 1, dtype=float), (rows, cols)),
+            shape=(self.rows.size, self.kept.size),
+        )
+        order.sort_indices()
+        self._perm = order.data.astype(int) - 1  # CSC slot -> triplet position
+        self._direct = direct
+        self.sparsity = order
+        self.xu_cols, self.z_cols = xu_cols, z_cols
+
+    def condense(
+        self, g: np.ndarray, J_values: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(g_c (m_c,), J_c values in CSC order, M (N, nz, 1 + nx + nu)) from g (n_g,) and
+        the Jacobian's nonzeros at the current iterate; M = R_z^-1 [r, R_xu] per stage,
+        what :meth:`collocation_step` needs. Raises numpy's LinAlgError if an R_z is
+        singular."""
+        N, nx, nu, nz = self.N, self.nx, self.nu, self.nz
+        nxu = nx + nu
+        Rz = np.zeros(N * nz * nz)
+        Rz[self._Rz[1]] = J_values[self._Rz[0]]
+        Rxu = np.zeros(N * nz * nxu)
+        Rxu[self._Rxu[1]] = J_values[self._Rxu[0]]
+        Gz = np.zeros(N * nx * nz)
+        Gz[self._Gz[1]] = J_values[self._Gz[0]]
+        Gxu = np.zeros(N * nx * nxu)
+        Gxu[self._Gxu[1]] = J_values[self._Gxu[0]]
+        Rz, Rxu = Rz.reshape(N, nz, nz), Rxu.reshape(N, nz, nxu)
+        Gz, Gxu = Gz.reshape(N, nx, nz), Gxu.reshape(N, nx, nxu)
+        r = g[self._res_rows]  # (N, nz)
+        M = np.linalg.solve(Rz, np.concatenate([r[:, :, None], Rxu], axis=2))
+        GzM = Gz @ M  # (N, nx, 1 + nxu)
+        g_full = g.copy()
+        g_full[self._gap_rows] -= GzM[:, :, 0]
+        block = Gxu - GzM[:, :, 1:]
+        trip = np.concatenate([J_values[self._direct], block.ravel()])
+        return g_full[self.rows], trip[self._perm], M
+
+    def collocation_step(self, M: np.ndarray, dxu: np.ndarray) -> np.ndarray:
+        """dz (N, nz) from M of :meth:`condense` and dxu (N, nx + nu) per stage."""
+        return -(M[:, :, 0] + np.einsum("kij,kj->ki", M[:, :, 1:], dxu))
