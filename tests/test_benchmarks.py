@@ -78,3 +78,20 @@ def test_offline_solve_quick(tmp_path):
         if c["case"]["solver"] == "ipopt":
             assert c["cold"][0]["ipopt_timing"]["OverallAlgorithm"]["wall"] > 0
     assert (tmp_path / "offline_solve_quick.md").read_text().startswith("# Offline OCP")
+
+
+def test_mpc_step_quick(tmp_path):
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "mpc_step.py"), "--quick", "--out",
+         str(tmp_path)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads((tmp_path / "mpc_step_quick.json").read_text())
+    rows = {(c["problem"], c["controller"]): c for c in data["cases"]}
+    assert set(rows) == {("K1", "rti-osqp"), ("K1", "nmpc-fatrop"), ("L5", "rti-osqp")}
+    for c in rows.values():
+        assert c["steps"] > 0 and 0 < c["solve_ms"]["median"] <= c["solve_ms"]["max"]
+        assert all(math.isfinite(v) for v in c["rmse_deg"].values())
+    assert rows[("L5", "rti-osqp")]["prep_ms"]["median"] > 0
+    assert (tmp_path / "mpc_step_quick.md").read_text().startswith("# MPC step time")

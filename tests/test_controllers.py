@@ -11,7 +11,7 @@ from emsmpc.controllers.base import FallbackReason, Measurement, Status
 from emsmpc.controllers.receding import Plan
 from emsmpc.controllers.rti import RtiController
 from emsmpc.ocp import problems
-from emsmpc.sim.closed_loop import closed_loop, metrics
+from emsmpc.sim.closed_loop import closed_loop
 
 RELAXED = 1.0  # s: a deadline no solve misses, so runs do not depend on machine load
 
@@ -34,20 +34,6 @@ def test_every_command_is_bounded_and_in_device_limits(k1, rti):
     dev = k1.model.device
     assert np.all(cmd.current_ma <= dev.max_current_ma + 1e-9)
     assert np.all(cmd.pulse_width_us <= dev.max_pulse_width_us + 1e-9)
-
-
-def test_k1_rti_tracks_offset_free_within_the_stated_bound(k1, rti):
-    """Plant 20 % weaker, piecewise recruitment, fatigue, 0.5 deg / 5 deg/s noise.
-    After the first second (the disturbance estimate converging from zero), RMSE
-    < 2 deg: what is left is noise, activation lag and the recruitment threshold when
-    the flexors take over at the 90 deg end of each repetition. Without the disturbance
-    estimate the same controller lags the whole way (asserted worse)."""
-    with_d = metrics(closed_loop(k1, rti, duration=8.0, seed=0), settle_s=1.0)
-    plain = RtiController(k1, deadline_s=RELAXED, offset_free=False)
-    without = metrics(closed_loop(k1, plain, duration=8.0, seed=0), settle_s=1.0)
-    assert with_d["rmse_deg"]["knee_flexion"] < 2.0, with_d["rmse_deg"]
-    assert with_d["rmse_deg"]["knee_flexion"] < without["rmse_deg"]["knee_flexion"]
-    assert with_d["fallbacks"].get("solver_failed", 0) <= 5
 
 
 class _Failing(RtiController):

@@ -15,7 +15,7 @@ from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.solvers import FatropOptions, NlpSolver, SolverOptions
 from emsmpc.ocp.transcription import (
     TranscriptionOptions,
-    default_transcription,
+    controller_transcription,
     transcribe,
 )
 
@@ -26,7 +26,7 @@ class NmpcController(RecedingHorizonController):
     Args:
         problem: the reference problem; its settings give N, dt and the weights.
         solver: solver options (default fatrop, expanded to SX: measured fastest).
-        transcription: default :func:`default_transcription` (by measured stiffness).
+        transcription: default :func:`controller_transcription` (scheme by measured stiffness).
         drive: "recruitment" (default) or "stimulation", what the NLP plans.
         **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
     """
@@ -43,7 +43,7 @@ class NmpcController(RecedingHorizonController):
     ) -> None:
         plan_problem = planning_problem(problem, drive)
         self.transcription = transcribe(
-            plan_problem, problem.N, transcription or default_transcription(plan_problem)
+            plan_problem, problem.N, transcription or controller_transcription(plan_problem)
         )
         self.solver = NlpSolver(self.transcription, solver or FatropOptions(expand=True))
         self.name = f"nmpc-{self.solver.name}"

@@ -57,6 +57,14 @@ def planning_problem(problem: Problem, drive: str = "recruitment") -> Problem:
     )
 
 
+def _checked_deadline(value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+        np.isfinite(value) and value > 0
+    ):
+        raise ConfigError(f"deadline_s must be a finite number of seconds > 0, got {value!r}")
+    return float(value)
+
+
 @dataclass(frozen=True)
 class Plan:
     """A solve's outcome: u (N, nu) over the horizon (in the controller's drive: r or
@@ -105,7 +113,7 @@ class RecedingHorizonController:
             SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
             m.free_joints,
         )
-        self.deadline_s = problem.dt if deadline_s is None else float(deadline_s)
+        self.deadline_s = problem.dt if deadline_s is None else _checked_deadline(deadline_s)
         self.offset_free = offset_free
         self.N = problem.N
         self._x_lo, self._x_hi = problem.x_min, problem.x_max

@@ -1,20 +1,25 @@
 """Real-time iteration: one Gauss-Newton SQP step per sample, QP solved by OSQP.
 
-The horizon NLP (the same transcription as NMPC) has a quadratic cost, so its Hessian
-is exact, constant and is the Gauss-Newton Hessian. Each sample:
+The horizon NLP (the same transcription as NMPC, planned in the recruited fraction r,
+see :func:`~emsmpc.controllers.receding.planning_problem`) has a quadratic cost, so its
+Hessian is exact, constant and is the Gauss-Newton Hessian. Each sample:
 
 * preparation (needs no new measurement): shift the previous solution by one stage,
   evaluate the constraints g, their Jacobian J and the cost gradient there with one
-  compiled CasADi Function, and write J's values into the QP matrix (fixed sparsity);
-* feedback: solve the QP in dw with OSQP (set up once, warm-started) and apply u_0 of
-  w + dw. The new state estimate enters only the initial-state rows x_0 - x0, which are
-  linear in x0, so linearising before or after the measurement gives the same QP; the
-  reported split times the linearisation (preparation) and the QP (feedback).
+  compiled CasADi Function; for collocation, eliminate the collocation states interval
+  by interval (:mod:`emsmpc.controllers.condensing`), which leaves the QP of a
+  multiple-shooting problem; write the values into the QP matrix (fixed sparsity);
+* feedback: solve the QP with OSQP (set up once, warm-started) and apply u_0 of the
+  new iterate. The new state estimate enters only the initial-state rows x_0 - x0,
+  which are linear in x0, so linearising before or after the measurement gives the
+  same QP; the reported split times the linearisation (preparation) and the QP
+  (feedback).
 
 QP: min 1/2 dw' H dw + grad' dw  s.t.  lbg - g <= J dw <= ubg - g,  lbw - w <= dw <= ubw - w,
 passed to OSQP as A = [J; I] (the identity rows carry the variable bounds). Other QP
-solvers are reached through qpsolvers (``qp="proxqp"``, ``"daqp"``, ``"piqp"`` ...), one
-call per sample with the same matrices (qpsolvers keeps no state between calls).
+solvers: ``qp="hpipm"`` (CasADi's interface with the stage structure; multiple shooting
+only) or a qpsolvers backend by name (``"proxqp"``, ``"daqp"``, ``"piqp"`` ...), one call
+per sample with the same matrices (qpsolvers keeps no state between calls).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
 from emsmpc.ocp.transcription import (
     TranscriptionOptions,
-    default_transcription,
+    controller_transcription,
     transcribe,
 )
 
@@ -58,7 +63,7 @@ class RtiController(RecedingHorizonController):
     Args:
         problem: the reference problem.
         qp: "osqp" (set up once, updated each sample) or a qpsolvers solver name.
-        transcription: default :func:`default_transcription` (by measured stiffness).
+        transcription: default :func:`controller_transcription` (scheme by measured stiffness).
         osqp_settings: extra OSQP settings (eps_abs, max_iter, ...).
         condense: eliminate collocation states before the QP (:mod:`condensing`).
         drive: what the QP plans, "recruitment" (default) or "stimulation"
@@ -78,9 +83,17 @@ class RtiController(RecedingHorizonController):
         condense: bool = True,
         **kwargs: object,
     ) -> None:
+        if qp not in ("osqp", "hpipm"):
+            import qpsolvers
+
+            if qp not in qpsolvers.available_solvers:
+                raise ConfigError(
+                    f"qp must be 'osqp', 'hpipm' or one of the installed qpsolvers "
+                    f"backends {sorted(qpsolvers.available_solvers)}, got {qp!r}"
+                )
         plan_problem = planning_problem(problem, drive)
         tr = transcribe(plan_problem, problem.N,
-                        transcription or default_transcription(plan_problem))
+                        transcription or controller_transcription(plan_problem))
         self.transcription = tr
         self.qp = qp
         self.name = f"rti-{qp}"
@@ -133,19 +146,19 @@ class RtiController(RecedingHorizonController):
         self._A = A_tag.copy()
         self._A.data[:] = self._Ax
         self._lbg, self._ubg = tr.lbg[self._rows], tr.ubg[self._rows]
-        # Tolerances 1e-4: u to ~1e-4 is far finer than a stimulator's resolution, and
-        # the next sample's QP refines the linearisation anyway.
-        self._settings = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 1000, "verbose": False,
+        # Tolerances 1e-3: the next sample's QP refines the linearisation anyway. Measured
+        # against 1e-4: K1 20 s RMSE 0.994 vs 0.995 deg; L5 the same to 0.01 deg per
+        # joint, with the OSQP time per step 8.8 instead of 20.8 ms (median).
+        self._settings = {"eps_abs": 1e-3, "eps_rel": 1e-3, "max_iter": 1000, "verbose": False,
                           "polishing": False, "warm_starting": True,
                           **(osqp_settings or {})}
-        if qp != "osqp":
-            import qpsolvers
-
-            if qp not in qpsolvers.available_solvers:
-                raise ConfigError(
-                    f"qp must be 'osqp' or one of the installed qpsolvers backends "
-                    f"{sorted(qpsolvers.available_solvers)}, got {qp!r}"
-                )
+        if qp == "hpipm":
+            if self.condensed:
+                # Measured on L5: 44 of 50 condensed QPs failed in CasADi's HPIPM
+                # interface (137 ms each) where OSQP solves them; not offered until found.
+                raise ConfigError("qp='hpipm' is for multiple-shooting transcriptions; "
+                                  "use qp='osqp' with collocation")
+            self._hpipm = self._build_hpipm(tr)
         # The QP drops the RoM bounds on q. In a full-step linearised QP they make it
         # infeasible whenever the linear prediction crosses them for every u (measured on
         # K1 with a cold start). The RoM is enforced instead by the reference check before
@@ -183,6 +196,39 @@ class RtiController(RecedingHorizonController):
             # OSQP needed > 1000 iterations on this QP, a warm one ~50).
             self._qp_step(res.w, P)
             self._w = res.w
+
+    def _build_hpipm(self, tr) -> ca.Function:
+        """CasADi's HPIPM interface with the QP's stage structure (Riccati recursion):
+        per stage the state (x_k, v_k), the control u_k (and, uncondensed, X^c_k)."""
+        st = tr.stages
+        if self.condensed:
+            ns, nu = tr.problem.model.nx + tr.problem.model.nu, tr.problem.model.nu
+            structure = {"N": tr.N, "nx": [ns] * (tr.N + 1), "nu": [nu] * tr.N + [0],
+                         "ng": [ns] + [0] * (tr.N - 1) + [st["ng"][-1]]}
+        else:
+            structure = {"N": st["N"], "nx": st["nx"], "nu": st["nu"],
+                         "ng": st["ng"]}
+        H = self._H.tocoo()
+        self._H_dm = ca.DM(ca.Sparsity.triplet(*H.shape, H.row.tolist(), H.col.tolist()),
+                           H.data)
+        J = self._A[: self._n_g].tocsc()
+        J.sort_indices()
+        self._J_sparsity = ca.Sparsity(*J.shape, J.indptr.tolist(), J.indices.tolist())
+        return ca.conic("rti_qp", "hpipm", {"h": self._H_dm.sparsity(), "a": self._J_sparsity},
+                        {**structure, "error_on_fail": False,
+                         "hpipm": {"res_g_max": 1e-6, "res_b_max": 1e-8, "res_d_max": 1e-8,
+                                   "res_m_max": 1e-8, "iter_max": 100}})
+
+    def _solve_hpipm(self, q, lo, hi):
+        self._A.data[:] = self._Ax
+        n_g = self._n_g
+        J = ca.DM(self._J_sparsity, self._A[:n_g].tocsc().data)
+        res = self._hpipm(h=self._H_dm, g=q, a=J, lba=lo[:n_g], uba=hi[:n_g],
+                          lbx=lo[n_g:], ubx=hi[n_g:])
+        stats = self._hpipm.stats()
+        ok = bool(stats.get("success", False))
+        dv = np.asarray(res["x"], float).ravel()
+        return dv, str(stats.get("return_status", "")), ok, int(stats.get("iter_count", 0))
 
     def _setup_osqp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
         self._osqp = osqp.OSQP()
@@ -246,6 +292,8 @@ class RtiController(RecedingHorizonController):
             )
             dv = np.asarray(res.x, float) if ok else np.zeros(self._n_v)
             iters = int(res.info.iter)
+        elif self.qp == "hpipm":
+            dv, status, ok, iters = self._solve_hpipm(q, lo, hi)
         else:
             dv, status, ok, iters = self._solve_qpsolvers(q, g, w_v)
         ok = ok and bool(np.all(np.isfinite(dv)))

@@ -95,6 +95,21 @@ def default_transcription(problem: Problem) -> TranscriptionOptions:
     return TranscriptionOptions(scheme=Scheme.COLLOCATION)
 
 
+#: Radau degree of the controllers' collocation: on L5 degree 2 (order 3) tracked as
+#: degree 3 did (closed-loop RMSE within 0.02 deg per joint, 4 s) at 55 % of the
+#: linearisation time (7.4 against 13.5 ms per RTI step).
+CONTROLLER_DEGREE = 2
+
+
+def controller_transcription(problem: Problem) -> TranscriptionOptions:
+    """:func:`default_transcription` for a receding-horizon controller: the same scheme,
+    collocation at degree :data:`CONTROLLER_DEGREE`."""
+    opts = default_transcription(problem)
+    if opts.scheme is Scheme.COLLOCATION:
+        return TranscriptionOptions(scheme=Scheme.COLLOCATION, degree=CONTROLLER_DEGREE)
+    return opts
+
+
 @dataclass(frozen=True)
 class TranscriptionOptions:
     """How to transcribe.
