@@ -15,8 +15,9 @@ solver, not of the fallbacks. Reported per case, over all samples after the firs
   counts.
 
 Cases: K1 RTI-OSQP 20 s, K1 NMPC fatrop and Ipopt 5 s, L5 RTI-OSQP 20 s, L5 NMPC
-fatrop 2 s. ``--quick`` (K1 RTI and NMPC fatrop over 0.4 s, L5 RTI over 0.2 s) writes
-``mpc_step_quick.*`` so CI can run the script without timing anything of note.
+fatrop 0.4 s (20 steps; its steps take seconds). ``--quick`` (K1 RTI and NMPC fatrop
+over 0.4 s, L5 RTI over 0.2 s) writes ``mpc_step_quick.*`` so CI can run the script
+without timing anything of note.
 
     OMP_NUM_THREADS=1 python benchmarks/mpc_step.py [--quick] [--out DIR]
 """
@@ -56,7 +57,7 @@ def cases(quick: bool) -> list[tuple[str, str, float]]:
     if quick:
         return [("K1", "rti", 0.4), ("K1", "nmpc-fatrop", 0.4), ("L5", "rti", 0.2)]
     return [("K1", "rti", 20.0), ("K1", "nmpc-fatrop", 5.0), ("K1", "nmpc-ipopt", 5.0),
-            ("L5", "rti", 20.0), ("L5", "nmpc-fatrop", 2.0)]
+            ("L5", "rti", 20.0), ("L5", "nmpc-fatrop", 0.4)]
 
 
 def build(problem, kind: str):
