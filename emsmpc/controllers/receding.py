@@ -44,7 +44,7 @@ def planning_problem(problem: Problem, drive: str = "recruitment") -> Problem:
     activation dynamics linear in the control, which a one-step (RTI) QP needs: with u
     as control, the linearised smooth curve is flat below threshold and above
     saturation, and on K1 RTI's QPs went infeasible (measured: RMSE 36 deg with a plant
-    equal to the model, against 0.8 deg in r).
+    equal to the model, against 1.03 deg in r).
     """
     if drive not in DRIVES:
         raise ConfigError(f"drive must be one of {list(DRIVES)}, got {drive!r}")
