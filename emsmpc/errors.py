@@ -8,6 +8,11 @@ so callers that catch ``ValueError`` or ``KeyError`` keep working.
 
 from __future__ import annotations
 
+from enum import Enum
+from typing import TypeVar
+
+E = TypeVar("E", bound=Enum)
+
 
 class EmsmpcError(Exception):
     """Base class of every error emsmpc raises on purpose."""
@@ -32,3 +37,14 @@ class PlantError(EmsmpcError, ValueError):
 def describe_source(source: str | None) -> str:
     """Suffix naming where a bad value came from, e.g. ' (subject file s01.toml)'."""
     return f" ({source})" if source else ""
+
+
+def parse_choice(
+    enum: type[E], value: object, field: str, error: type[ConfigError] = ConfigError
+) -> E:
+    """``enum(value)``, or ``error`` naming ``field``, the value and the allowed values."""
+    try:
+        return enum(value)
+    except ValueError:
+        allowed = [m.value for m in enum]
+        raise error(f"{field} must be one of {allowed}, got {value!r}") from None

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from emsmpc.models import LowerLimb, Subject
+from emsmpc.ocp import problems
 
 
 @pytest.fixture(scope="session")
@@ -17,6 +18,18 @@ def leg() -> LowerLimb:
 @pytest.fixture(scope="session", params=["seated", "standing", "supine"])
 def leg_any_posture(request: pytest.FixtureRequest) -> LowerLimb:
     return LowerLimb(Subject(), posture=request.param)
+
+
+@pytest.fixture(scope="session")
+def k1() -> problems.Problem:
+    """Reference problem K1 (inert: tests derive variants with dataclasses.replace)."""
+    return problems.k1()
+
+
+@pytest.fixture(scope="session")
+def l5() -> problems.Problem:
+    """Reference problem L5."""
+    return problems.l5()
 
 
 def random_states(leg: LowerLimb, count: int, seed: int = 0) -> list[tuple[np.ndarray, ...]]:

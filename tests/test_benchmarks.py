@@ -11,14 +11,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_model_eval_quick(tmp_path):
+def run_quick(script: str, out: Path) -> dict:
+    """Run ``benchmarks/<script>.py --quick --out out``; its JSON result."""
     res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "model_eval.py"), "--quick", "--out",
-         str(tmp_path)],
+        [sys.executable, str(ROOT / "benchmarks" / f"{script}.py"), "--quick", "--out",
+         str(out)],
         capture_output=True, text=True, timeout=600,
     )
     assert res.returncode == 0, res.stderr
-    data = json.loads((tmp_path / "model_eval_quick.json").read_text())
+    return json.loads((out / f"{script}_quick.json").read_text())
+
+
+def test_model_eval_quick(tmp_path):
+    data = run_quick("model_eval", tmp_path)
     variants = {(v["solve_method"], v["bias_method"]) for v in data["variants"]}
     assert ("ldl", "rnea") in variants and ("ldl", "lagrange") in variants
     for v in data["variants"]:
@@ -27,13 +32,7 @@ def test_model_eval_quick(tmp_path):
 
 
 def test_ode_eval_quick(tmp_path):
-    res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "ode_eval.py"), "--quick", "--out",
-         str(tmp_path)],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert res.returncode == 0, res.stderr
-    data = json.loads((tmp_path / "ode_eval_quick.json").read_text())
+    data = run_quick("ode_eval", tmp_path)
     assert data["quick"] and data["machine"]["casadi"]
     rows = {r["problem"]: r for r in data["problems"]}
     assert set(rows) == {"K1", "L5", "L5 fatigue"}
@@ -55,13 +54,7 @@ def test_ode_eval_quick(tmp_path):
 
 
 def test_offline_solve_quick(tmp_path):
-    res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "offline_solve.py"), "--quick", "--out",
-         str(tmp_path)],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert res.returncode == 0, res.stderr
-    data = json.loads((tmp_path / "offline_solve_quick.json").read_text())
+    data = run_quick("offline_solve", tmp_path)
     assert data["quick"] and data["machine"]["casadi"] and data["environment"]["OMP_NUM_THREADS"]
     assert data["substeps"]["K1"]["default_substeps"] >= 1
     cases = {(c["case"]["scheme"], c["case"]["solver"]): c for c in data["cases"]}
@@ -81,13 +74,7 @@ def test_offline_solve_quick(tmp_path):
 
 
 def test_mpc_step_quick(tmp_path):
-    res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "mpc_step.py"), "--quick", "--out",
-         str(tmp_path)],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert res.returncode == 0, res.stderr
-    data = json.loads((tmp_path / "mpc_step_quick.json").read_text())
+    data = run_quick("mpc_step", tmp_path)
     rows = {(c["problem"], c["controller"]): c for c in data["cases"]}
     assert set(rows) == {("K1", "rti-osqp"), ("K1", "nmpc-fatrop"), ("L5", "rti-osqp")}
     for c in rows.values():

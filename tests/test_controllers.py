@@ -10,15 +10,9 @@ import pytest
 from emsmpc.controllers.base import FallbackReason, Measurement, Status
 from emsmpc.controllers.receding import Plan
 from emsmpc.controllers.rti import RtiController
-from emsmpc.ocp import problems
 from emsmpc.sim.closed_loop import closed_loop
 
 RELAXED = 1.0  # s: a deadline no solve misses, so runs do not depend on machine load
-
-
-@pytest.fixture(scope="module")
-def k1():
-    return problems.k1()
 
 
 @pytest.fixture(scope="module")

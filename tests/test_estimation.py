@@ -20,21 +20,10 @@ from emsmpc.controllers.estimation import (
     model_stiffness,
 )
 from emsmpc.errors import ConfigError
-from emsmpc.ocp import problems
 from emsmpc.ocp.problems import NOMINAL_NOISE, NoiseCase
 from emsmpc.sim.plant import Plant
 
 NO_NOISE = NoiseCase("none", q_noise_deg=0.0, qd_noise_deg_s=0.0)
-
-
-@pytest.fixture(scope="module")
-def k1() -> problems.Problem:
-    return problems.k1()
-
-
-@pytest.fixture(scope="module")
-def l5() -> problems.Problem:
-    return problems.l5()
 
 
 def _pattern(model, k: int, dt: float) -> np.ndarray:

@@ -24,16 +24,6 @@ RELAXED = 2.0  # s: a deadline no solve misses, so the figures do not depend on 
 TIGHT_OSQP = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000}
 
 
-@pytest.fixture(scope="module")
-def k1():
-    return problems.k1()
-
-
-@pytest.fixture(scope="module")
-def l5():
-    return problems.l5()
-
-
 # ------------------------------------------------------------------ recruitment drive
 
 
@@ -107,6 +97,24 @@ def test_rti_first_control_matches_converged_nmpc_on_a_nominal_k1_state(k1):
     assert np.abs(u_nmpc).max() > 0.05  # the state offset needs a real correction
 
 
+def test_hpipm_and_osqp_give_the_same_rti_step(k1):
+    """The same K1 QP (2 deg off the nominal start) by OSQP and by HPIPM's Riccati
+    recursion through CasADi: measured 2.4e-6 apart over the horizon."""
+    x = k1.x0.copy()
+    x[0] -= np.radians(2.0)
+    args = (0.0, x, k1.model.p_nominal, np.zeros(k1.model.nu))
+    plans = [RtiController(k1, qp=qp, deadline_s=RELAXED, osqp_settings=TIGHT_OSQP)._plan(*args)
+             for qp in ("osqp", "hpipm")]
+    assert all(p.success for p in plans)
+    np.testing.assert_allclose(plans[1].u, plans[0].u, atol=1e-5)
+    assert plans[0].u[0].max() > 0.1  # a real correction, not the zero step
+
+
+def test_hpipm_is_refused_for_the_condensed_collocation_qp(l5):
+    with pytest.raises(ConfigError, match="hpipm"):
+        RtiController(problems.l5(N=2), qp="hpipm")
+
+
 def test_condensed_qp_gives_the_full_collocation_qp_step(l5):
     pb = problems.l5(N=4)
     full = RtiController(pb, condense=False, deadline_s=RELAXED, osqp_settings=TIGHT_OSQP)
@@ -127,7 +135,7 @@ def test_condensed_qp_gives_the_full_collocation_qp_step(l5):
 def test_k1_rti_offset_free_tracks_below_1_5_deg_over_20_s_and_what_the_estimate_buys(k1):
     """Reference-problems closed loop: plant 20 % weaker, piecewise recruitment, fatigue,
     nominal noise (0.5 deg, 5 deg/s). Measured: 0.99 deg with the disturbance estimate,
-    4.2 deg without it (a steady lag)."""
+    4.61 deg without it (a steady lag)."""
     with_d = closed_loop(k1, RtiController(k1, deadline_s=RELAXED), duration=20.0).metrics
     plain = RtiController(k1, deadline_s=RELAXED, offset_free=False)
     without = closed_loop(k1, plain, duration=20.0).metrics

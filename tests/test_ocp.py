@@ -25,16 +25,6 @@ COLLOCATION = TranscriptionOptions(scheme="collocation")
 
 
 @pytest.fixture(scope="module")
-def k1():
-    return problems.k1()
-
-
-@pytest.fixture(scope="module")
-def l5():
-    return problems.l5()
-
-
-@pytest.fixture(scope="module")
 def k1_solutions(k1):
     """K1 over its 5 s period with each transcription and solver, from a cold start."""
     cases = {

@@ -41,16 +41,6 @@ L5_VIA_POSES = (
 TOL_NM = 1.5  # N m, on the figures that reference-problems.md rounds to whole N m
 
 
-@pytest.fixture(scope="module")
-def k1() -> Problem:
-    return problems.k1()
-
-
-@pytest.fixture(scope="module")
-def l5() -> Problem:
-    return problems.l5()
-
-
 @pytest.fixture(scope="module", params=["K1", "L5"])
 def problem(request: pytest.FixtureRequest, k1: Problem, l5: Problem) -> Problem:
     return {"K1": k1, "L5": l5}[request.param]

@@ -39,16 +39,6 @@ SUBJECT = (
 
 
 @pytest.fixture(scope="module")
-def k1():
-    return problems.k1()
-
-
-@pytest.fixture(scope="module")
-def l5():
-    return problems.l5()
-
-
-@pytest.fixture(scope="module")
 def k1_report(k1) -> ReachabilityReport:
     return check_reachability(k1)
 

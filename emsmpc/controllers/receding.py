@@ -105,8 +105,9 @@ class RecedingHorizonController:
         drive: str = "recruitment",
     ) -> None:
         self.problem = problem
+        if drive not in DRIVES:
+            raise ConfigError(f"drive must be one of {list(DRIVES)}, got {drive!r}")
         self.drive = drive
-        self.plan_problem = planning_problem(problem, drive)
         m = problem.model
         self.estimator = estimator or DisturbanceEKF.from_problem(problem)
         self.safety = safety or SafetyLayer(

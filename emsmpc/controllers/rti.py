@@ -107,26 +107,22 @@ class RtiController(RecedingHorizonController):
         n_w = tr.n_w
         H_full = _csc(H(np.zeros(n_w), np.zeros(P.shape[0])))  # constant: quadratic cost
         J_sp = self._lin.sparsity_out("J")
-        self._n_g_full = J_sp.size1()
-        J_full = sp.csc_matrix(
-            (np.ones(J_sp.nnz()), np.asarray(J_sp.row()), np.asarray(J_sp.colind())),
-            shape=J_sp.shape,
-        )
+        colind = np.asarray(J_sp.colind())
         # Collocation states are eliminated interval by interval (condensing.py); the
         # QP then has the multiple-shooting structure and size.
         self.condensed = condense and tr.xc_idx is not None
         if self.condensed:
-            rows, cols = J_full.nonzero()
-            order = np.lexsort((rows, cols))  # CasADi's nonzero order is CSC
-            self._condenser = CollocationCondenser(tr, rows[order], cols[order])
+            cols = np.repeat(np.arange(n_w), np.diff(colind))  # CasADi's nonzeros are CSC
+            self._condenser = CollocationCondenser(tr, np.asarray(J_sp.row()), cols)
             J_pattern = self._condenser.sparsity
             self._kept, self._rows = self._condenser.kept, self._condenser.rows
             if np.any(H_full[tr.xc_idx.ravel()].data != 0):
                 raise ConfigError("the cost must not depend on the collocation states")
         else:
             self._condenser = None
-            J_pattern = J_full
-            self._kept, self._rows = np.arange(n_w), np.arange(self._n_g_full)
+            J_pattern = sp.csc_matrix((np.ones(J_sp.nnz()), np.asarray(J_sp.row()), colind),
+                                      shape=J_sp.shape)
+            self._kept, self._rows = np.arange(n_w), np.arange(J_sp.size1())
         self._H = H_full[self._kept][:, self._kept].tocsc()
         self._n_g = J_pattern.shape[0]
         n_v = self._kept.size
@@ -145,6 +141,7 @@ class RtiController(RecedingHorizonController):
         self._Ax[self._I_pos] = 1.0
         self._A = A_tag.copy()
         self._A.data[:] = self._Ax
+        self._J_pattern = J_pattern  # sorted CSC; the QP's J values come in its order
         self._lbg, self._ubg = tr.lbg[self._rows], tr.ubg[self._rows]
         # Tolerances 1e-3: the next sample's QP refines the linearisation anyway. Measured
         # against 1e-4: K1 20 s RMSE 0.994 vs 0.995 deg; L5 the same to 0.01 deg per
@@ -211,18 +208,16 @@ class RtiController(RecedingHorizonController):
         H = self._H.tocoo()
         self._H_dm = ca.DM(ca.Sparsity.triplet(*H.shape, H.row.tolist(), H.col.tolist()),
                            H.data)
-        J = self._A[: self._n_g].tocsc()
-        J.sort_indices()
+        J = self._J_pattern
         self._J_sparsity = ca.Sparsity(*J.shape, J.indptr.tolist(), J.indices.tolist())
         return ca.conic("rti_qp", "hpipm", {"h": self._H_dm.sparsity(), "a": self._J_sparsity},
                         {**structure, "error_on_fail": False,
                          "hpipm": {"res_g_max": 1e-6, "res_b_max": 1e-8, "res_d_max": 1e-8,
                                    "res_m_max": 1e-8, "iter_max": 100}})
 
-    def _solve_hpipm(self, q, lo, hi):
-        self._A.data[:] = self._Ax
+    def _solve_hpipm(self, q, J_values, lo, hi):
         n_g = self._n_g
-        J = ca.DM(self._J_sparsity, self._A[:n_g].tocsc().data)
+        J = ca.DM(self._J_sparsity, J_values)
         res = self._hpipm(h=self._H_dm, g=q, a=J, lba=lo[:n_g], uba=hi[:n_g],
                           lbx=lo[n_g:], ubx=hi[n_g:])
         stats = self._hpipm.stats()
@@ -293,9 +288,9 @@ class RtiController(RecedingHorizonController):
             dv = np.asarray(res.x, float) if ok else np.zeros(self._n_v)
             iters = int(res.info.iter)
         elif self.qp == "hpipm":
-            dv, status, ok, iters = self._solve_hpipm(q, lo, hi)
+            dv, status, ok, iters = self._solve_hpipm(q, J_values, lo, hi)
         else:
-            dv, status, ok, iters = self._solve_qpsolvers(q, g, w_v)
+            dv, status, ok, iters = self._solve_qpsolvers(q, J_values, g, w_v)
         ok = ok and bool(np.all(np.isfinite(dv)))
         dw = np.zeros(tr.n_w)
         if ok:
@@ -311,11 +306,11 @@ class RtiController(RecedingHorizonController):
         return Plan(u=u, success=ok, message=status, iterations=iters,
                     prep_time_s=t1 - t0, feedback_time_s=t2 - t1)
 
-    def _solve_qpsolvers(self, q, g, w_v):
+    def _solve_qpsolvers(self, q, J_values, g, w_v):
         import qpsolvers
 
-        self._A.data[:] = self._Ax
-        J = self._A[: self._n_g]
+        pat = self._J_pattern
+        J = sp.csc_matrix((J_values, pat.indices, pat.indptr), shape=pat.shape)
         dv = qpsolvers.solve_qp(self._H, q, A=J, b=self._ubg - g, lb=self._lbw - w_v,
                                 ub=self._ubw - w_v, solver=self.qp)
         if dv is None:

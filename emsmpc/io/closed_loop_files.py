@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from emsmpc.io.solution_files import _strict, read_npz
+from emsmpc.io.solution_files import _strict, read_npz, write_npz
 from emsmpc.sim.closed_loop import ClosedLoopTrace
 
 #: Unit of each array of trace.npz ("1" dimensionless, "label" text).
@@ -159,8 +159,7 @@ def write_trace(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     npz = out / NPZ_NAME
-    with npz.open("wb") as fh:  # a file object: np.savez would append ".npz" to a str
-        np.savez_compressed(fh, **trace_arrays(trace))
+    write_npz(npz, trace_arrays(trace))
     metrics = out / METRICS_NAME
     metrics.write_text(
         json.dumps(trace_metrics(trace, extra), indent=1, allow_nan=False) + "\n"

@@ -141,14 +141,19 @@ def write_solution(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     npz = out / NPZ_NAME
-    with npz.open("wb") as fh:  # a file object: np.savez would append ".npz" to a str
-        np.savez_compressed(fh, **solution_arrays(solution))
+    write_npz(npz, solution_arrays(solution))
     summary = out / SUMMARY_NAME
     summary.write_text(
         json.dumps(solution_summary(solution, description, extra), indent=1, allow_nan=False)
         + "\n"
     )
     return {"npz": npz, "summary": summary}
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Compressed ``.npz`` at exactly ``path`` (np.savez appends ".npz" to a str name)."""
+    with path.open("wb") as fh:
+        np.savez_compressed(fh, **arrays)
 
 
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -171,5 +176,6 @@ __all__ = [
     "solution_arrays",
     "solution_summary",
     "state_names",
+    "write_npz",
     "write_solution",
 ]

@@ -40,7 +40,7 @@ from enum import Enum
 import casadi as ca
 import numpy as np
 
-from emsmpc.errors import ModelError
+from emsmpc.errors import ModelError, parse_choice
 from emsmpc.models.lower_limb import LowerLimb, SolveMethod
 from emsmpc.models.muscle import (
     MUSCLE_GROUP_NAMES,
@@ -83,14 +83,6 @@ class Recruitment(str, Enum):
     SMOOTH = "smooth"
     PIECEWISE = "piecewise"
     DIRECT = "direct"
-
-
-def _parse_recruitment(value: object) -> Recruitment:
-    try:
-        return Recruitment(value)
-    except ValueError:
-        allowed = [m.value for m in Recruitment]
-        raise ModelError(f"recruitment must be one of {allowed}, got {value!r}") from None
 
 
 class LegModel:
@@ -155,7 +147,7 @@ class LegModel:
         self.subject = subject if subject is not None else Subject()
         self.limb = LowerLimb(self.subject, posture, solve_method=solve_method)
         self.posture = self.limb.posture
-        self.recruitment = _parse_recruitment(recruitment)
+        self.recruitment = parse_choice(Recruitment, recruitment, "recruitment", ModelError)
         self._inverse_tables: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.fatigue = bool(fatigue)
         self.device = device if device is not None else DeviceProfile()

@@ -23,7 +23,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from emsmpc.errors import ModelError
+from emsmpc.errors import ModelError, parse_choice
 from emsmpc.models.chain import KinematicChain, leg5_chain
 from emsmpc.models.kinematics import frame_transforms, point_jacobian, point_position
 from emsmpc.models.lagrange import LagrangianTerms, christoffel_coriolis, lagrangian_terms
@@ -60,14 +60,6 @@ class BiasMethod(str, Enum):
 
     RNEA = "rnea"
     LAGRANGE = "lagrange"
-
-
-def _parse(enum: type[Enum], value: object, field: str) -> Enum:
-    try:
-        return enum(value)
-    except ValueError:
-        allowed = [m.value for m in enum]
-        raise ModelError(f"{field} must be one of {allowed}, got {value!r}") from None
 
 
 def _solve(D: ca.SX, b: ca.SX, method: SolveMethod) -> ca.SX:
@@ -111,8 +103,8 @@ class LowerLimb:
         self.chain = chain if chain is not None else leg5_chain(
             self.segments, self.subject.hip_half_width_m, self.subject.range_of_motion
         )
-        self.solve_method = _parse(SolveMethod, solve_method, "solve_method")
-        self.bias_method = _parse(BiasMethod, bias_method, "bias_method")
+        self.solve_method = parse_choice(SolveMethod, solve_method, "solve_method", ModelError)
+        self.bias_method = parse_choice(BiasMethod, bias_method, "bias_method", ModelError)
         self.gravity = self.posture.gravity
         self.n = self.chain.n
         self._terms: LagrangianTerms = lagrangian_terms(self.chain, self.gravity)

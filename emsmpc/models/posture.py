@@ -10,7 +10,7 @@ from enum import Enum
 
 import numpy as np
 
-from emsmpc.errors import ModelError
+from emsmpc.errors import ModelError, parse_choice
 
 #: Standard gravity, m/s^2.
 G0 = 9.81
@@ -25,11 +25,7 @@ class Posture(str, Enum):
 
     @classmethod
     def parse(cls, value: str | Posture) -> Posture:
-        try:
-            return cls(value)
-        except ValueError:
-            allowed = [p.value for p in cls]
-            raise ModelError(f"posture must be one of {allowed}, got {value!r}") from None
+        return parse_choice(cls, value, "posture", ModelError)
 
     @property
     def gravity(self) -> np.ndarray:

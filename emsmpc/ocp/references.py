@@ -44,6 +44,29 @@ class Reference(Protocol):
         ...
 
 
+def _times(t: float | Sequence[float] | np.ndarray) -> tuple[np.ndarray, bool]:
+    """(t as a flat float array, whether t was a scalar); ConfigError if not finite."""
+    t_arr = np.asarray(t, dtype=float)
+    scalar = t_arr.ndim == 0
+    t_arr = np.atleast_1d(t_arr).ravel()
+    if not np.all(np.isfinite(t_arr)):
+        raise ConfigError("reference time must be finite")
+    return t_arr, scalar
+
+
+def _check_resolution(resolution: float) -> None:
+    if not (math.isfinite(resolution) and resolution > 0):
+        raise ConfigError(f"resolution must be a finite number > 0 s, got {resolution!r}")
+
+
+class _Sampled:
+    """What every reference derives from its ``__call__``."""
+
+    def sample(self, t0: float, dt: float, count: int) -> tuple[np.ndarray, ...]:
+        """(q, qd, qdd) on the grid t0 + k dt, k = 0..count-1; each (count, n)."""
+        return self(t0 + dt * np.arange(count))  # type: ignore[operator]
+
+
 @dataclass(frozen=True)
 class Move:
     """One minimum-jerk move to ``target`` (n,) rad over ``duration`` s, then a hold (s)."""
@@ -54,7 +77,7 @@ class Move:
 
 
 @dataclass(frozen=True)
-class ViaPoseReference:
+class ViaPoseReference(_Sampled):
     """q_ref(t), qd_ref(t), qdd_ref(t) from via-poses (see the module docstring).
 
     Attributes:
@@ -104,11 +127,7 @@ class ViaPoseReference:
 
     def __call__(self, t: float | Sequence[float] | np.ndarray) -> tuple[np.ndarray, ...]:
         """(q, qd, qdd) at times t (s): each (len(t), n) (or (n,) for a scalar t)."""
-        t_arr = np.asarray(t, dtype=float)
-        scalar = t_arr.ndim == 0
-        t_arr = np.atleast_1d(t_arr)
-        if not np.all(np.isfinite(t_arr)):
-            raise ConfigError("reference time must be finite")
+        t_arr, scalar = _times(t)
         tt = np.mod(t_arr, self.period) if self.repeat else np.maximum(t_arr, 0.0)
         q = np.tile(np.asarray(self.start), (tt.size, 1))
         qd = np.zeros_like(q)
@@ -131,14 +150,11 @@ class ViaPoseReference:
             return q[0], qd[0], qdd[0]
         return q, qd, qdd
 
-    def sample(self, t0: float, dt: float, count: int) -> tuple[np.ndarray, ...]:
-        """(q, qd, qdd) on the grid t0 + k dt, k = 0..count-1; each (count, n)."""
-        return self(t0 + dt * np.arange(count))
-
     def check_within(
         self, q_min: Sequence[float], q_max: Sequence[float], resolution: float = 0.01
     ) -> None:
         """ConfigError naming the joint, time and bound if q_ref leaves [q_min, q_max]."""
+        _check_resolution(resolution)
         t = np.arange(0.0, self.period + resolution, resolution)
         q, _, _ = self(t)
         _check_samples_within(self.joint_names, t, q, q_min, q_max)
@@ -209,7 +225,7 @@ COVER_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
-class SampledReference:
+class SampledReference(_Sampled):
     """q_ref(t), qd_ref(t), qdd_ref(t) interpolated from samples (angles rad, times s).
 
     Interpolation: a cubic spline through every sample (it reproduces them exactly),
@@ -317,11 +333,7 @@ class SampledReference:
 
     def __call__(self, t: float | Sequence[float] | np.ndarray) -> tuple[np.ndarray, ...]:
         """(q, qd, qdd) at times t (s): each (len(t), n) (or (n,) for a scalar t); rad."""
-        t_arr = np.asarray(t, dtype=float)
-        scalar = t_arr.ndim == 0
-        t_arr = np.atleast_1d(t_arr).ravel()
-        if not np.all(np.isfinite(t_arr)):
-            raise ConfigError("reference time must be finite")
+        t_arr, scalar = _times(t)
         t0, t1 = self.start_time, self.end_time
         if self.repeat:
             tt = t0 + np.mod(t_arr - t0, self.period)
@@ -338,10 +350,6 @@ class SampledReference:
             return q[0], qd[0], qdd[0]
         return q, qd, qdd
 
-    def sample(self, t0: float, dt: float, count: int) -> tuple[np.ndarray, ...]:
-        """(q, qd, qdd) on the grid t0 + k dt, k = 0..count-1; each (count, n)."""
-        return self(t0 + dt * np.arange(count))
-
     def check_within(
         self, q_min: Sequence[float], q_max: Sequence[float], resolution: float = 0.01
     ) -> None:
@@ -350,8 +358,7 @@ class SampledReference:
         Checks every sample and the spline every ``resolution`` s between the first and
         the last sample (the holds outside repeat the end poses).
         """
-        if not (math.isfinite(resolution) and resolution > 0):
-            raise ConfigError(f"resolution must be a finite number > 0 s, got {resolution!r}")
+        _check_resolution(resolution)
         grid = np.arange(self.start_time, self.end_time, resolution)
         t = np.union1d(grid, self.t)
         q, _, _ = self(t)

@@ -38,7 +38,7 @@ from enum import Enum
 import casadi as ca
 import numpy as np
 
-from emsmpc.errors import ConfigError
+from emsmpc.errors import ConfigError, parse_choice
 from emsmpc.models.leg import LegModel
 from emsmpc.ocp.costs import TrackingCost, tracking_cost
 from emsmpc.ocp.problems import Problem
@@ -51,15 +51,6 @@ class Scheme(str, Enum):
 
     MULTIPLE_SHOOTING = "ms"
     COLLOCATION = "collocation"
-
-
-def _parse_scheme(value: object) -> Scheme:
-    try:
-        return Scheme(value)
-    except ValueError:
-        raise ConfigError(
-            f"transcription must be one of {[s.value for s in Scheme]}, got {value!r}"
-        ) from None
 
 
 def stiffness(problem: Problem, samples: int = 40) -> float:
@@ -131,7 +122,7 @@ class TranscriptionOptions:
     qd_max: float | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "scheme", _parse_scheme(self.scheme))
+        object.__setattr__(self, "scheme", parse_choice(Scheme, self.scheme, "transcription"))
         if self.substeps is not None and (
             isinstance(self.substeps, bool) or not isinstance(self.substeps, int)
             or self.substeps < 1
@@ -162,6 +153,15 @@ def rk4(model: LegModel, dt: float, substeps: int) -> ca.Function:
     return ca.Function("rk4", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
 
 
+def _lagrange_basis(nodes: np.ndarray, j: int) -> np.poly1d:
+    """The Lagrange polynomial that is 1 at nodes[j] and 0 at the other nodes."""
+    basis = np.poly1d([1.0])
+    for r, t in enumerate(nodes):
+        if r != j:
+            basis *= np.poly1d([1.0, -t]) / (nodes[j] - t)
+    return basis
+
+
 def collocation_matrices(degree: int, points: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tau (d+1,), C (d+1, d+1), B (d,)): points with tau_0 = 0; C[j, r] the derivative of
     Lagrange basis j (over all d+1 points) at tau_r; B[j] the quadrature weight of
@@ -169,23 +169,12 @@ def collocation_matrices(degree: int, points: str) -> tuple[np.ndarray, np.ndarr
     collocation points, so that x(1) = x(0) + h sum_j B_j f(x_j) once the collocation
     equations hold (the polynomial's derivative is that degree d-1 interpolant)."""
     tau = np.array([0.0, *ca.collocation_points(degree, points)])
-    n = degree + 1
-    C = np.zeros((n, n))
-    for j in range(n):
-        basis = np.poly1d([1.0])
-        for r in range(n):
-            if r != j:
-                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
-        deriv = np.polyder(basis)
-        C[j] = [deriv(t) for t in tau]
+    C = np.zeros((degree + 1, degree + 1))
+    for j in range(degree + 1):
+        C[j] = np.polyder(_lagrange_basis(tau, j))(tau)
     B = np.zeros(degree)
-    pts = tau[1:]
     for j in range(degree):
-        basis = np.poly1d([1.0])
-        for r in range(degree):
-            if r != j:
-                basis *= np.poly1d([1.0, -pts[r]]) / (pts[j] - pts[r])
-        integral = np.polyint(basis)
+        integral = np.polyint(_lagrange_basis(tau[1:], j))
         B[j] = integral(1.0) - integral(0.0)
     return tau, C, B
 
