@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "emsmpc"
-LAYERS = ["errors", "models", "ocp", "controllers", "sim", "io", "cli"]
+LAYERS = ["errors", "codegen", "models", "ocp", "controllers", "sim", "io", "cli"]
 
 
 def layer_of(module: str) -> int | None:

@@ -16,6 +16,12 @@ is exactly the full QP with the collocation states' own bounds dropped, solved i
 (nx + 2 nu)(N + 1) instead of (nx + 2 nu + d nx) N + ... variables (L5: 1030 instead of
 2530), with a batched (N, d nx, d nx) solve to do it. After the QP, dz is recovered from
 the same factors. acados condenses its implicit integrators the same way.
+
+Multiple shooting is the case d = 0: nothing to eliminate, the same dense gap blocks.
+
+The QP data come either from the whole horizon's g and Jacobian (:meth:`condense`) or
+from the per-interval blocks of :class:`~emsmpc.controllers.linearisation.StageLinearisation`
+(:meth:`condense_stages`), which skips the horizon-sized Jacobian altogether.
 """
 
 from __future__ import annotations
@@ -26,11 +32,11 @@ import scipy.sparse as sp
 from emsmpc.ocp.transcription import Transcription
 
 
-class CollocationCondenser:
+class StageCondenser:
     """Fixed index maps from the full QP's Jacobian to the condensed one, built once.
 
     Args:
-        tr: a collocation transcription.
+        tr: a transcription (collocation, or multiple shooting: nothing eliminated).
         J_row, J_col: (nnz,) the row and column of each nonzero of d g / d w, in the
             order the linearisation Function returns its values.
 
@@ -43,14 +49,15 @@ class CollocationCondenser:
     """
 
     def __init__(self, tr: Transcription, J_row: np.ndarray, J_col: np.ndarray) -> None:
-        if tr.xc_idx is None or tr.g_path_idx is None:
-            raise ValueError("condensing needs a collocation transcription")
+        if tr.options.periodic:
+            raise ValueError("condensing is for the receding-horizon (non-periodic) NLP")
         m = tr.problem.model
         nx, nu, N = m.nx, m.nu, tr.N
         self.N, self.nx, self.nu = N, nx, nu
-        z_cols = tr.xc_idx.T  # (N, nz)
+        empty = np.zeros((N, 0), int)
+        z_cols = tr.xc_idx.T if tr.xc_idx is not None else empty  # (N, nz)
         xu_cols = np.vstack([tr.x_idx[:, :N], tr.u_idx]).T  # (N, nx + nu)
-        res_rows = tr.g_path_idx.T  # (N, nz)
+        res_rows = tr.g_path_idx.T if tr.g_path_idx is not None else empty  # (N, nz)
         gap_rows = tr.g_gap_idx[:nx].T  # (N, nx)
         self.nz = z_cols.shape[1]
         n_w, n_g = tr.n_w, tr.lbg.size
@@ -122,6 +129,30 @@ class CollocationCondenser:
         self._direct = direct
         self.sparsity = order
         self.xu_cols, self.z_cols = xu_cols, z_cols
+        # Stage-block route (condense_stages): where the kept rows sit in g_c, and the
+        # constant entries (+-1 of the gap, rate and initial-state rows), set once.
+        lay = tr.p_layout
+        ns = nx + nu
+        self._c_gap_x = row_new[gap_rows]  # (N, nx)
+        self._c_gap_v = row_new[tr.g_gap_idx[nx:].T]  # (N, nu)
+        self._c_init = row_new[np.arange(ns, 2 * ns)]  # g's rows ns..2ns: x_0 - x0, v_0 - u_prev
+        self._w_x1 = tr.x_idx[:, 1:].T  # (N, nx)
+        self._w_v1, self._w_u = tr.v_idx[:, 1:].T, tr.u_idx.T  # (N, nu)
+        self._w_init = np.concatenate([tr.x_idx[:, 0], tr.v_idx[:, 0]])
+        p_pos = np.arange(lay["p"].stop)
+        self._p_init = np.concatenate([p_pos[lay["x0"]], p_pos[lay["u_prev"]]])
+        self._direct_values: np.ndarray | None = None
+        if np.any(self._c_gap_x < 0) or np.any(self._c_gap_v < 0) or np.any(self._c_init < 0):
+            raise ValueError("a gap or initial-state row was eliminated")
+
+    def set_constants(self, direct_values: np.ndarray) -> None:
+        """Record the constant entries of the kept rows (:meth:`direct_values` of a full
+        Jacobian) for :meth:`condense_stages`; the caller checks that they are constant."""
+        self._direct_values = np.array(direct_values, float)
+
+    def direct_values(self, J_values: np.ndarray) -> np.ndarray:
+        """The entries :meth:`set_constants` records, from a full Jacobian's nonzeros."""
+        return np.asarray(J_values, float)[self._direct]
 
     def condense(
         self, g: np.ndarray, J_values: np.ndarray
@@ -143,13 +174,41 @@ class CollocationCondenser:
         Rz, Rxu = Rz.reshape(N, nz, nz), Rxu.reshape(N, nz, nxu)
         Gz, Gxu = Gz.reshape(N, nx, nz), Gxu.reshape(N, nx, nxu)
         r = g[self._res_rows]  # (N, nz)
-        M = np.linalg.solve(Rz, np.concatenate([r[:, :, None], Rxu], axis=2))
-        GzM = Gz @ M  # (N, nx, 1 + nxu)
+        M, GzM = self._eliminate(Rz, Rxu, r, Gz)
         g_full = g.copy()
         g_full[self._gap_rows] -= GzM[:, :, 0]
         block = Gxu - GzM[:, :, 1:]
         trip = np.concatenate([J_values[self._direct], block.ravel()])
         return g_full[self.rows], trip[self._perm], M
+
+    def _eliminate(self, Rz, Rxu, r, Gz) -> tuple[np.ndarray, np.ndarray]:
+        """M = Rz^-1 [r, Rxu] and Gz M per stage (both (N, ., 1 + nx + nu))."""
+        if self.nz == 0:
+            M = np.zeros((self.N, 0, 1 + self.nx + self.nu))
+            return M, np.zeros((self.N, self.nx, 1 + self.nx + self.nu))
+        M = np.linalg.solve(Rz, np.concatenate([r[:, :, None], Rxu], axis=2))
+        return M, Gz @ M
+
+    def condense_stages(
+        self, w: np.ndarray, P: np.ndarray, x_end: np.ndarray, res: np.ndarray,
+        J_end: np.ndarray, J_res: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`condense`, from the per-interval blocks at w (n_w,) and P:
+        x_end (N, nx), res (N, nz), and their Jacobians J_end (N, nx, nx + nu + nz) and
+        J_res (N, nz, nx + nu + nz) with respect to (x_k, u_k, z_k). The gap rows are
+        x_{k+1} - x_end, so their blocks are -J_end."""
+        if self._direct_values is None:
+            raise RuntimeError("set_constants() first")
+        nxu = self.nx + self.nu
+        M, GzM = self._eliminate(J_res[:, :, nxu:], J_res[:, :, :nxu], res,
+                                 -J_end[:, :, nxu:])
+        g_c = np.empty(self.rows.size)
+        g_c[self._c_gap_x] = w[self._w_x1] - x_end - GzM[:, :, 0]
+        g_c[self._c_gap_v] = w[self._w_v1] - w[self._w_u]
+        g_c[self._c_init] = w[self._w_init] - P[self._p_init]
+        block = -J_end[:, :, :nxu] - GzM[:, :, 1:]
+        trip = np.concatenate([self._direct_values, block.ravel()])
+        return g_c, trip[self._perm], M
 
     def collocation_step(self, M: np.ndarray, dxu: np.ndarray) -> np.ndarray:
         """dz (N, nz) from M of :meth:`condense` and dxu (N, nx + nu) per stage."""

@@ -118,6 +118,7 @@ class RecedingHorizonController:
         self.offset_free = offset_free
         self.N = problem.N
         self._x_lo, self._x_hi = problem.x_min, problem.x_max
+        self._ref_table = self._tabulate_reference()
         self.reset(problem.x0)
 
     # -- to implement --------------------------------------------------------------------
@@ -157,7 +158,27 @@ class RecedingHorizonController:
 
     def reference_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(q_ref, qd_ref) (N+1, nq) from t on the controller grid."""
-        q, qd, _ = self.problem.reference(t + self.problem.dt * np.arange(self.N + 1))
+        dt = self.problem.dt
+        k = round(t / dt)
+        if self._ref_table is not None and abs(t - k * dt) <= 1e-9 * max(1.0, abs(t)):
+            q_tab, qd_tab = self._ref_table
+            i = k % (q_tab.shape[0] - self.N - 1)  # rows: one period + N + 1
+            return q_tab[i : i + self.N + 1], qd_tab[i : i + self.N + 1]
+        q, qd, _ = self.problem.reference(t + dt * np.arange(self.N + 1))
+        return q, qd
+
+    def _tabulate_reference(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """One period of a repeating reference on the sample grid plus N samples, when the
+        period is a whole number of samples: reference_window then slices it instead of
+        evaluating the reference every step (0.15 ms of K1's ~0.9 ms step, measured)."""
+        ref, dt = self.problem.reference, self.problem.dt
+        period = getattr(ref, "period", None)
+        if not getattr(ref, "repeat", False) or not period:
+            return None
+        n = round(period / dt)
+        if n < 1 or abs(n * dt - period) > 1e-9 * period:
+            return None
+        q, qd, _ = ref(dt * np.arange(n + self.N + 1))
         return q, qd
 
     def step(self, t: float, measurement: Measurement) -> Command:

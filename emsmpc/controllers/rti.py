@@ -31,7 +31,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from emsmpc.controllers.condensing import CollocationCondenser
+from emsmpc.controllers.condensing import StageCondenser
+from emsmpc.controllers.linearisation import StageLinearisation
 from emsmpc.controllers.receding import Plan, RecedingHorizonController, planning_problem
 from emsmpc.errors import ConfigError
 from emsmpc.ocp.problems import Problem
@@ -55,6 +56,8 @@ def _csc(M: ca.DM) -> sp.csc_matrix:
 #: Largest primal residual of an OSQP iterate stopped at its iteration limit that is
 #: still used (rad, rad/s and activation units of the constraints).
 MAX_ACCEPTED_RESIDUAL = 1e-3
+#: See :class:`RtiController`'s ``linearisation``.
+LINEARISATIONS = ("compiled", "vm", "horizon")
 
 
 class RtiController(RecedingHorizonController):
@@ -65,7 +68,12 @@ class RtiController(RecedingHorizonController):
         qp: "osqp" (set up once, updated each sample) or a qpsolvers solver name.
         transcription: default :func:`controller_transcription` (scheme by measured stiffness).
         osqp_settings: extra OSQP settings (eps_abs, max_iter, ...).
-        condense: eliminate collocation states before the QP (:mod:`condensing`).
+        condense: eliminate collocation states before the QP (:mod:`condensing`);
+            False keeps the full QP, linearised over the whole horizon.
+        linearisation: how the dynamics are linearised each sample: "compiled" (default;
+            one interval's Jacobian mapped over the horizon in generated C, cached, in
+            the VM where no C compiler works), "vm" (the same Function in CasADi's VM),
+            or "horizon" (the Jacobian of the whole constraint vector, one SX Function).
         drive: what the QP plans, "recruitment" (default) or "stimulation"
             (:func:`~emsmpc.controllers.receding.planning_problem`).
         **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
@@ -81,8 +89,12 @@ class RtiController(RecedingHorizonController):
         osqp_settings: dict | None = None,
         drive: str = "recruitment",
         condense: bool = True,
+        linearisation: str = "compiled",
         **kwargs: object,
     ) -> None:
+        if linearisation not in LINEARISATIONS:
+            raise ConfigError(f"linearisation must be one of {list(LINEARISATIONS)}, "
+                              f"got {linearisation!r}")
         if qp not in ("osqp", "hpipm"):
             import qpsolvers
 
@@ -102,22 +114,31 @@ class RtiController(RecedingHorizonController):
         lin = ca.Function("rti_linearise", [w, P],
                           [g, ca.jacobian(g, w), ca.gradient(f, w)], ["w", "P"],
                           ["g", "J", "grad"])
-        self._lin = lin.expand()
+        if not condense:
+            linearisation = "horizon"
+        self.linearisation = linearisation
+        # The whole-horizon Function: the hot path only for "horizon" (then expanded to
+        # SX, measured 2.4x faster than MX on L5); otherwise used once, at build.
+        self._lin = lin.expand() if linearisation == "horizon" else lin
         H = ca.Function("H", [w, P], [ca.hessian(f, w)[0]]).expand()
-        n_w = tr.n_w
-        H_full = _csc(H(np.zeros(n_w), np.zeros(P.shape[0])))  # constant: quadratic cost
+        n_w, n_p = tr.n_w, P.shape[0]
+        H_full = _csc(H(np.zeros(n_w), np.zeros(n_p)))  # constant: quadratic cost
         J_sp = self._lin.sparsity_out("J")
         colind = np.asarray(J_sp.colind())
         # Collocation states are eliminated interval by interval (condensing.py); the
         # QP then has the multiple-shooting structure and size.
-        self.condensed = condense and tr.xc_idx is not None
+        self.condensed = condense
+        self._stage_lin: StageLinearisation | None = None
         if self.condensed:
             cols = np.repeat(np.arange(n_w), np.diff(colind))  # CasADi's nonzeros are CSC
-            self._condenser = CollocationCondenser(tr, np.asarray(J_sp.row()), cols)
+            self._condenser = StageCondenser(tr, np.asarray(J_sp.row()), cols)
             J_pattern = self._condenser.sparsity
             self._kept, self._rows = self._condenser.kept, self._condenser.rows
-            if np.any(H_full[tr.xc_idx.ravel()].data != 0):
+            if tr.xc_idx is not None and np.any(H_full[tr.xc_idx.ravel()].data != 0):
                 raise ConfigError("the cost must not depend on the collocation states")
+            if linearisation != "horizon":
+                self._stage_lin = StageLinearisation(tr, linearisation)
+                self._setup_stage_route(tr, H_full)
         else:
             self._condenser = None
             J_pattern = sp.csc_matrix((np.ones(J_sp.nnz()), np.asarray(J_sp.row()), colind),
@@ -146,13 +167,17 @@ class RtiController(RecedingHorizonController):
         # Tolerances 1e-3: the next sample's QP refines the linearisation anyway. Measured
         # against 1e-4: K1 20 s RMSE 0.994 vs 0.995 deg; L5 the same to 0.01 deg per
         # joint, with the OSQP time per step 8.8 instead of 20.8 ms (median).
+        # Termination checked every 5 iterations instead of 25: the warm-started QPs
+        # converge in 15-50 (measured closed-loop feedback median: K1 0.70 -> 0.51 ms,
+        # L5 8.7 -> 7.3 ms, RMSE unchanged to 0.02 deg).
         self._settings = {"eps_abs": 1e-3, "eps_rel": 1e-3, "max_iter": 1000, "verbose": False,
-                          "polishing": False, "warm_starting": True,
+                          "polishing": False, "warm_starting": True, "check_termination": 5,
                           **(osqp_settings or {})}
         if qp == "hpipm":
-            if self.condensed:
-                # Measured on L5: 44 of 50 condensed QPs failed in CasADi's HPIPM
-                # interface (137 ms each) where OSQP solves them; not offered until found.
+            if tr.xc_idx is not None and self.condensed:
+                # Measured on L5 (3 s closed loop): 44 of 150 condensed collocation QPs
+                # failed in CasADi's HPIPM interface where OSQP solves them, and a solve
+                # took 1.3 ms per interior-point iteration (17 ms median); not offered.
                 raise ConfigError("qp='hpipm' is for multiple-shooting transcriptions; "
                                   "use qp='osqp' with collocation")
             self._hpipm = self._build_hpipm(tr)
@@ -173,6 +198,30 @@ class RtiController(RecedingHorizonController):
         # A converged NLP solve initialises the linearisation trajectory at reset.
         self._init_solver = NlpSolver(tr, IpoptOptions(expand=True, tol=1e-6))
         super().__init__(problem, drive=drive, **kwargs)
+
+    def _setup_stage_route(self, tr, H_full: sp.csc_matrix) -> None:
+        """Constants of the stage-block route: the cost gradient is affine in (w, P)
+        (quadratic cost), grad = H w + G P + c; the kept rows' constant Jacobian entries
+        from the whole-horizon Jacobian, checked equal at two points."""
+        w, P = tr.nlp["x"], tr.nlp["p"]
+        grad = ca.gradient(tr.nlp["f"], w)
+        GP = ca.Function("GP", [w, P], [ca.jacobian(grad, P), grad]).expand()
+        n_w, n_p = tr.n_w, P.shape[0]
+        G, c0 = GP(np.zeros(n_w), np.zeros(n_p))
+        kept = self._kept
+        self._grad_H = H_full[kept].tocsr()
+        self._grad_G = _csc(G)[kept].tocsr()
+        self._grad_c = np.asarray(c0, float).ravel()[kept]
+        rng = np.random.default_rng(0)
+        values = []
+        for _ in range(2):
+            wr = np.clip(rng.uniform(-1, 1, n_w), tr.lbw, tr.ubw)
+            Pr = rng.uniform(-1, 1, n_p)
+            values.append(self._condenser.direct_values(self._lin(wr, Pr)[1].nonzeros()))
+        if not np.array_equal(values[0], values[1]):
+            raise ConfigError("the gap, rate and initial-state rows must be affine in w "
+                              "for the stage-block linearisation; use linearisation='horizon'")
+        self._condenser.set_constants(values[0])
 
     def _reset_solver(self) -> None:
         self._w: np.ndarray | None = None
@@ -244,16 +293,24 @@ class RtiController(RecedingHorizonController):
         """One Gauss-Newton QP at the linearisation point w for parameters P."""
         tr = self.transcription
         t0 = time.perf_counter() if t0 is None else t0
-        g, J, grad = self._lin(w, P)
-        g = np.asarray(g, float).ravel()
-        J_values = np.asarray(J.nonzeros(), float)
-        q = np.asarray(grad, float).ravel()[self._kept]
         M = None
-        if self._condenser is not None:
+        if self._stage_lin is not None:
+            blocks = self._stage_lin(w, P)
+            q = self._grad_H @ w + self._grad_G @ P + self._grad_c
             try:
-                g, J_values, M = self._condenser.condense(g, J_values)
+                g, J_values, M = self._condenser.condense_stages(w, P, *blocks)
             except np.linalg.LinAlgError:
-                J_values = np.full(self._J_pos.size, np.nan)
+                g, J_values = np.full(self._n_g, np.nan), np.full(self._J_pos.size, np.nan)
+        else:
+            g, J, grad = self._lin(w, P)
+            g = np.asarray(g, float).ravel()
+            J_values = np.asarray(J.nonzeros(), float)
+            q = np.asarray(grad, float).ravel()[self._kept]
+            if self._condenser is not None:
+                try:
+                    g, J_values, M = self._condenser.condense(g, J_values)
+                except np.linalg.LinAlgError:
+                    J_values = np.full(self._J_pos.size, np.nan)
         self._Ax[self._J_pos] = J_values
         w_v = w[self._kept]
         lo = np.concatenate([self._lbg - g, self._lbw - w_v])
@@ -295,7 +352,7 @@ class RtiController(RecedingHorizonController):
         dw = np.zeros(tr.n_w)
         if ok:
             dw[self._kept] = dv
-            if M is not None:
+            if M is not None and M.shape[1]:
                 cond = self._condenser
                 dw[cond.z_cols] = cond.collocation_step(M, dw[cond.xu_cols])
         t2 = time.perf_counter()

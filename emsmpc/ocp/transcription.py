@@ -193,6 +193,10 @@ class Transcription:
         build_time_s: s.
         equality: (ng,) bool, which constraints are equalities (for fatrop).
         stages: the stage structure {N, nx, nu, ng} (lists per stage) for fatrop.
+        stage_dynamics: SX Function (x (nx,), u (nu,), z (d nx,), p (np,)) -> (x_end
+            (nx,), residuals (d nx,)) of one interval, z the collocation states (empty for
+            multiple shooting, whose residuals are empty too): the gap rows of g are
+            x_{k+1} - x_end, the path rows the residuals.
     """
 
     problem: Problem
@@ -211,6 +215,7 @@ class Transcription:
     terms: ca.Function = field(repr=False)
     equality: np.ndarray = field(repr=False)
     stages: dict = field(repr=False, default_factory=dict)
+    stage_dynamics: ca.Function | None = field(repr=False, default=None)
     g_gap_idx: np.ndarray | None = field(repr=False, default=None)
     g_path_idx: np.ndarray | None = field(repr=False, default=None)
     substeps: int | None = None
@@ -223,6 +228,12 @@ class Transcription:
     @property
     def n_w(self) -> int:
         return int(self.lbw.size)
+
+    @property
+    def p_layout(self) -> dict[str, slice]:
+        """Slices of P (:func:`parameter_layout`)."""
+        m = self.problem.model
+        return parameter_layout(m.nx, m.nq, m.nu, m.np_, self.N)
 
     def parameters(
         self,
@@ -311,6 +322,17 @@ class Transcription:
         return w
 
 
+def parameter_layout(nx: int, nq: int, nu: int, np_: int, N: int) -> dict[str, slice]:
+    """Where each part of the parameter vector P lies: x0 (nx), q_ref and qd_ref ((N+1)
+    nq each, stage-major), u_prev (nu), p (np)."""
+    sizes = {"x0": nx, "q_ref": nq * (N + 1), "qd_ref": nq * (N + 1), "u_prev": nu, "p": np_}
+    out, off = {}, 0
+    for name, n in sizes.items():
+        out[name] = slice(off, off + n)
+        off += n
+    return out
+
+
 def transcribe(
     problem: Problem,
     N: int | None = None,
@@ -342,16 +364,13 @@ def transcribe(
     n_w = N * stage_len + nx + nu
 
     w = ca.MX.sym("w", n_w)
-    n_p = nx + 2 * nq * (N + 1) + nu + m.np_
-    P = ca.MX.sym("P", n_p)
-    x0 = P[:nx]
-    off = nx
-    q_ref = ca.reshape(P[off : off + nq * (N + 1)], nq, N + 1)
-    off += nq * (N + 1)
-    qd_ref = ca.reshape(P[off : off + nq * (N + 1)], nq, N + 1)
-    off += nq * (N + 1)
-    u_prev = P[off : off + nu]
-    p_mod = P[off + nu :]
+    lay = parameter_layout(nx, nq, nu, m.np_, N)
+    P = ca.MX.sym("P", lay["p"].stop)
+    x0 = P[lay["x0"]]
+    q_ref = ca.reshape(P[lay["q_ref"]], nq, N + 1)
+    qd_ref = ca.reshape(P[lay["qd_ref"]], nq, N + 1)
+    u_prev = P[lay["u_prev"]]
+    p_mod = P[lay["p"]]
 
     X = _take(w, x_idx)
     U = _take(w, u_idx)
@@ -382,6 +401,8 @@ def transcribe(
             "stage", [xs, us, xcs, ps, up, qr, qdr],
             [x_end, ca.vertcat(*residuals), l_k, ca.vertcat(*l_terms)],
         )
+        dynamics = ca.Function("stage_dynamics", [xs, us, xcs, ps],
+                               [x_end, ca.vertcat(*residuals)])
         x_end_all, res_all, l_all, terms_all = stage.map(N)(
             X[:, :N], U, XC, ca.repmat(p_mod, 1, N), V[:, :N], q_ref[:, :N], qd_ref[:, :N],
         )
@@ -390,6 +411,8 @@ def transcribe(
     else:
         substeps = opts.substeps or default_substeps(problem)
         F = rk4(m, dt, substeps)
+        dynamics = ca.Function("stage_dynamics", [xs, us, ca.SX.sym("z", 0), ps],
+                               [F(xs, us, ps), ca.SX(0, 1)])
         stage = ca.Function(
             "stage", [xs, us, ps, up, qr, qdr],
             [F(xs, us, ps), l_k, ca.vertcat(*l_terms)],
@@ -456,6 +479,7 @@ def transcribe(
         lbw=lbw, ubw=ubw, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
         x_idx=x_idx, u_idx=u_idx, v_idx=v_idx, xc_idx=xc_idx, terms=terms,
         equality=np.concatenate(equality), stages=stages, substeps=substeps,
+        stage_dynamics=dynamics,
         g_gap_idx=g_gap_idx, g_path_idx=g_path_idx,
         build_time_s=time.perf_counter() - t0,
     )

@@ -1,0 +1,119 @@
+"""CasADi Functions compiled to C once and cached on disk, with a clean fallback.
+
+:func:`compiled` generates C for a Function with CasADi's code generator, compiles it
+with the machine's C compiler into a shared library named by a hash of the source and
+the flags, and loads it with :func:`casadi.external`. The next process with the same
+Function finds the library in the cache and skips the compiler. Without a compiler, if
+compiling fails, or with ``EMSMPC_NO_COMPILE=1``, the Function itself is returned (it
+runs in CasADi's virtual machine, slower, same results) and the status says why.
+
+Cache directory: ``$EMSMPC_CACHE_DIR``, else ``~/.cache/emsmpc``, else a temporary
+directory when the home is not writable.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+#: Flags for the generated C. Measured on L5's mapped stage Jacobian (25 stages):
+#: -O1 0.72 ms per evaluation (7 s of gcc), -O2 0.58 ms (17 s), -O3 -march=native
+#: 0.45 ms (16 s, but not portable across machines sharing a cache).
+DEFAULT_FLAGS: tuple[str, ...] = ("-O2",)
+#: Longest a compile may take before the Function runs in the VM instead, s.
+COMPILE_TIMEOUT_S = 600.0
+
+
+@dataclass(frozen=True)
+class CompiledFunction:
+    """What :func:`compiled` gives: the Function to call and how it runs.
+
+    Attributes:
+        function: the compiled (or, on fallback, the original) Function.
+        status: "compiled" (built now), "cached" (library found), or the reason for
+            running in the VM ("EMSMPC_NO_COMPILE set", "no C compiler", "compile failed: ...").
+        compile_time_s: s spent in the compiler in this call (0 when cached or VM).
+        library: path of the shared library, or None in the VM.
+    """
+
+    function: ca.Function
+    status: str
+    compile_time_s: float = 0.0
+    library: Path | None = None
+
+    @property
+    def is_compiled(self) -> bool:
+        return self.library is not None
+
+
+def c_compiler() -> str | None:
+    """Path of a C compiler (``$CC``, gcc, cc or clang), or None."""
+    cc = os.environ.get("CC")
+    if cc and shutil.which(cc):
+        return shutil.which(cc)
+    return shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
+
+
+def cache_dir() -> Path:
+    """The directory the libraries are cached in (created if missing)."""
+    env = os.environ.get("EMSMPC_CACHE_DIR")
+    candidates = [Path(env)] if env else []
+    candidates += [Path.home() / ".cache" / "emsmpc",
+                   Path(tempfile.gettempdir()) / f"emsmpc-cache-{os.getuid()}"]
+    for d in candidates:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            if os.access(d, os.W_OK):
+                return d
+        except OSError:
+            continue
+    raise OSError(f"no writable cache directory among {[str(c) for c in candidates]}")
+
+
+def compiled(f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS) -> CompiledFunction:
+    """``f`` as compiled C (see the module docstring); never raises for want of a compiler."""
+    if os.environ.get("EMSMPC_NO_COMPILE", "") not in ("", "0"):
+        return CompiledFunction(f, "EMSMPC_NO_COMPILE set")
+    cc = c_compiler()
+    if cc is None:
+        return CompiledFunction(f, "no C compiler")
+    import time
+
+    with tempfile.TemporaryDirectory() as tmp:
+        name = f"{f.name()}.c"
+        gen = ca.CodeGenerator(name, {"with_header": False})
+        gen.add(f)
+        gen.generate(tmp + os.sep)
+        source = Path(tmp, name).read_text()
+    key = hashlib.sha256((source + " ".join(flags) + ca.__version__).encode()).hexdigest()[:20]
+    folder = cache_dir()
+    lib = folder / f"{f.name()}_{key}.so"
+    if lib.exists():
+        try:
+            return CompiledFunction(ca.external(f.name(), str(lib)), "cached", 0.0, lib)
+        except RuntimeError:
+            lib.unlink(missing_ok=True)  # a broken library: build it again
+    src = folder / f"{f.name()}_{key}.c"
+    src.write_text(source)
+    part = lib.with_suffix(f".{os.getpid()}.part")  # atomic: parallel processes race here
+    t0 = time.perf_counter()
+    try:
+        subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(part), "-lm"],
+                       check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
+        part.replace(lib)
+        out = ca.external(f.name(), str(lib))
+    except (subprocess.SubprocessError, OSError, RuntimeError) as exc:
+        part.unlink(missing_ok=True)
+        why = getattr(exc, "stderr", b"") or str(exc).encode()
+        first = why.decode(errors="replace").strip().splitlines()[:1]
+        return CompiledFunction(f, f"compile failed: {first[0] if first else type(exc).__name__}")
+    finally:
+        src.unlink(missing_ok=True)
+    return CompiledFunction(out, "compiled", time.perf_counter() - t0, lib)

@@ -1,0 +1,138 @@
+"""The RTI's fast linearisation: one interval's Jacobian mapped over the horizon and
+compiled, against the whole-horizon Jacobian; the compile cache and its fallbacks; the
+tabulated reference window."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from emsmpc import codegen
+from emsmpc.controllers.linearisation import StageLinearisation
+from emsmpc.controllers.rti import RtiController
+from emsmpc.errors import ConfigError
+from emsmpc.ocp import problems
+
+RELAXED = 10.0
+
+
+def _qp_data_both_routes(pb):
+    """The condensed QP data (g, J values, gradient, M) at a perturbed iterate, from the
+    whole-horizon Jacobian and from the compiled stage blocks."""
+    horizon = RtiController(pb, deadline_s=RELAXED, linearisation="horizon")
+    stages = RtiController(pb, deadline_s=RELAXED)
+    tr = horizon.transcription
+    rng = np.random.default_rng(3)
+    w = np.clip(horizon._w + 0.05 * rng.normal(size=tr.n_w), tr.lbw, tr.ubw)
+    P = tr.parameters(pb.x0 + 0.01, *horizon.reference_window(0.3),
+                      np.full(pb.model.nu, 0.1), pb.model.p_nominal)
+    g, J, grad = horizon._lin(w, P)
+    a = horizon._condenser.condense(np.asarray(g).ravel(), np.asarray(J.nonzeros()))
+    qa = np.asarray(grad).ravel()[horizon._kept]
+    b = stages._condenser.condense_stages(w, P, *stages._stage_lin(w, P))
+    qb = stages._grad_H @ w + stages._grad_G @ P + stages._grad_c
+    return a, qa, b, qb, stages
+
+
+@pytest.mark.parametrize("name", ["K1", "L5"])
+def test_stage_blocks_give_the_whole_horizon_qp(name):
+    """Same g, condensed J, cost gradient and collocation map M to 1e-10 (measured ~1e-13):
+    multiple shooting (K1) and collocation with eliminated states (L5)."""
+    pb = problems.k1(N=5) if name == "K1" else problems.l5(N=4)
+    (ga, Ja, Ma), qa, (gb, Jb, Mb), qb, ctrl = _qp_data_both_routes(pb)
+    assert ctrl._stage_lin is not None and ctrl.linearisation == "compiled"
+    np.testing.assert_allclose(gb, ga, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(Jb, Ja, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(qb, qa, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(Mb, Ma, rtol=0, atol=1e-10)
+    assert np.abs(Ja).max() > 0.1 and np.abs(ga).max() > 1e-3  # not a trivial point
+    if name == "L5":
+        assert Ma.shape[1] == 2 * pb.model.nx  # Radau degree 2: eliminated states
+
+
+def test_compiled_and_vm_stage_linearisations_agree():
+    pb = problems.l5(N=3)
+    tr = RtiController(pb, deadline_s=RELAXED).transcription
+    c, v = StageLinearisation(tr, "compiled"), StageLinearisation(tr, "vm")
+    assert v.status == "vm"
+    rng = np.random.default_rng(0)
+    w = np.clip(rng.uniform(-1, 1, tr.n_w), tr.lbw, tr.ubw)
+    P = rng.uniform(0, 1, tr.nlp["p"].shape[0])
+    for a, b in zip(c(w, P), v(w, P), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_compile_cache_reuses_the_library(tmp_path, monkeypatch):
+    monkeypatch.setenv("EMSMPC_CACHE_DIR", str(tmp_path))
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("emsmpc_test_square", [x], [x * x + ca.sin(x)])
+    first = codegen.compiled(f)
+    if codegen.c_compiler() is None:
+        pytest.skip("no C compiler on this machine")  # the fallback is tested below
+    assert first.status == "compiled" and first.library.parent == tmp_path
+    again = codegen.compiled(f)
+    assert again.status == "cached" and again.library == first.library
+    val = np.array([0.3, -1.0, 2.0])
+    for out in (first, again):
+        np.testing.assert_allclose(np.asarray(out.function(val)).ravel(),
+                                   val**2 + np.sin(val), rtol=1e-15)
+
+
+def test_no_compiler_or_a_failing_compile_falls_back_to_the_vm(tmp_path, monkeypatch):
+    monkeypatch.setenv("EMSMPC_CACHE_DIR", str(tmp_path))
+    x = ca.SX.sym("x")
+    f = ca.Function("emsmpc_test_fallback", [x], [2 * x])
+    monkeypatch.setenv("EMSMPC_NO_COMPILE", "1")
+    off = codegen.compiled(f)
+    assert off.status == "EMSMPC_NO_COMPILE set" and not off.is_compiled
+    monkeypatch.delenv("EMSMPC_NO_COMPILE")
+    broken = tmp_path / "broken-cc"
+    broken.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
+    broken.chmod(broken.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("CC", str(broken))
+    bad = codegen.compiled(f)
+    assert bad.status.startswith("compile failed") and "internal error" in bad.status
+    assert float(bad.function(3.0)) == 6.0  # the VM still gives the answer
+    monkeypatch.setattr(codegen, "c_compiler", lambda: None)
+    monkeypatch.delenv("CC")
+    assert codegen.compiled(f).status == "no C compiler"
+    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.part"))
+
+
+def test_rti_runs_in_the_vm_when_compiling_is_off(monkeypatch):
+    monkeypatch.setenv("EMSMPC_NO_COMPILE", "1")
+    pb = problems.k1(N=5)
+    ctrl = RtiController(pb, deadline_s=RELAXED)
+    assert ctrl._stage_lin.status == "EMSMPC_NO_COMPILE set"
+    x = pb.x0.copy()
+    x[0] -= np.radians(2.0)
+    plan = ctrl._plan(0.0, x, pb.model.p_nominal, np.zeros(pb.model.nu))
+    assert plan.success and plan.u[0].max() > 0.05
+
+
+def test_invalid_linearisation_is_refused():
+    with pytest.raises(ConfigError, match="linearisation"):
+        RtiController(problems.k1(N=3), linearisation="jit")
+
+
+@pytest.mark.parametrize("name", ["K1", "L5"])
+def test_tabulated_reference_window_is_the_reference(name):
+    pb = problems.k1() if name == "K1" else problems.l5(N=3)
+    ctrl = RtiController(pb, deadline_s=RELAXED)
+    assert ctrl._ref_table is not None
+    period = pb.reference.period
+    for t in (0.0, pb.dt, period - pb.dt, period, 2 * period + 3 * pb.dt, 0.013):
+        got = ctrl.reference_window(t)
+        want = pb.reference(t + pb.dt * np.arange(ctrl.N + 1))[:2]
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_cache_dir_is_writable(tmp_path, monkeypatch):
+    monkeypatch.setenv("EMSMPC_CACHE_DIR", str(tmp_path / "sub"))
+    d = codegen.cache_dir()
+    assert d == tmp_path / "sub" and os.access(d, os.W_OK)
