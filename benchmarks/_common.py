@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import platform
-import shutil
 import sys
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
@@ -21,6 +21,16 @@ def machine_info() -> dict[str, str]:
     }
 
 
-def c_compiler() -> str | None:
-    """Path of the C compiler the benchmarks use (gcc, else cc, else clang), or None."""
-    return shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
+from emsmpc.codegen import c_compiler  # noqa: E402,F401 (the scripts' one compiler lookup)
+
+
+def quantiles_ms(seconds: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """min, median, p90, p99, max (ms) and n of the finite samples given in seconds (NaN
+    if there are none)."""
+    x = np.asarray(seconds, float) * 1e3
+    x = x[np.isfinite(x)]
+    keys = ("min", "median", "p90", "p99", "max")
+    if x.size == 0:
+        return {**{k: float("nan") for k in keys}, "n": 0}
+    vals = (x.min(), np.median(x), np.percentile(x, 90), np.percentile(x, 99), x.max())
+    return {**{k: float(v) for k, v in zip(keys, vals, strict=True)}, "n": int(x.size)}

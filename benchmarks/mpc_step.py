@@ -14,10 +14,20 @@ solver, not of the fallbacks. Reported per case, over all samples after the firs
 - tracking RMSE per joint (deg) on the 1 kHz plant grid, total stimulation (s), fallback
   counts.
 
-Cases: K1 RTI-OSQP 20 s, K1 NMPC fatrop and Ipopt 5 s, L5 RTI-OSQP 20 s, L5 NMPC
-fatrop 0.4 s (20 steps; its steps take seconds). ``--quick`` (K1 RTI and NMPC fatrop
-over 0.4 s, L5 RTI over 0.2 s) writes ``mpc_step_quick.*`` so CI can run the script
-without timing anything of note.
+Cases (every controller the toolbox offers, on the reference problems):
+
+- RTI with each QP solver: OSQP (the default, set up once and updated each sample),
+  HPIPM (K1: multiple shooting; CasADi's interface refuses the condensed collocation
+  QP, see ``rti.py``), and every other qpsolvers backend installed (``pip install -e
+  ".[bench]"`` brings piqp, clarabel and proxsuite; qpsolvers keeps no state, so each
+  sample is a cold solve);
+- converged NMPC with fatrop, Ipopt and sqpmethod (qrqp).
+
+Durations: K1 RTI-OSQP 10 s, the other K1 cases 2-5 s; L5 RTI-OSQP 10 s, the qpsolvers
+backends 1 s, NMPC Ipopt 1 s and fatrop 2 steps (its steps take ~20 s; sqpmethod on L5
+is not run: its exact-Hessian QPs are larger still). ``--quick`` (K1 RTI-OSQP, HPIPM
+and NMPC fatrop over 0.2 s, L5 RTI over 0.1 s) writes ``mpc_step_quick.*`` so CI can
+run the script without timing anything of note.
 
     OMP_NUM_THREADS=1 python benchmarks/mpc_step.py [--quick] [--out DIR]
 """
@@ -31,46 +41,53 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import machine_info
+from _common import machine_info, quantiles_ms
 
 from emsmpc.controllers.nmpc import NmpcController
 from emsmpc.controllers.rti import RtiController
 from emsmpc.ocp import problems
-from emsmpc.ocp.solvers import FatropOptions, IpoptOptions
+from emsmpc.ocp.solvers import FatropOptions, IpoptOptions, SqpOptions
 from emsmpc.sim.closed_loop import closed_loop
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RELAXED_S = 10.0
 
 
-def _dist(x: np.ndarray) -> dict[str, float]:
-    """ms quantiles of a vector of seconds."""
-    x = np.asarray(x, float) * 1e3
-    if x.size == 0:
-        return {k: float("nan") for k in ("min", "median", "p90", "p99", "max")}
-    return {"min": float(x.min()), "median": float(np.median(x)),
-            "p90": float(np.percentile(x, 90)), "p99": float(np.percentile(x, 99)),
-            "max": float(x.max())}
+def qpsolvers_backends() -> list[str]:
+    """Installed qpsolvers backends other than OSQP (which RTI drives natively)."""
+    import qpsolvers
+
+    return sorted(b for b in qpsolvers.available_solvers if b != "osqp")
 
 
 def cases(quick: bool) -> list[tuple[str, str, float]]:
     if quick:
-        return [("K1", "rti", 0.4), ("K1", "nmpc-fatrop", 0.4), ("L5", "rti", 0.2)]
-    return [("K1", "rti", 20.0), ("K1", "nmpc-fatrop", 5.0), ("K1", "nmpc-ipopt", 5.0),
-            ("L5", "rti", 20.0), ("L5", "nmpc-fatrop", 0.4)]
+        return [("K1", "rti-osqp", 0.2), ("K1", "rti-hpipm", 0.2),
+                ("K1", "nmpc-fatrop", 0.2), ("L5", "rti-osqp", 0.1)]
+    extra = qpsolvers_backends()
+    return [("K1", "rti-osqp", 10.0), ("K1", "rti-hpipm", 5.0),
+            *[("K1", f"rti-{b}", 2.0) for b in extra],
+            ("K1", "nmpc-fatrop", 5.0), ("K1", "nmpc-ipopt", 5.0), ("K1", "nmpc-sqp", 2.0),
+            ("L5", "rti-osqp", 10.0), *[("L5", f"rti-{b}", 1.0) for b in extra],
+            ("L5", "nmpc-ipopt", 1.0), ("L5", "nmpc-fatrop", 0.04)]
 
 
 def build(problem, kind: str):
-    if kind == "rti":
-        return RtiController(problem, deadline_s=RELAXED_S)
-    solver = FatropOptions(expand=True) if kind == "nmpc-fatrop" else IpoptOptions(expand=True)
-    return NmpcController(problem, solver=solver, deadline_s=RELAXED_S)
+    family, solver = kind.split("-", 1)
+    if family == "rti":
+        return RtiController(problem, qp=solver, deadline_s=RELAXED_S)
+    options = {"fatrop": FatropOptions(expand=True), "ipopt": IpoptOptions(expand=True),
+               "sqp": SqpOptions()}[solver]
+    return NmpcController(problem, solver=options, deadline_s=RELAXED_S)
 
 
 def run_case(name: str, kind: str, duration: float) -> dict:
     problem = problems.PROBLEMS[name]()
     t0 = time.perf_counter()
-    ctrl = build(problem, kind)
+    try:
+        ctrl = build(problem, kind)
+    except Exception as exc:  # a backend that cannot take this QP: say how, go on
+        return {"problem": name, "controller": kind, "error": f"{type(exc).__name__}: {exc}"}
     build_s = time.perf_counter() - t0
 
     def progress(k: int, K: int, cmd) -> None:
@@ -88,9 +105,9 @@ def run_case(name: str, kind: str, duration: float) -> dict:
         "transcription": ctrl.transcription.options.scheme.value,
         "build_s": build_s,
         "warmup_step_ms": float(trace.solve_time_s[0] * 1e3),
-        "solve_ms": _dist(solve),
-        "prep_ms": _dist(trace.prep_time_s[1:]) if kind == "rti" else None,
-        "feedback_ms": _dist(trace.feedback_time_s[1:]) if kind == "rti" else None,
+        "solve_ms": quantiles_ms(solve),
+        "prep_ms": quantiles_ms(trace.prep_time_s[1:]) if kind.startswith("rti") else None,
+        "feedback_ms": quantiles_ms(trace.feedback_time_s[1:]) if kind.startswith("rti") else None,
         "would_miss_20ms": int(np.sum(solve > problem.dt)),
         "rmse_deg": m["rmse_deg"],
         "total_stimulation_s": m["total_stimulation_s"],
@@ -105,10 +122,14 @@ def write_markdown(res: dict, path: Path) -> None:
              f"casadi {res['machine']['casadi']}. Relaxed deadline {RELAXED_S} s so every "
              "sample is planned; 'misses' counts steps above the 20 ms sample.", "",
              "| problem | controller | steps | solve ms median / p99 / max | prep ms "
-             "median / p99 | feedback ms median / p99 | misses > 20 ms | RMSE deg "
-             "(worst joint) | build s |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "median / p99 | feedback ms median / p99 | misses > 20 ms | fallbacks | RMSE "
+             "deg (worst joint) | total stimulation s | build s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in res["cases"]:
+        if "error" in c:
+            lines.append(f"| {c['problem']} | {c['controller']} | failed to build: "
+                         f"{c['error'][:80]} | | | | | | | | |")
+            continue
         s = c["solve_ms"]
         prep = (f"{c['prep_ms']['median']:.2f} / {c['prep_ms']['p99']:.2f}"
                 if c["prep_ms"] else "-")
@@ -118,10 +139,13 @@ def write_markdown(res: dict, path: Path) -> None:
         lines.append(
             f"| {c['problem']} | {c['controller']} | {c['steps']} | {s['median']:.2f} / "
             f"{s['p99']:.2f} / {s['max']:.2f} | {prep} | {fb} | {c['would_miss_20ms']} | "
-            f"{c['rmse_deg'][worst]:.2f} ({worst}) | {c['build_s']:.1f} |"
+            f"{sum(c['fallbacks'].values())} | {c['rmse_deg'][worst]:.2f} ({worst}) | "
+            f"{c['total_stimulation_s']:.1f} | {c['build_s']:.1f} |"
         )
     lines += ["", "RMSE per joint (deg):", ""]
     for c in res["cases"]:
+        if "error" in c:
+            continue
         per = ", ".join(f"{j} {v:.2f}" for j, v in c["rmse_deg"].items())
         lines.append(f"- {c['problem']} {c['controller']}: {per}")
     path.write_text("\n".join(lines) + "\n")

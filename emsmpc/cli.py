@@ -10,6 +10,7 @@
                     [--solver ipopt|fatrop|sqp] [--noise nominal|imu] [--duration S]
                     [--seed N] [--subject FILE] [--out DIR] [--quiet]
     emsmpc demo [--out DIR] [--duration S]
+    emsmpc bench [SCRIPT ...] [--quick] [--out DIR] [--list]
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emsmpc.errors import EmsmpcError, ModelError
+from emsmpc.errors import ConfigError, EmsmpcError, ModelError
 from emsmpc.models import LowerLimb, Posture, Subject
 
 
@@ -371,6 +372,64 @@ def _demo(args: argparse.Namespace) -> int:
     return _run_closed_loop(run, Path(args.out), "demo")
 
 
+#: What ``emsmpc bench`` runs by default, in this order (about 13 min on 2 cores); the
+#: other scripts of benchmarks/ run when named (offline_solve alone takes ~10 min).
+BENCH_DEFAULT = ("phases", "mpc_step", "scaling", "peers", "headline")
+
+
+def _benchmarks_dir() -> Path:
+    import emsmpc
+
+    folder = Path(emsmpc.__file__).resolve().parent.parent / "benchmarks"
+    if not (folder / "_common.py").exists():
+        raise ConfigError(
+            "emsmpc bench runs the scripts in benchmarks/ of a source checkout (next to "
+            f"the emsmpc package); none at {folder}. Clone the repository and install it "
+            "with pip install -e \".[bench]\""
+        )
+    return folder
+
+
+def _bench(args: argparse.Namespace) -> int:
+    """``emsmpc bench``: run benchmark scripts one after another, each in its own
+    process with one BLAS/OpenMP thread, and report how long each took."""
+    import os
+    import subprocess
+    import time
+
+    folder = _benchmarks_dir()
+    available = sorted(p.stem for p in folder.glob("*.py") if not p.stem.startswith("_"))
+    if args.list:
+        for name in available:
+            mark = " (default)" if name in BENCH_DEFAULT else ""
+            print(f"{name}{mark}")
+        return 0
+    scripts = args.scripts or list(BENCH_DEFAULT)
+    unknown = [s for s in scripts if s not in available]
+    if unknown:
+        raise ConfigError(f"unknown benchmark {unknown}; available: {available}")
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(folder.parent), *filter(None, [os.environ.get("PYTHONPATH")])])
+    extra = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else [])
+    done: list[tuple[str, float, int]] = []
+    t_all = time.perf_counter()
+    for i, name in enumerate(scripts, 1):
+        print(f"emsmpc bench [{i}/{len(scripts)}] {name}{' --quick' if args.quick else ''}"
+              " ...", flush=True)
+        t0 = time.perf_counter()
+        rc = subprocess.run([sys.executable, str(folder / f"{name}.py"), *extra],
+                            env=env).returncode
+        done.append((name, time.perf_counter() - t0, rc))
+        print(f"emsmpc bench: {name} {'done' if rc == 0 else f'FAILED ({rc})'} in "
+              f"{done[-1][1]:.0f} s", flush=True)
+    print(f"\nemsmpc bench: {len(done)} scripts in {time.perf_counter() - t_all:.0f} s; "
+          f"results in {args.out or folder / 'results'}")
+    for name, secs, rc in done:
+        print(f"  {name:14s} {secs:7.0f} s  {'ok' if rc == 0 else f'exit {rc}'}")
+    return 0 if all(rc == 0 for _, _, rc in done) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="emsmpc", description="Optimal control and MPC of FES for the lower limb."
@@ -512,6 +571,22 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--duration", type=float, default=d["duration"], metavar="S",
                     help="simulated time in s (default: %(default)g)")
     dm.set_defaults(func=_demo)
+
+    b = sub.add_parser(
+        "bench",
+        help="run the solver timing benchmarks (benchmarks/*.py) and write their tables",
+        description="Runs the benchmark scripts of the source checkout one after another "
+        f"(default: {', '.join(BENCH_DEFAULT)}; about 13 minutes on 2 cores), each "
+        "writing JSON and a markdown table to benchmarks/results/ (or --out). Needs the "
+        "bench extra: pip install -e \".[bench]\".",
+    )
+    b.add_argument("scripts", nargs="*", metavar="SCRIPT",
+                   help="scripts to run, by name (see --list)")
+    b.add_argument("--quick", action="store_true",
+                   help="tiny runs that only check the scripts work (writes *_quick.*)")
+    b.add_argument("--out", metavar="DIR", help="results folder (default benchmarks/results)")
+    b.add_argument("--list", action="store_true", help="list the scripts and exit")
+    b.set_defaults(func=_bench)
     return parser
 
 

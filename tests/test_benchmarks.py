@@ -76,9 +76,49 @@ def test_offline_solve_quick(tmp_path):
 def test_mpc_step_quick(tmp_path):
     data = run_quick("mpc_step", tmp_path)
     rows = {(c["problem"], c["controller"]): c for c in data["cases"]}
-    assert set(rows) == {("K1", "rti-osqp"), ("K1", "nmpc-fatrop"), ("L5", "rti-osqp")}
+    assert set(rows) == {("K1", "rti-osqp"), ("K1", "rti-hpipm"), ("K1", "nmpc-fatrop"),
+                         ("L5", "rti-osqp")}
     for c in rows.values():
         assert c["steps"] > 0 and 0 < c["solve_ms"]["median"] <= c["solve_ms"]["max"]
         assert all(math.isfinite(v) for v in c["rmse_deg"].values())
     assert rows[("L5", "rti-osqp")]["prep_ms"]["median"] > 0
     assert (tmp_path / "mpc_step_quick.md").read_text().startswith("# MPC step time")
+
+
+def test_headline_from_the_mpc_step_results(tmp_path):
+    """headline.py after mpc_step.py (quick): the plot and the table are written, and the
+    missing peers run is named rather than failing."""
+    run_quick("mpc_step", tmp_path)
+    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "headline.py"), "--quick",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    md = (tmp_path / "headline_quick.md").read_text()
+    assert "peers.json missing" in md
+    png = tmp_path / "headline_quick.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_phases_quick(tmp_path):
+    data = run_quick("phases", tmp_path)
+    assert set(data["problems"]) == {"K1", "L5"}
+    for name, e in data["problems"].items():
+        h = e["horizon"]
+        for key in ("horizon_sx_vm", "stages_vm", "stages_compiled", "condense_from_stages"):
+            assert 0 < h[key]["median"] <= h[key]["max"], (name, key)
+        assert e["qp"]["condensed_warm_check5"]["solved"] == e["qp"]["condensed_warm_check5"]["qps"]
+        assert e["loop"]["steps"] > 0 and math.isfinite(e["loop"]["rmse_deg_worst"])
+    assert data["problems"]["L5"]["qp"]["full_qp_variables"] > data["problems"]["L5"]["qp"][
+        "qp_variables"]
+    assert (tmp_path / "phases_quick.md").read_text().startswith("# Phases of an RTI step")
+
+
+def test_bench_command_lists_runs_and_refuses_unknown_scripts(tmp_path, capsys):
+    from emsmpc.cli import BENCH_DEFAULT, main
+
+    assert main(["bench", "--list"]) == 0
+    listed = capsys.readouterr().out
+    assert all(f"{name} (default)" in listed for name in BENCH_DEFAULT if name != "headline")
+    assert main(["bench", "no_such_script"]) == 2
+    assert "unknown benchmark" in capsys.readouterr().err
+    assert main(["bench", "headline", "--quick", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "headline_quick.md").exists()

@@ -169,9 +169,13 @@ class RtiController(RecedingHorizonController):
         # joint, with the OSQP time per step 8.8 instead of 20.8 ms (median).
         # Termination checked every 5 iterations instead of 25: the warm-started QPs
         # converge in 15-50 (measured closed-loop feedback median: K1 0.70 -> 0.51 ms,
-        # L5 8.7 -> 7.3 ms, RMSE unchanged to 0.02 deg).
+        # L5 8.7 -> 7.3 ms, RMSE unchanged to 0.02 deg). No Ruiz scaling: on the 100 QPs
+        # of a 2 s L5 loop it took 45 instead of 35 ADMM iterations (median), and in the
+        # closed loop the L5 step went 11.3 -> 6.4 ms median, 21.8 -> 10.6 ms p99, K1
+        # 1.09 -> 0.94 ms, with the same RMSE per joint to 0.01 deg.
         self._settings = {"eps_abs": 1e-3, "eps_rel": 1e-3, "max_iter": 1000, "verbose": False,
                           "polishing": False, "warm_starting": True, "check_termination": 5,
+                          "scaling": 0,
                           **(osqp_settings or {})}
         if qp == "hpipm":
             if tr.xc_idx is not None and self.condensed:

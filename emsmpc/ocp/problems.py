@@ -3,6 +3,7 @@
     from emsmpc.ocp import problems
     k1 = problems.k1()              # seated knee extension, knee only (nx 4, nu 2)
     l5 = problems.l5(N=50)          # full leg (nx 20, nu 10), a longer horizon
+    l3 = problems.chain(("hip_flexion", "knee_flexion", "ankle_dorsiflexion"))  # in between
 
 Each returns an inert :class:`Problem`: the model (whose ``ode`` is the leg ODE with
 the nominal parameters as default ``p``), the start state, the exercise reference,
@@ -22,7 +23,7 @@ import numpy as np
 
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel, Recruitment
-from emsmpc.models.muscle import MUSCLE_GROUP_NAMES, DeviceProfile
+from emsmpc.models.muscle import MUSCLE_GROUP_NAMES, MUSCLE_GROUPS, DeviceProfile
 from emsmpc.models.subject import JOINT_NAMES, Subject
 from emsmpc.ocp.references import Reference, via_pose_reference_deg
 
@@ -125,7 +126,7 @@ class Problem:
     """A reference problem: model, start, exercise, bounds, settings.
 
     Attributes:
-        name: "K1" or "L5".
+        name: "K1", "L5", or "L1" ... "L5" for :func:`chain`.
         model: the leg model (controls are ``model.stimulated``).
         x0: (nx,) the start state (start pose, at rest, no activation, full fitness).
         reference: q_ref(t) for the model's free joints.
@@ -304,6 +305,108 @@ def l5(
     return _assemble("L5", model, reference, desc, settings, _L5_KEYWORDS)
 
 
+#: The joint sets of the model-size series, 1 to 5 free joints (chain order): the knee;
+#: knee and ankle; hip flexion, knee and ankle (the sagittal leg); plus hip abduction;
+#: all five (the model of L5). ``chain(SCALING_CHAIN[n - 1])`` is problem "L<n>".
+SCALING_CHAIN: tuple[tuple[str, ...], ...] = (
+    ("knee_flexion",),
+    ("knee_flexion", "ankle_dorsiflexion"),
+    ("hip_flexion", "knee_flexion", "ankle_dorsiflexion"),
+    ("hip_abduction", "hip_flexion", "knee_flexion", "ankle_dorsiflexion"),
+    JOINT_NAMES,
+)
+
+
+def _checked_free_joints(free_joints: object) -> tuple[str, ...]:
+    """``free_joints`` as a tuple in chain order, or ConfigError naming the field."""
+    allowed = list(JOINT_NAMES)
+    if isinstance(free_joints, str) or not isinstance(free_joints, (tuple, list)):
+        raise ConfigError(
+            f"free_joints must be a tuple of joint names from {allowed}, got {free_joints!r}"
+        )
+    names = list(free_joints)
+    if not names:
+        raise ConfigError(f"free_joints must name at least one joint of {allowed}, got []")
+    for j in names:
+        if j not in JOINT_NAMES:
+            raise ConfigError(f"free_joints: {j!r} is not a joint; allowed: {allowed}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"free_joints lists a joint twice: {names}; allowed: {allowed}")
+    return tuple(j for j in JOINT_NAMES if j in names)
+
+
+def chain(
+    free_joints: tuple[str, ...] | list[str],
+    subject: Subject | None = None,
+    *,
+    moves_deg: tuple[tuple[tuple[float, ...], float, float], ...] = L5_MOVES_DEG,
+    fatigue: bool = False,
+    recruitment: str | Recruitment = Recruitment.SMOOTH,
+    device: DeviceProfile | None = None,
+    reference: Reference | None = None,
+    **settings: Any,
+) -> Problem:
+    """Problem "L<n>": the L5 exercise on a leg with only ``free_joints`` free (n of them).
+
+    The models between K1 (knee only) and L5 (all five joints), for measuring how cost
+    grows with model size (``benchmarks/scaling.py``; :data:`SCALING_CHAIN` lists the
+    sets used there).
+
+    - Free: ``free_joints`` (any order; the model keeps chain order, which is also the
+      order of q, of the reference and of ``Problem.q_min``).
+    - Locked: every other joint, at the seated pose :data:`SEATED_POSE_DEG` (rotation 0,
+      abduction 0, hip flexion 90, knee 90, ankle 0 deg), as K1 locks hip and ankle.
+      The seat stays (placed for the seated pose, as in K1 and L5); with hip flexion
+      locked it only acts through the free hip joints, if any.
+    - Stimulated: both groups of every free joint (2 n controls, the subject's
+      electrodes permitting), none on a locked joint: nu = 2 n and nx = 4 n (q, qd and
+      one activation per group; 6 n with fatigue).
+    - Reference: the L5 via-poses ``moves_deg`` (5-joint poses, deg; default
+      :data:`L5_MOVES_DEG`, period 11.5 s) restricted to the free joints, from the seated
+      pose: the same timeline as L5, so a joint that does not move in a segment holds
+      (the knee alone holds 90 deg for the first 4.5 s, then extends to 30 deg).
+    - Name: ``f"L{n}"``; ``chain(JOINT_NAMES)`` is the same problem as :func:`l5` (same
+      ODE, reference, bounds and settings), under the name "L5".
+
+    ``reference``: another exercise for the free joints instead. ``settings``: any field
+    of :class:`ControllerSettings` or :class:`ClosedLoopSettings` (e.g. ``N=50``).
+    Raises ConfigError for an unknown, repeated or empty ``free_joints``.
+    """
+    free = _checked_free_joints(free_joints)
+    for target, _, _ in moves_deg:
+        if len(target) != len(JOINT_NAMES):
+            raise ConfigError(
+                f"moves_deg poses must give the {len(JOINT_NAMES)} joints {list(JOINT_NAMES)}, "
+                f"got {target!r}"
+            )
+    idx = [JOINT_NAMES.index(j) for j in free]
+    pose = [math.radians(v) for v in SEATED_POSE_DEG]
+    locked = {j: pose[i] for i, j in enumerate(JOINT_NAMES) if j not in free}
+    groups = tuple(g.name for g in MUSCLE_GROUPS if JOINT_NAMES[g.joint] in free)
+    model = LegModel(
+        subject,
+        "seated",
+        stimulated=_electrodes(subject, groups),
+        locked=locked,
+        fatigue=fatigue,
+        recruitment=recruitment,
+        device=device or DeviceProfile(frequency_hz=STIMULATION_FREQUENCY_HZ),
+        start_pose=pose,
+    )
+    reference = reference or via_pose_reference_deg(
+        free,
+        tuple(SEATED_POSE_DEG[i] for i in idx),
+        tuple((tuple(target[i] for i in idx), d, h) for target, d, h in moves_deg),
+    )
+    name = f"L{len(free)}"
+    held = ", ".join(f"{j} {SEATED_POSE_DEG[JOINT_NAMES.index(j)]:g}" for j in locked) or "none"
+    desc = (
+        f"{name}: the L5 exercise with {', '.join(free)} free; locked (deg): {held}; "
+        f"{len(model.stimulated)} groups stimulated"
+    )
+    return _assemble(name, model, reference, desc, settings, _CHAIN_KEYWORDS)
+
+
 def _electrodes(subject: Subject | None, wanted: tuple[str, ...]) -> tuple[str, ...]:
     """The problem's groups, limited to those the subject carries electrodes on."""
     have = subject.electrodes if subject is not None else None
@@ -321,4 +424,5 @@ def _electrodes(subject: Subject | None, wanted: tuple[str, ...]) -> tuple[str, 
 _COMMON_KEYWORDS = ("subject", "fatigue", "recruitment", "device", "reference")
 _K1_KEYWORDS = (*_COMMON_KEYWORDS, "knee_start_deg", "knee_target_deg", "move_s", "hold_s")
 _L5_KEYWORDS = (*_COMMON_KEYWORDS, "moves_deg")
+_CHAIN_KEYWORDS = (*_L5_KEYWORDS, "free_joints")
 PROBLEMS = {"K1": k1, "L5": l5}

@@ -1,0 +1,117 @@
+"""The headline: one table and one plot from the other scripts' results.
+
+Reads ``peers.json`` (emsmpc RTI against do-mpc and a hand-written Opti formulation, in
+the same run) and ``mpc_step.json`` (every emsmpc controller) from the results folder
+(their ``*_quick.json`` with ``--quick``), and writes ``headline.md`` (the table the
+README shows) and ``headline.png``: the per-step time of each controller on K1 and L5
+(median bar, p99 whisker, log scale) against the 20 ms sample period. Runs in a second;
+a missing input is named in the table instead of failing.
+
+    python benchmarks/headline.py [--quick] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+DEADLINE_MS = 20.0
+
+
+def load(folder: Path, stem: str, quick: bool) -> dict | None:
+    path = folder / f"{stem}{'_quick' if quick else ''}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def bars(peers: dict | None, steps: dict | None) -> dict[str, list[tuple[str, float, float]]]:
+    """Per problem: (label, median ms, p99 ms) of each controller, emsmpc's first."""
+    out: dict[str, list[tuple[str, float, float]]] = {"K1": [], "L5": []}
+    if steps:
+        for c in steps["cases"]:
+            if "error" in c or c["problem"] not in out:
+                continue
+            out[c["problem"]].append((f"emsmpc {c['controller']}", c["solve_ms"]["median"],
+                                      c["solve_ms"]["p99"]))
+    if peers:
+        for c in peers["cases"]:
+            if c["controller"] == "emsmpc RTI" or c["problem"] not in out:
+                continue
+            s = c["step_ms"]
+            out[c["problem"]].append((c["controller"], s["median"], s["p99"]))
+    return out
+
+
+def table(peers: dict | None) -> list[str]:
+    if not peers:
+        return ["(peers.json missing: run benchmarks/peers.py)"]
+    lines = ["| problem | peer | peer step median | emsmpc RTI step median | peer / emsmpc "
+             "| peer over 20 ms | RMSE deg peer / emsmpc (worst joint, same window) |",
+             "|---|---|---|---|---|---|---|"]
+    cases = {(c["problem"], c["controller"]): c for c in peers["cases"]}
+    for h in peers["headline"]:
+        c = cases.get((h["problem"], h["peer"]), {})
+        over = (f"{c['steps_over_20ms']}/{c['steps_after_warmup']}"
+                if "steps_over_20ms" in c else "-")
+        ratio = f"{h['ratio_median_step']:.0f}x"
+        if h.get("ratio_is_lower_bound"):
+            ratio = ">= " + ratio + " (peer hit Ipopt's wall-time limit)"
+        lines.append(
+            f"| {h['problem']} | {h['peer']} | {h['peer_median_step_ms']:.1f} ms | "
+            f"{h['rti_median_step_ms_same_window']:.2f} ms | {ratio} | {over} | "
+            f"{h['peer_rmse_deg_worst']:.2f} / {h['rti_rmse_deg_same_window_worst']:.2f} |")
+    return lines
+
+
+def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+    for ax, (name, rows) in zip(axes, data.items(), strict=True):
+        labels = [r[0] for r in rows]
+        med = [r[1] for r in rows]
+        p99 = [max(r[2], r[1]) for r in rows]
+        colors = ["tab:blue" if lab.startswith("emsmpc") else "tab:gray" for lab in labels]
+        x = range(len(rows))
+        ax.bar(x, med, color=colors)
+        ax.errorbar(x, med, yerr=[[0] * len(rows), [p - m for p, m in zip(p99, med,
+                                                                             strict=True)]],
+                    fmt="none", ecolor="black", capsize=3)
+        ax.axhline(DEADLINE_MS, color="tab:red", ls="--", label="20 ms sample period")
+        ax.set_yscale("log")
+        ax.set_xticks(list(x))
+        ax.set_xticklabels(labels, rotation=35, ha="right", fontsize=8)
+        ax.set_title(f"{name}: per-step solve time (bar median, whisker p99)")
+        ax.grid(axis="y", which="both", alpha=0.3)
+    axes[0].set_ylabel("time per MPC step [ms]")
+    axes[0].legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="read the *_quick results")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    args = parser.parse_args()
+    peers = load(args.out, "peers", args.quick)
+    steps = load(args.out, "mpc_step", args.quick)
+    stem = "headline_quick" if args.quick else "headline"
+    lines = ["# Headline: emsmpc against the peers (closed loop, same run)", ""]
+    if peers:
+        m = peers["machine"]
+        lines += [f"Machine: {m['processor']}, {m['platform']}; casadi {m['casadi']}.", ""]
+    lines += table(peers)
+    lines += ["", f"Every controller: `mpc_step.md`; plot: `{stem}.png`."]
+    (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    plot(bars(peers, steps), args.out / f"{stem}.png")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""benchmarks/peers.py in quick mode: it runs do-mpc and the Opti peer for real (do-mpc is
+in the dev extra), writes the expected cases with finite numbers, and the peers solve
+the same horizon problem as emsmpc. No timing assertions."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONTROLLERS = ("emsmpc RTI", "do-mpc", "Opti MS + Ipopt")
+
+
+def test_peers_quick(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "peers.py"), "--quick", "--out",
+         str(tmp_path)],
+        capture_output=True, text=True, timeout=900, env=env,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((tmp_path / "peers_quick.json").read_text())
+    assert data["quick"] and data["versions"]["do_mpc"] != "not installed"
+    assert data["machine"]["casadi"] and data["versions"]["casadi"]
+    for name, nx, nu in (("K1", 4, 2), ("L5", 20, 10)):
+        p = data["problems"][name]
+        assert (p["nx"], p["nu"], p["N"], p["dt_s"]) == (nx, nu, 25, 0.02)
+
+    rows = {(c["problem"], c["controller"]): c for c in data["cases"]}
+    # quick mode: no Opti on L5 (its derivative build alone takes ~30 s)
+    expected = {(p, c) for p in ("K1", "L5") for c in CONTROLLERS} - {("L5", CONTROLLERS[2])}
+    assert set(rows) == expected
+    for key, c in rows.items():
+        assert c["outcome"] == "completed", (key, c.get("error"), c.get("traceback_tail"))
+        assert c["steps"] >= 2 and c["steps_after_warmup"] == c["steps"] - 1, key
+        numbers = [c["build_s"], c["warmup_step_ms"], c["total_stimulation_s"],
+                   c["rmse_deg_worst"], *c["rmse_deg"].values(), *c["step_ms"].values()]
+        assert all(math.isfinite(v) for v in numbers), key
+        assert 0 < c["step_ms"]["min"] <= c["step_ms"]["median"] <= c["step_ms"]["max"], key
+        assert c["n_w"] > 0 and c["discretisation"], key
+        if c["controller"] != "emsmpc RTI":
+            assert sum(c["ipopt_status_counts"].values()) == c["steps"], key
+            assert c["ipopt_iterations"]["max"] >= 1, key
+    # K1 is easy for every optimiser: all steps planned, none fell back.
+    for ctrl in CONTROLLERS:
+        assert rows[("K1", ctrl)]["fallbacks_by_reason"] == {}, ctrl
+    assert rows[("K1", "do-mpc")]["discretisation"].startswith("radau collocation")
+
+    heads = {(h["problem"], h["peer"]): h for h in data["headline"]}
+    assert set(heads) == {k for k in expected if k[1] != CONTROLLERS[0]}
+    for key, h in heads.items():
+        assert math.isfinite(h["ratio_median_step"]) and h["ratio_median_step"] > 0, key
+        assert math.isfinite(h["peer_rmse_deg_worst"]), key
+        assert math.isfinite(h["rti_rmse_deg_same_window_worst"]), key
+
+    # Same problem: each peer's plan at the start state equals emsmpc's NLP solution on
+    # the peer's discretisation.
+    agree = {(a["problem"], a["peer"]): a for a in data["agreement"]}
+    assert set(agree) == {("K1", "do-mpc"), ("K1", "Opti MS + Ipopt")}
+    for key, a in agree.items():
+        assert "error" not in a, (key, a)
+        assert abs(a["rel_objective_diff"]) < 1e-5, key
+        assert a["max_abs_plan_diff_r"] < 1e-4, key
+    assert (tmp_path / "peers_quick.md").read_text().startswith("# emsmpc vs do-mpc")
