@@ -29,6 +29,10 @@ class IpoptOptions:
     print_level: int = 0
     hessian: str = "exact"  # or "limited-memory"
     linear_solver: str = "mumps"
+    #: MUMPS's fill-reducing ordering, 5 = METIS. Measured against Ipopt's automatic
+    #: choice, one NMPC solve from 1 deg off the start (26 / 18 iterations either way):
+    #: L5 1247 -> 618 ms, K1 41 -> 30 ms; AMD, AMF, SCOTCH, PORD, QAMD were all slower.
+    mumps_pivot_order: int = 5
     expand: bool = True  # MX -> SX before solving (faster evaluation, longer build)
     raw: dict = field(default_factory=dict)
 
@@ -42,6 +46,8 @@ class IpoptOptions:
             "print_level": self.print_level, "hessian_approximation": self.hessian,
             "linear_solver": self.linear_solver, "sb": "yes",
         }
+        if self.linear_solver == "mumps":
+            ipopt["mumps_pivot_order"] = self.mumps_pivot_order
         return {"ipopt": {**ipopt, **self.raw}, "print_time": False, "expand": self.expand}
 
 
