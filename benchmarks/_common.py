@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import argparse
 import platform
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -22,6 +24,18 @@ def machine_info() -> dict[str, str]:
 
 
 from emsmpc.codegen import c_compiler  # noqa: E402,F401 (the scripts' one compiler lookup)
+
+#: Where the scripts write their JSON and markdown by default.
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def script_parser(doc: str) -> argparse.ArgumentParser:
+    """The options every script takes: --quick (a tiny run that only checks the script
+    works, writing ``*_quick.*``) and --out (the results folder)."""
+    parser = argparse.ArgumentParser(description=doc.strip().splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="tiny run for CI")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    return parser
 
 
 def quantiles_ms(seconds: Sequence[float] | np.ndarray) -> dict[str, float]:

@@ -12,11 +12,11 @@ a missing input is named in the table instead of failing.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from _common import script_parser
+
 DEADLINE_MS = 20.0
 
 
@@ -95,9 +95,7 @@ def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="read the *_quick results")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    parser = script_parser(__doc__)
     args = parser.parse_args()
     peers = load(args.out, "peers", args.quick)
     steps = load(args.out, "mpc_step", args.quick)

@@ -34,14 +34,13 @@ run the script without timing anything of note.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from _common import machine_info, quantiles_ms
+from _common import machine_info, quantiles_ms, script_parser
 
 from emsmpc.controllers.nmpc import NmpcController
 from emsmpc.controllers.rti import RtiController
@@ -49,7 +48,6 @@ from emsmpc.ocp import problems
 from emsmpc.ocp.solvers import FatropOptions, IpoptOptions, SqpOptions
 from emsmpc.sim.closed_loop import closed_loop
 
-RESULTS = Path(__file__).resolve().parent / "results"
 RELAXED_S = 10.0
 
 
@@ -152,9 +150,7 @@ def write_markdown(res: dict, path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny run for CI")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    parser = script_parser(__doc__)
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     res = {"machine": machine_info(), "quick": args.quick, "relaxed_deadline_s": RELAXED_S,

@@ -60,7 +60,6 @@ agreement only; writes
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -74,7 +73,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _common import machine_info, quantiles_ms
+from _common import machine_info, quantiles_ms, script_parser
 from _peer_controllers import DoMpcController, OptiMsController
 
 from emsmpc.controllers.receding import planning_problem
@@ -84,7 +83,6 @@ from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
 from emsmpc.ocp.transcription import Scheme, TranscriptionOptions, transcribe
 from emsmpc.sim.closed_loop import closed_loop
 
-RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
 RELAXED_S = 10.0  # s, deadline: every sample is planned
 RTI, DOMPC, OPTI = "emsmpc RTI", "do-mpc", "Opti MS + Ipopt"
@@ -430,9 +428,7 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny run for CI")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    parser = script_parser(__doc__)
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()

@@ -29,7 +29,6 @@ writes ``phases_quick.*``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import tempfile
@@ -41,7 +40,7 @@ import casadi as ca
 import numpy as np
 import osqp
 import scipy.sparse as sp
-from _common import machine_info, quantiles_ms
+from _common import machine_info, quantiles_ms, script_parser
 
 from emsmpc.controllers.linearisation import StageLinearisation
 from emsmpc.controllers.rti import RtiController
@@ -49,7 +48,6 @@ from emsmpc.ocp import problems
 from emsmpc.ocp.offline import OfflineOptimizer
 from emsmpc.sim.closed_loop import closed_loop
 
-RESULTS = Path(__file__).resolve().parent / "results"
 RELAXED_S = 10.0
 
 
@@ -360,9 +358,7 @@ def write_markdown(res: dict, path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny run for CI")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    parser = script_parser(__doc__)
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -49,9 +49,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _common import machine_info
+from _common import machine_info, script_parser
 
-RESULTS = Path(__file__).resolve().parent / "results"
 RELAXED_S = 10.0  # s, controller deadline: every sample is planned
 SAMPLE_S = 0.02  # s, the reference problems' sample period (the real deadline)
 SEED = 0
@@ -494,9 +493,7 @@ def _report(i: int, n: int, rec: dict[str, Any], t_start: float) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny run for CI")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    parser = script_parser(__doc__)
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case
     parser.add_argument("--record", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()

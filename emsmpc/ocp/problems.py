@@ -23,7 +23,7 @@ import numpy as np
 
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel, Recruitment
-from emsmpc.models.muscle import MUSCLE_GROUP_NAMES, MUSCLE_GROUPS, DeviceProfile
+from emsmpc.models.muscle import MUSCLE_GROUPS, DeviceProfile
 from emsmpc.models.subject import JOINT_NAMES, Subject
 from emsmpc.ocp.references import Reference, via_pose_reference_deg
 
@@ -291,18 +291,10 @@ def l5(
     ``reference``: another exercise for the five joints (e.g. loaded from a file) instead.
     ``settings``: any field of :class:`ControllerSettings` or :class:`ClosedLoopSettings`.
     """
-    model = LegModel(
-        subject,
-        "seated",
-        stimulated=_electrodes(subject, MUSCLE_GROUP_NAMES),
-        fatigue=fatigue,
-        recruitment=recruitment,
-        device=device or DeviceProfile(frequency_hz=STIMULATION_FREQUENCY_HZ),
-        start_pose=[math.radians(v) for v in SEATED_POSE_DEG],
-    )
-    reference = reference or via_pose_reference_deg(JOINT_NAMES, SEATED_POSE_DEG, moves_deg)
+    problem = chain(JOINT_NAMES, subject, moves_deg=moves_deg, fatigue=fatigue,
+                    recruitment=recruitment, device=device, reference=reference, **settings)
     desc = "L5: full leg, rotation then abduction with knee extension and plantarflexion"
-    return _assemble("L5", model, reference, desc, settings, _L5_KEYWORDS)
+    return replace(problem, description=desc)
 
 
 #: The joint sets of the model-size series, 1 to 5 free joints (chain order): the knee;
