@@ -5,10 +5,12 @@ see :func:`~emsmpc.controllers.receding.planning_problem`) has a quadratic cost,
 Hessian is exact, constant and is the Gauss-Newton Hessian. Each sample:
 
 * preparation (needs no new measurement): shift the previous solution by one stage,
-  evaluate the constraints g, their Jacobian J and the cost gradient there with one
-  compiled CasADi Function; for collocation, eliminate the collocation states interval
-  by interval (:mod:`emsmpc.controllers.condensing`), which leaves the QP of a
-  multiple-shooting problem; write the values into the QP matrix (fixed sparsity);
+  evaluate every interval's dynamics and their Jacobian there (one interval's Function,
+  compiled to C and mapped over the horizon: :mod:`emsmpc.controllers.linearisation`)
+  and the cost gradient (affine in w and the parameters); for collocation, eliminate
+  the collocation states interval by interval (:mod:`emsmpc.controllers.condensing`),
+  which leaves the QP of a multiple-shooting problem; write the values into the QP
+  matrix (fixed sparsity);
 * feedback: solve the QP with OSQP (set up once, warm-started) and apply u_0 of the
   new iterate. The new state estimate enters only the initial-state rows x_0 - x0,
   which are linear in x0, so linearising before or after the measurement gives the
