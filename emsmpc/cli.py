@@ -246,8 +246,8 @@ def _check(args: argparse.Namespace) -> int:
 
 
 #: Defaults of ``emsmpc simulate`` (and the demo): problem, controller, QP, noise, s.
-SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver": "fatrop",
-                     "noise": "nominal", "duration": 20.0}
+SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver": None,
+                     "noise": "nominal", "duration": 20.0}  # solver None: nmpc.default_solver
 
 
 def _build_controller(problem, controller: str, qp: str | None, solver: str | None):
@@ -269,6 +269,8 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
         from emsmpc.ocp.solvers import solver_options
 
         name = solver or SIMULATE_DEFAULTS["solver"]
+        if name is None:
+            return NmpcController(problem)  # fatrop for multiple shooting, Ipopt for collocation
         return NmpcController(problem, solver=solver_options(name, expand=True))
     raise ConfigError(f"--controller must be one of ['nmpc', 'rti'], got {controller!r}")
 
@@ -342,7 +344,7 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     extra = {"subject_file": args.subject, "requested_duration_s": args.duration,
              "description": problem.description,
              "qp": (args.qp or SIMULATE_DEFAULTS["qp"]) if rti else None,
-             "solver": None if rti else (args.solver or SIMULATE_DEFAULTS["solver"])}
+             "solver": None if rti else controller.solver.name}
     paths = list(write_trace(trace, out, extra=extra).values())
     try:
         paths += plot_trace(trace, out)
@@ -540,7 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rti's QP solver: osqp, or an installed qpsolvers backend "
                    f"(default: {d['qp']})")
     s.add_argument("--solver", choices=["ipopt", "fatrop", "sqp"],
-                   help=f"nmpc's NLP solver, expanded to SX (default: {d['solver']})")
+                   help="nmpc's NLP solver, expanded to SX (default: fatrop for multiple "
+                   "shooting, K1; ipopt for collocation, L5: fatrop did not converge there)")
     s.add_argument("--noise", default=d["noise"], choices=["nominal", "imu"],
                    help="sensor case: nominal 0.5 deg / 5 deg/s; imu 3 deg, a drifting "
                    "bias up to 3 deg and a 25 ms plant delay (default: %(default)s)")

@@ -254,3 +254,10 @@ def test_faults_in_the_loop_give_bounded_named_fallbacks_and_the_loop_goes_on(k1
 def test_invalid_controller_settings_raise_clear_errors(make, match):
     with pytest.raises(ConfigError, match=match):
         make()
+
+
+def test_nmpc_default_solver_is_fatrop_for_shooting_and_ipopt_for_collocation():
+    """By measurement (mpc_step.md): fatrop did not converge on L5's collocation NLP
+    (372 iterations, 20.7 s per closed-loop step) where Ipopt takes 26 (565 ms)."""
+    assert NmpcController(problems.k1(N=3), deadline_s=RELAXED).solver.name == "fatrop"
+    assert NmpcController(problems.l5(N=2), deadline_s=RELAXED).solver.name == "ipopt"

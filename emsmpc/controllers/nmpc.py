@@ -12,12 +12,25 @@ import numpy as np
 
 from emsmpc.controllers.receding import Plan, RecedingHorizonController, planning_problem
 from emsmpc.ocp.problems import Problem
-from emsmpc.ocp.solvers import FatropOptions, NlpSolver, SolverOptions
+from emsmpc.ocp.solvers import FatropOptions, IpoptOptions, NlpSolver, SolverOptions
 from emsmpc.ocp.transcription import (
+    Scheme,
+    Transcription,
     TranscriptionOptions,
     controller_transcription,
     transcribe,
 )
+
+
+def default_solver(tr: Transcription) -> SolverOptions:
+    """The NMPC's NLP solver when none is given, by measurement (benchmarks/mpc_step.py,
+    closed loop): fatrop for multiple shooting (K1: 23 ms per step against Ipopt's 26);
+    Ipopt for collocation (L5: 565 ms per step, 26 iterations, where fatrop did not
+    converge in 372 iterations, 12.7 s, from 1 deg off the start, and took 20.7 s per
+    closed-loop step). Both expanded to SX."""
+    if tr.options.scheme is Scheme.COLLOCATION:
+        return IpoptOptions(expand=True)
+    return FatropOptions(expand=True)
 
 
 class NmpcController(RecedingHorizonController):
@@ -25,7 +38,8 @@ class NmpcController(RecedingHorizonController):
 
     Args:
         problem: the reference problem; its settings give N, dt and the weights.
-        solver: solver options (default fatrop, expanded to SX: measured fastest).
+        solver: solver options (default :func:`default_solver`: fatrop for multiple
+            shooting, Ipopt for collocation).
         transcription: default :func:`controller_transcription` (scheme by measured stiffness).
         drive: "recruitment" (default) or "stimulation", what the NLP plans.
         **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
@@ -45,7 +59,7 @@ class NmpcController(RecedingHorizonController):
         self.transcription = transcribe(
             plan_problem, problem.N, transcription or controller_transcription(plan_problem)
         )
-        self.solver = NlpSolver(self.transcription, solver or FatropOptions(expand=True))
+        self.solver = NlpSolver(self.transcription, solver or default_solver(self.transcription))
         self.name = f"nmpc-{self.solver.name}"
         super().__init__(problem, drive=drive, **kwargs)
 
