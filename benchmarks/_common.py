@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -48,3 +49,15 @@ def quantiles_ms(seconds: Sequence[float] | np.ndarray) -> dict[str, float]:
         return {**{k: float("nan") for k in keys}, "n": 0}
     vals = (x.min(), np.median(x), np.percentile(x, 90), np.percentile(x, 99), x.max())
     return {**{k: float(v) for k, v in zip(keys, vals, strict=True)}, "n": int(x.size)}
+
+
+def write_results(res: dict, out: Path, name: str, quick: bool,
+                  markdown: Callable[[dict, Path], None]) -> Path:
+    """``<name>.json`` and ``<name>.md`` (``<name>_quick.*`` in quick mode) in ``out``;
+    prints the markdown and returns its path."""
+    stem = f"{name}_quick" if quick else name
+    (out / f"{stem}.json").write_text(json.dumps(res, indent=2))
+    md = out / f"{stem}.md"
+    markdown(res, md)
+    print(md.read_text(), flush=True)
+    return md

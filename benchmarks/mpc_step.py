@@ -34,13 +34,11 @@ run the script without timing anything of note.
 
 from __future__ import annotations
 
-import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from _common import machine_info, quantiles_ms, script_parser
+from _common import machine_info, quantiles_ms, script_parser, write_results
 
 from emsmpc.controllers.nmpc import NmpcController
 from emsmpc.controllers.rti import RtiController
@@ -158,11 +156,7 @@ def main() -> None:
     for name, kind, duration in cases(args.quick):
         print(f"  {name} {kind} over {duration} s ...", flush=True)
         res["cases"].append(run_case(name, kind, duration))
-    stem = "mpc_step_quick" if args.quick else "mpc_step"
-    (args.out / f"{stem}.json").write_text(json.dumps(res, indent=2))
-    write_markdown(res, args.out / f"{stem}.md")
-    print((args.out / f"{stem}.md").read_text())
-    sys.stdout.flush()
+    write_results(res, args.out, "mpc_step", args.quick, write_markdown)
 
 
 if __name__ == "__main__":

@@ -60,10 +60,8 @@ agreement only; writes
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
-import sys
 import time
 import traceback
 from collections import Counter
@@ -73,7 +71,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _common import machine_info, quantiles_ms, script_parser
+from _common import machine_info, quantiles_ms, script_parser, write_results
 from _peer_controllers import DoMpcController, OptiMsController
 
 from emsmpc.controllers.receding import planning_problem
@@ -475,11 +473,7 @@ def main() -> None:
             print(f"    agreement with emsmpc's NLP: {a}", flush=True)
     res["headline"] = headline(res, traces)
     res["total_wall_s"] = time.perf_counter() - t_start
-    stem = "peers_quick" if args.quick else "peers"
-    (args.out / f"{stem}.json").write_text(json.dumps(res, indent=2))
-    write_markdown(res, args.out / f"{stem}.md")
-    print((args.out / f"{stem}.md").read_text())
-    sys.stdout.flush()
+    write_results(res, args.out, "peers", args.quick, write_markdown)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ writes ``phases_quick.*``.
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 import time
@@ -40,7 +39,7 @@ import casadi as ca
 import numpy as np
 import osqp
 import scipy.sparse as sp
-from _common import machine_info, quantiles_ms, script_parser
+from _common import machine_info, quantiles_ms, script_parser, write_results
 
 from emsmpc.controllers.linearisation import StageLinearisation
 from emsmpc.controllers.rti import RtiController
@@ -364,10 +363,7 @@ def main() -> None:
     t0 = time.perf_counter()
     res = run(args.quick)
     res["wall_s"] = time.perf_counter() - t0
-    stem = "phases_quick" if args.quick else "phases"
-    (args.out / f"{stem}.json").write_text(json.dumps(res, indent=2))
-    write_markdown(res, args.out / f"{stem}.md")
-    print((args.out / f"{stem}.md").read_text(), flush=True)
+    write_results(res, args.out, "phases", args.quick, write_markdown)
 
 
 if __name__ == "__main__":
