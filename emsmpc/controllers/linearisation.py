@@ -83,7 +83,8 @@ class StageLinearisation:
         self, w: np.ndarray, P: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x_end (N, nx), res (N, nz), J_end (N, nx, nv), J_res (N, nz, nv)) at w, P,
-        nv = nx + nu + nz, the Jacobians with respect to (x_k, u_k, z_k)."""
+        nv = nx + nu + nz, the Jacobians with respect to (x_k, u_k, z_k). The arrays are
+        views of this object's buffers: the next call overwrites them."""
         bx, bu, bz, bp = self._bufs
         np.take(w, self._x_pos, out=bx)
         np.take(w, self._u_pos, out=bu)
