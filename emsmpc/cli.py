@@ -103,7 +103,7 @@ def _build_problem(problem: str, subject_file: str | None, exercise_file: str | 
 #: Per problem: default transcription, solver and horizon (s; None = one reference period).
 OPTIMIZE_DEFAULTS: dict[str, tuple[str, str, float | None]] = {
     "K1": ("ms", "ipopt", None),
-    "L5": ("collocation", "fatrop", 2.5),
+    "L5": ("collocation", "ipopt", 2.5),  # Ipopt with METIS: 4.2 s against fatrop's 5.5 s
 }
 
 
@@ -481,7 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
         "horizon, solved once. Writes solution.npz (every trajectory, SI units), "
         "summary.json and angles/stimulation/activations/torques.png to --out. Defaults "
         "per problem: K1 multiple shooting with Ipopt over one reference period (5 s); "
-        "L5 collocation with fatrop over 2.5 s (its full 11.5 s period works but takes "
+        "L5 collocation with Ipopt over 2.5 s (its full 11.5 s period works but takes "
         "minutes: --duration 11.5). Exit code 0 if the solver succeeded, 1 if it did not "
         "(files still written), 2 on bad input.",
     )
@@ -502,8 +502,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     o.add_argument(
         "--solver", choices=["ipopt", "fatrop", "sqp"],
-        help="NLP solver. Default: ipopt for K1, fatrop for L5 (fatrop exploits the "
-        "stage structure; measured about 7x faster than Ipopt on L5)",
+        help="NLP solver. Default: ipopt (MUMPS with METIS ordering; measured on L5 over "
+        "1 s: 4.2 s against fatrop's 5.5 s, offline_solve.md)",
     )
     o.add_argument(
         "--duration", type=float, metavar="S",

@@ -82,15 +82,15 @@ def test_optimize_k1_shows_ipopt_iterations_and_writes_files(tmp_path, capfd):
     assert summary["duration_s"] == pytest.approx(1.0)
 
 
-def test_optimize_l5_defaults_to_collocation_and_fatrop(tmp_path, capfd):
+def test_optimize_l5_defaults_to_collocation_and_ipopt(tmp_path, capfd):
     out = tmp_path / "l5"
     assert main(["optimize", "--problem", "l5", "--duration", "0.3", "--out", str(out)]) == 0
     stdout = capfd.readouterr().out
-    assert "This program contains Fatrop" in stdout and "inf_pr" in stdout
-    assert "transcription collocation, solver fatrop" in stdout
+    assert "inf_pr" in stdout
+    assert "transcription collocation, solver ipopt" in stdout
     summary = _check_outputs(out, N=15, nq=5, nu=10, nx=20)
     assert summary["problem"] == "L5" and summary["success"] is True
-    assert summary["solver"] == "fatrop" and summary["transcription"] == "collocation"
+    assert summary["solver"] == "ipopt" and summary["transcription"] == "collocation"
     assert max(summary["rmse_deg"].values()) < 1.0
 
 
@@ -198,8 +198,8 @@ def test_optimize_help_names_the_defaults(capsys):
         main(["optimize", "--help"])
     assert exc.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
-    for phrase in ("--duration 11.5", "7x faster than Ipopt on L5", "collocation for L5",
-                   "ipopt for K1", "fatrop for L5", "30 RK4 substeps", "--quiet"):
+    for phrase in ("--duration 11.5", "against fatrop's 5.5 s", "collocation for L5",
+                   "Default: ipopt", "30 RK4 substeps", "--quiet"):
         assert phrase in text, phrase
 
 
