@@ -24,8 +24,6 @@ def machine_info() -> dict[str, str]:
     }
 
 
-from emsmpc.codegen import c_compiler  # noqa: E402,F401 (the scripts' one compiler lookup)
-
 #: Where the scripts write their JSON and markdown by default.
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -30,8 +30,9 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from _common import c_compiler, machine_info
+from _common import machine_info
 
+from emsmpc.codegen import c_compiler
 from emsmpc.models import LowerLimb, Subject
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -35,9 +35,10 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from _common import c_compiler, machine_info
+from _common import machine_info
 from model_eval import compile_c, stats_us, time_python
 
+from emsmpc.codegen import c_compiler
 from emsmpc.ocp import problems
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -374,8 +374,8 @@ def _demo(args: argparse.Namespace) -> int:
     return _run_closed_loop(run, Path(args.out), "demo")
 
 
-#: What ``emsmpc bench`` runs by default, in this order (about 13 min on 2 cores); the
-#: other scripts of benchmarks/ run when named (offline_solve alone takes ~10 min).
+#: What ``emsmpc bench`` runs by default, in this order (638 s measured on 2 cores); the
+#: other scripts of benchmarks/ run when named (offline_solve alone took 498 s).
 BENCH_DEFAULT = ("phases", "mpc_step", "scaling", "peers", "headline")
 
 
@@ -579,7 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
         "bench",
         help="run the solver timing benchmarks (benchmarks/*.py) and write their tables",
         description="Runs the benchmark scripts of the source checkout one after another "
-        f"(default: {', '.join(BENCH_DEFAULT)}; about 13 minutes on 2 cores), each "
+        f"(default: {', '.join(BENCH_DEFAULT)}; 638 s measured on 2 cores), each "
         "writing JSON and a markdown table to benchmarks/results/ (or --out). Needs the "
         "bench extra: pip install -e \".[bench]\".",
     )

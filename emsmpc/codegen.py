@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +40,8 @@ class CompiledFunction:
     Attributes:
         function: the compiled (or, on fallback, the original) Function.
         status: "compiled" (built now), "cached" (library found), or the reason for
-            running in the VM ("EMSMPC_NO_COMPILE set", "no C compiler", "compile failed: ...").
+            running in the VM ("EMSMPC_NO_COMPILE set", "no C compiler", "no cache
+            directory: ...", "compile failed: ...").
         compile_time_s: s spent in the compiler in this call (0 when cached or VM).
         library: path of the shared library, or None in the VM.
     """
@@ -51,6 +54,14 @@ class CompiledFunction:
     @property
     def is_compiled(self) -> bool:
         return self.library is not None
+
+
+def function_name(*parts: str) -> str:
+    """A valid CasADi Function name (a C identifier: letters, digits, single
+    underscores) from free-text parts such as a problem's name."""
+    text = "_".join(re.sub(r"[^A-Za-z0-9]+", "_", p).strip("_") for p in parts)
+    text = re.sub(r"_+", "_", text).strip("_")
+    return text if text[:1].isalpha() else f"f_{text}"
 
 
 def c_compiler() -> str | None:
@@ -84,8 +95,10 @@ def compiled(f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS) -> Compiled
     cc = c_compiler()
     if cc is None:
         return CompiledFunction(f, "no C compiler")
-    import time
-
+    try:
+        folder = cache_dir()
+    except OSError as exc:
+        return CompiledFunction(f, f"no cache directory: {exc}")
     with tempfile.TemporaryDirectory() as tmp:
         name = f"{f.name()}.c"
         gen = ca.CodeGenerator(name, {"with_header": False})
@@ -93,7 +106,6 @@ def compiled(f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS) -> Compiled
         gen.generate(tmp + os.sep)
         source = Path(tmp, name).read_text()
     key = hashlib.sha256((source + " ".join(flags) + ca.__version__).encode()).hexdigest()[:20]
-    folder = cache_dir()
     lib = folder / f"{f.name()}_{key}.so"
     if lib.exists():
         try:

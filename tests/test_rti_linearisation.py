@@ -97,8 +97,14 @@ def test_no_compiler_or_a_failing_compile_falls_back_to_the_vm(tmp_path, monkeyp
     bad = codegen.compiled(f)
     assert bad.status.startswith("compile failed") and "internal error" in bad.status
     assert float(bad.function(3.0)) == 6.0  # the VM still gives the answer
-    monkeypatch.setattr(codegen, "c_compiler", lambda: None)
     monkeypatch.delenv("CC")
+
+    def no_dir():
+        raise OSError("read-only file system")
+
+    monkeypatch.setattr(codegen, "cache_dir", no_dir)
+    assert codegen.compiled(f).status.startswith("no cache directory: read-only")
+    monkeypatch.setattr(codegen, "c_compiler", lambda: None)
     assert codegen.compiled(f).status == "no C compiler"
     assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.part"))
 
@@ -136,3 +142,32 @@ def test_cache_dir_is_writable(tmp_path, monkeypatch):
     monkeypatch.setenv("EMSMPC_CACHE_DIR", str(tmp_path / "sub"))
     d = codegen.cache_dir()
     assert d == tmp_path / "sub" and os.access(d, os.W_OK)
+
+
+def test_parameters_follow_the_layout_and_name_a_wrong_size():
+    pb = problems.k1(N=3)
+    tr = RtiController(pb, deadline_s=RELAXED).transcription
+    q, qd = np.full((4, 1), 0.5), np.full((4, 1), -0.2)
+    P = tr.parameters(pb.x0, q, qd, np.array([0.1, 0.2]), pb.model.p_nominal)
+    lay = tr.p_layout
+    np.testing.assert_array_equal(P[lay["x0"]], pb.x0)
+    np.testing.assert_array_equal(P[lay["qd_ref"]], -0.2)
+    np.testing.assert_array_equal(P[lay["u_prev"]], [0.1, 0.2])
+    np.testing.assert_array_equal(P[lay["p"]], pb.model.p_nominal)
+    with pytest.raises(ConfigError, match="u_prev must have 2 entries, got 3"):
+        tr.parameters(pb.x0, q, qd, np.zeros(3))
+    with pytest.raises(ConfigError, match="x0 must have 4 entries"):
+        tr.parameters(pb.x0[:3], q, qd)
+
+
+def test_a_problem_name_that_is_no_identifier_still_builds():
+    """CasADi Function names must be C identifiers; problem names are free text."""
+    import dataclasses
+
+    assert codegen.function_name("ipopt", "K1") == "ipopt_K1"
+    assert codegen.function_name("x", "2 knees / test") == "x_2_knees_test"
+    assert codegen.function_name("3d") == "f_3d"
+    pb = dataclasses.replace(problems.k1(N=3), name="my knee / test 2")
+    ctrl = RtiController(pb, deadline_s=RELAXED)
+    assert ctrl._stage_lin.function.name().startswith("rti_stage_lin_my_knee_test_2")
+    assert ctrl._init_solver is not None

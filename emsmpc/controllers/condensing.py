@@ -13,9 +13,10 @@ with dxu_k = (dx_k, du_k), so the gap rows become
 
 the QP of a multiple-shooting problem with one dense (nx, nx + nu) block per stage. This
 is exactly the full QP with the collocation states' own bounds dropped, solved in
-(nx + 2 nu)(N + 1) instead of (nx + 2 nu + d nx) N + ... variables (L5: 1030 instead of
-2530), with a batched (N, d nx, d nx) solve to do it. After the QP, dz is recovered from
-the same factors. acados condenses its implicit integrators the same way.
+(nx + 2 nu)(N + 1) instead of (nx + 2 nu + d nx) N + ... variables (L5 at Radau
+degree 2: 1030 instead of 2030), with a batched (N, d nx, d nx) solve to do it. After
+the QP, dz is recovered from M = R_z^-1 [r, R_xu] of the same solve. acados condenses
+its implicit integrators the same way.
 
 Multiple shooting is the case d = 0: nothing to eliminate, the same dense gap blocks.
 
@@ -132,10 +133,9 @@ class StageCondenser:
         # Stage-block route (condense_stages): where the kept rows sit in g_c, and the
         # constant entries (+-1 of the gap, rate and initial-state rows), set once.
         lay = tr.p_layout
-        ns = nx + nu
         self._c_gap_x = row_new[gap_rows]  # (N, nx)
         self._c_gap_v = row_new[tr.g_gap_idx[nx:].T]  # (N, nu)
-        self._c_init = row_new[np.arange(ns, 2 * ns)]  # g's rows ns..2ns: x_0 - x0, v_0 - u_prev
+        self._c_init = row_new[tr.g_init_idx]  # x_0 - x0, v_0 - u_prev
         self._w_x1 = tr.x_idx[:, 1:].T  # (N, nx)
         self._w_v1, self._w_u = tr.v_idx[:, 1:].T, tr.u_idx.T  # (N, nu)
         self._w_init = np.concatenate([tr.x_idx[:, 0], tr.v_idx[:, 0]])

@@ -19,7 +19,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from emsmpc.codegen import CompiledFunction, compiled
+from emsmpc.codegen import CompiledFunction, compiled, function_name
 from emsmpc.ocp.transcription import Transcription
 
 #: How the stage Jacobians are evaluated.
@@ -52,7 +52,8 @@ class StageLinearisation:
         J = ca.jacobian(ca.vertcat(x_end, res), ca.vertcat(x, u, z))
         # One dense output per interval: x_end, residuals, then J's structural nonzeros.
         out = ca.vertcat(x_end, res, *J.nonzeros()) if J.nnz() else ca.vertcat(x_end, res)
-        stage = ca.Function(f"rti_stage_lin_{tr.problem.name.lower()}", [x, u, z, p], [out])
+        stage = ca.Function(function_name("rti_stage_lin", tr.problem.name.lower()),
+                            [x, u, z, p], [out])
         # The interval's Function is compiled, not the map: one library per model,
         # whatever the horizon.
         c = compiled(stage) if mode == "compiled" else CompiledFunction(stage, "vm")

@@ -15,6 +15,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from emsmpc.codegen import function_name
 from emsmpc.errors import ConfigError
 from emsmpc.ocp.transcription import Transcription
 
@@ -154,7 +155,7 @@ class NlpSolver:
         self.options = options or IpoptOptions()
         plugin = "sqpmethod" if self.options.name == "sqp" else self.options.name
         self._solver = ca.nlpsol(
-            f"{self.options.name}_{tr.problem.name}", plugin, tr.nlp,
+            function_name(self.options.name, tr.problem.name), plugin, tr.nlp,
             self.options.casadi_options(tr),
         )
         self.build_time_s = time.perf_counter() - t0

@@ -193,6 +193,9 @@ class Transcription:
         build_time_s: s.
         equality: (ng,) bool, which constraints are equalities (for fatrop).
         stages: the stage structure {N, nx, nu, ng} (lists per stage) for fatrop.
+        g_gap_idx (nx + nu, N), g_path_idx (d nx, N) or None, g_init_idx (nx + nu,):
+            rows of g: the gaps x_{k+1} - x_end and v_{k+1} - u_k, the collocation
+            residuals, and x_0 - x0, v_0 - u_prev.
         stage_dynamics: SX Function (x (nx,), u (nu,), z (d nx,), p (np,)) -> (x_end
             (nx,), residuals (d nx,)) of one interval, z the collocation states (empty for
             multiple shooting, whose residuals are empty too): the gap rows of g are
@@ -218,6 +221,7 @@ class Transcription:
     stage_dynamics: ca.Function | None = field(repr=False, default=None)
     g_gap_idx: np.ndarray | None = field(repr=False, default=None)
     g_path_idx: np.ndarray | None = field(repr=False, default=None)
+    g_init_idx: np.ndarray | None = field(repr=False, default=None)
     substeps: int | None = None
     build_time_s: float = 0.0
 
@@ -250,12 +254,18 @@ class Transcription:
         for name, arr in (("q_ref", q_ref), ("qd_ref", qd_ref)):
             if arr.shape != (N + 1, m.nq):
                 raise ConfigError(f"{name} must have shape ({N + 1}, {m.nq}), got {arr.shape}")
-        u_prev = np.zeros(m.nu) if u_prev is None else np.asarray(u_prev, float)
-        p = m.p_nominal if p is None else np.asarray(p, float)
-        x0 = np.asarray(x0, float).ravel()
-        if x0.shape != (m.nx,):
-            raise ConfigError(f"x0 must have {m.nx} entries, got {x0.shape}")
-        return np.concatenate([x0, q_ref.ravel(), qd_ref.ravel(), u_prev.ravel(), p.ravel()])
+        parts = {"x0": x0, "q_ref": q_ref, "qd_ref": qd_ref,
+                 "u_prev": np.zeros(m.nu) if u_prev is None else u_prev,
+                 "p": m.p_nominal if p is None else p}
+        lay = self.p_layout
+        P = np.empty(lay["p"].stop)
+        for name, value in parts.items():
+            flat = np.asarray(value, float).ravel()
+            n = lay[name].stop - lay[name].start
+            if flat.size != n:
+                raise ConfigError(f"{name} must have {n} entries, got {flat.size}")
+            P[lay[name]] = flat  # q_ref, qd_ref: stage-major, as the NLP reads them
+        return P
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x (N+1, nx), u (N, nu)) from a decision vector."""
@@ -429,6 +439,7 @@ def transcribe(
     # k = 0 these start with the initial-state constraints), then stage N's.
     ns = nx + nu
     g_parts = [dyn[:ns], X[:, 0] - x0, V[:, 0] - u_prev, dyn[ns:]]
+    g_init_idx = np.arange(ns, 2 * ns)  # the initial-state rows, after stage 0's gap
     n_eq = nx + nu + dyn.shape[0]
     lbg, ubg, equality = [np.zeros(n_eq)], [np.zeros(n_eq)], [np.ones(n_eq, bool)]
     ng_last = 0
@@ -480,7 +491,7 @@ def transcribe(
         x_idx=x_idx, u_idx=u_idx, v_idx=v_idx, xc_idx=xc_idx, terms=terms,
         equality=np.concatenate(equality), stages=stages, substeps=substeps,
         stage_dynamics=dynamics,
-        g_gap_idx=g_gap_idx, g_path_idx=g_path_idx,
+        g_gap_idx=g_gap_idx, g_path_idx=g_path_idx, g_init_idx=g_init_idx,
         build_time_s=time.perf_counter() - t0,
     )
 
