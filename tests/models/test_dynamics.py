@@ -5,7 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import as_array, random_states
+from helpers import as_array, random_states
 from scipy.integrate import solve_ivp
 
 from emsmpc.models import DHRow, KinematicChain, LinkInertia, LowerLimb, Subject

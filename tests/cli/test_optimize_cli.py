@@ -20,7 +20,7 @@ from emsmpc.io.solution_plots import PLOT_NAMES, plot_solution
 from emsmpc.ocp import problems
 from emsmpc.ocp.offline import OfflineOptimizer
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 KNEE_CSV = ROOT / "examples" / "exercises" / "knee_extension.csv"
 HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -82,6 +82,7 @@ def test_optimize_k1_shows_ipopt_iterations_and_writes_files(tmp_path, capfd):
     assert summary["duration_s"] == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_optimize_l5_defaults_to_collocation_and_ipopt(tmp_path, capfd):
     out = tmp_path / "l5"
     assert main(["optimize", "--problem", "l5", "--duration", "0.3", "--out", str(out)]) == 0

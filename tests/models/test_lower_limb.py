@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import as_array
+from helpers import as_array
 
 from emsmpc.errors import ModelError
 from emsmpc.models import JOINT_NAMES, LowerLimb, Subject

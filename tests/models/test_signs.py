@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import as_array
+from helpers import as_array
 
 SEATED_DEG = np.array([0.0, 0.0, 90.0, 90.0, 0.0])
 UP, RIGHT, FORWARD = 0, 1, 2  # axes of {0}: x0 up the trunk, y0 right, z0 anterior

@@ -6,7 +6,11 @@ from __future__ import annotations
 
 import math
 
-from test_benchmarks import run_quick
+import pytest
+from helpers import run_quick
+
+#: Each runs a benchmark script end to end (seconds to tens of seconds).
+pytestmark = pytest.mark.slow
 
 PHASES = ("solve_ms", "prep_ms", "feedback_ms")
 QUANTILES = ("min", "median", "p90", "p99", "max")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import as_array, random_states
+from helpers import as_array, random_states
 
 FRAMES = [1, 2, 3, 4, 5, 6]
 #: points fixed in a link, m, in that link's frame (a COM-like point and an off-axis one)

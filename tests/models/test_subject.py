@@ -18,7 +18,7 @@ from emsmpc.models.anthropometry import (
 )
 from emsmpc.models.subject import JOINT_NAMES, TOML_SECTIONS, Subject
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "subjects"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "subjects"
 
 VALID = """
 [subject]

@@ -157,6 +157,7 @@ def test_collocation_quadrature_weights_integrate_polynomials_exactly():
 # ------------------------------------------------------------------ solves of K1 and L5
 
 
+@pytest.mark.slow
 def test_k1_converges_from_cold_start_and_tracks_within_bounds(k1, k1_solutions):
     """RMSE bound 0.5 deg: the nominal model can follow the 2 s moves with activation
     lag only; what is left is the effort/smoothness trade-off (R, S) against Wq."""
@@ -168,6 +169,7 @@ def test_k1_converges_from_cold_start_and_tracks_within_bounds(k1, k1_solutions)
         assert sol.u.max() > 0.15  # it really stimulates (above the recruitment threshold)
 
 
+@pytest.mark.slow
 def test_k1_multiple_shooting_and_collocation_agree(k1_solutions):
     """RK4 (M = 1) and Radau-3 discretise the same ODE: objectives within 1e-4 relative,
     trajectories within 0.05 deg."""
@@ -177,12 +179,14 @@ def test_k1_multiple_shooting_and_collocation_agree(k1_solutions):
     np.testing.assert_allclose(co.u, ms.u, atol=5e-3)
 
 
+@pytest.mark.slow
 def test_k1_ipopt_and_fatrop_agree(k1_solutions):
     ip, fa = k1_solutions[("ms", "ipopt")], k1_solutions[("ms", "fatrop")]
     assert fa.objective == pytest.approx(ip.objective, rel=1e-6)
     np.testing.assert_allclose(fa.u, ip.u, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_l5_converges_with_ipopt_and_fatrop_agrees(l5, l5_solutions):
     ip, fa = l5_solutions["ipopt"], l5_solutions["fatrop"]
     assert ip.success and fa.success, (ip.status, fa.status)
@@ -206,6 +210,7 @@ def _replay(problem, sol):
     return np.array(q)
 
 
+@pytest.mark.slow
 def test_transcriptions_match_a_tight_tolerance_integration(k1, l5, k1_solutions, l5_solutions):
     """The chosen integrators are accurate: the optimal controls replayed through CVODES
     reproduce the optimiser's trajectory. Measured: K1 RK4 (M = 1 at 20 ms) and Radau-3
@@ -251,6 +256,7 @@ def test_simulated_initial_guess_is_the_unstimulated_model_and_converges(k1):
         opt.initial_guess("zeros", k1.x0)
 
 
+@pytest.mark.slow
 def test_solution_reports_terms_torques_and_status(k1_solutions):
     sol = k1_solutions[("ms", "ipopt")]
     assert sum(sol.cost_terms.values()) == pytest.approx(sol.objective, rel=1e-9)

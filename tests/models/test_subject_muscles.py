@@ -22,7 +22,7 @@ from emsmpc.models.subject import (
     Subject,
 )
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "subjects"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "subjects"
 
 VALID = """
 [subject]

@@ -2,24 +2,18 @@
 
 from __future__ import annotations
 
-import json
 import math
 import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import pytest
+from helpers import run_quick
 
+#: Each runs a benchmark script end to end (seconds to tens of seconds).
+pytestmark = pytest.mark.slow
 
-def run_quick(script: str, out: Path) -> dict:
-    """Run ``benchmarks/<script>.py --quick --out out``; its JSON result."""
-    res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / f"{script}.py"), "--quick", "--out",
-         str(out)],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert res.returncode == 0, res.stderr
-    return json.loads((out / f"{script}_quick.json").read_text())
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_model_eval_quick(tmp_path):

@@ -11,7 +11,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import pytest
+
+#: Each runs a benchmark script end to end (seconds to tens of seconds).
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[2]
 CONTROLLERS = ("emsmpc RTI", "do-mpc", "Opti MS + Ipopt")
 
 

@@ -25,7 +25,7 @@ from emsmpc.io.reference_files import load_csv_reference
 from emsmpc.models.subject import JOINT_NAMES
 from emsmpc.ocp.references import SampledReference, sampled_reference_deg
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXERCISES = ROOT / "examples" / "exercises"
 KNEE_CSV = EXERCISES / "knee_extension.csv"
 SEATED_MOT = EXERCISES / "seated_leg.mot"

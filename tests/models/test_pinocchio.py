@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import as_array, random_states
+from helpers import as_array, random_states
 
 from emsmpc.models import LowerLimb, Subject
 

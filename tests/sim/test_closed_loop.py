@@ -115,6 +115,7 @@ def test_hpipm_is_refused_for_the_condensed_collocation_qp(l5):
         RtiController(problems.l5(N=2), qp="hpipm")
 
 
+@pytest.mark.slow
 def test_condensed_qp_gives_the_full_collocation_qp_step(l5):
     pb = problems.l5(N=4)
     full = RtiController(pb, condense=False, deadline_s=RELAXED, osqp_settings=TIGHT_OSQP)
@@ -132,6 +133,7 @@ def test_condensed_qp_gives_the_full_collocation_qp_step(l5):
 # ---------------------------------------------------------------- closed-loop tracking
 
 
+@pytest.mark.slow
 def test_k1_rti_offset_free_tracks_below_1_5_deg_over_20_s_and_what_the_estimate_buys(k1):
     """Reference-problems closed loop: plant 20 % weaker, piecewise recruitment, fatigue,
     nominal noise (0.5 deg, 5 deg/s). Measured: 0.99 deg with the disturbance estimate,
@@ -144,6 +146,7 @@ def test_k1_rti_offset_free_tracks_below_1_5_deg_over_20_s_and_what_the_estimate
     assert with_d["fallbacks"] == {}
 
 
+@pytest.mark.slow
 def test_k1_rti_imu_noise_case(k1):
     """IMU-realistic sensing (the problem's IMU noise case: noise, drifting bias, 25 ms
     delay): measured 2.18 deg over 20 s, no fallbacks."""
@@ -151,6 +154,7 @@ def test_k1_rti_imu_noise_case(k1):
     assert trace.metrics["rmse_deg"]["knee_flexion"] < 2.5, trace.metrics["rmse_deg"]
 
 
+@pytest.mark.slow
 def test_l5_rti_tracks_every_joint_below_2_5_deg(l5):
     """L5 over 10 s (two repetitions of the exercise), offset-free RTI on the condensed
     Radau QP. Measured (deg): hip rotation 0.56, abduction 1.01, flexion 0.27, knee

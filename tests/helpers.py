@@ -1,0 +1,45 @@
+"""Plain helpers shared by the tests (fixtures live in conftest.py)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from emsmpc.models import LowerLimb
+
+#: The repository's root folder.
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def random_states(leg: LowerLimb, count: int, seed: int = 0) -> list[tuple[np.ndarray, ...]]:
+    """(q, qd, qdd) triples: q uniform in the RoM, qd ~ N(0, 2 rad/s), qdd ~ N(0, 10 rad/s^2)."""
+    rng = np.random.default_rng(seed)
+    return [
+        (
+            rng.uniform(leg.q_min, leg.q_max),
+            rng.normal(0.0, 2.0, leg.n),
+            rng.normal(0.0, 10.0, leg.n),
+        )
+        for _ in range(count)
+    ]
+
+
+def as_array(value: object) -> np.ndarray:
+    """A CasADi DM (or anything array-like) as a float ndarray, keeping 2-D shapes."""
+    arr = np.array(value, dtype=float)
+    return arr.ravel() if arr.ndim == 2 and 1 in arr.shape else arr
+
+
+def run_quick(script: str, out: Path) -> dict:
+    """Run ``benchmarks/<script>.py --quick --out out``; its JSON result."""
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / f"{script}.py"), "--quick", "--out",
+         str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    return json.loads((out / f"{script}_quick.json").read_text())
