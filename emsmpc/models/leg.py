@@ -110,8 +110,10 @@ class LegModel:
     Attributes:
         ode: Function ``leg_ode(x, u, p) -> xdot`` (SX; default p = nominal).
         outputs: Function ``leg_outputs(x, u, p) -> (qdd, tau_muscle, tau_passive,
-            tau_seat, tau_total, seat_force, seat_depth, q_full, qd_full)``; torques
-            (n_q,) N m on the free joints, seat terms (n_points,) N and m.
+            tau_seat, tau_total, seat_force, seat_depth, q_full, qd_full, tau_gravity)``;
+            torques (n_q,) N m on the free joints (tau_total = muscle + passive + seat +
+            the disturbance of p; tau_gravity = -g(q), gravity's own torque), seat terms
+            (n_points,) N and m.
         energy: Function ``leg_energy(x) -> (T, V)``, J, kinetic and gravitational.
         nx, nu, np_, nq, n_stim: sizes.
         free_joints, stimulated, x_names, u_names, p_names: labels.
@@ -330,6 +332,8 @@ class LegModel:
         idx = self._free_idx
         tau_free = tau_m[idx] + tau_p[idx] + tau_s[idx] + tau_dist
         qdd = self._free_dynamics(q, qd, tau_free)
+        # Gravity's torque on each free joint, -g(q) (inverse dynamics at rest, no load).
+        tau_g = -rnea(chain, gravity, q, ca.SX.zeros(5), ca.SX.zeros(5))[idx]
 
         xdot = ca.cse(ca.vertcat(qd_f, qdd, *adot, *fitdot))
         self.ode = ca.Function(
@@ -339,10 +343,10 @@ class LegModel:
         self.outputs = ca.Function(
             "leg_outputs",
             [x, u, p],
-            [qdd, tau_m[idx], tau_p[idx], tau_s[idx], tau_free, f_s, d_s, q, qd],
+            [qdd, tau_m[idx], tau_p[idx], tau_s[idx], tau_free, f_s, d_s, q, qd, tau_g],
             ["x", "u", "p"],
             ["qdd", "tau_muscle", "tau_passive", "tau_seat", "tau_total",
-             "seat_force", "seat_depth", "q_full", "qd_full"],
+             "seat_force", "seat_depth", "q_full", "qd_full", "tau_gravity"],
             {"default_in": [0.0, 0.0, 0.0]},
         )
         T = self.limb.kinetic_energy(q, qd)

@@ -63,7 +63,8 @@ class OfflineOptimizer:
         xs, us = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
         out = m.outputs(x=xs, u=us, p=ca.DM(m.p_nominal))
         self._torques = ca.Function(
-            "node_torques", [xs, us], [out["tau_muscle"], out["tau_passive"], out["tau_seat"]]
+            "node_torques", [xs, us],
+            [out["tau_muscle"], out["tau_passive"], out["tau_seat"], out["tau_gravity"]]
         ).map(self.N + 1)
         self.build_time_s = time.perf_counter() - t0
 
@@ -121,7 +122,7 @@ class OfflineOptimizer:
         pr, tr, m = self.problem, self.transcription, self.problem.model
         x, u = tr.unpack(res.w)
         u_nodes = np.vstack([u, u[-1:]])
-        tau_m, tau_p, tau_s = (
+        tau_m, tau_p, tau_s, tau_g = (
             np.array(v, dtype=float).T.reshape(self.N + 1, m.nq)
             for v in self._torques(x.T, u_nodes.T)
         )
@@ -143,6 +144,8 @@ class OfflineOptimizer:
             tau_muscle=tau_m,
             tau_passive=tau_p,
             tau_seat=tau_s,
+            tau_gravity=tau_g,
+            device=m.device,
             q_min=pr.q_min,
             q_max=pr.q_max,
             cost_terms={n: float(v) for n, v in zip(COST_TERM_NAMES, terms, strict=True)},

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from emsmpc.models.muscle import DeviceProfile
+
 COST_TERM_NAMES = ("tracking_q", "tracking_qd", "effort", "smoothness", "terminal")
 
 
@@ -29,10 +31,12 @@ class Solution:
         q, qd: (N+1, nq) rad, rad/s; a: (N+1, nu) activations; fit: (N+1, nu) or None.
         q_ref, qd_ref: (N+1, nq) the reference on the grid.
         tau_muscle, tau_passive, tau_seat: (N+1, nq) N m at the nodes (u[N-1] at t_N).
+        tau_gravity: (N+1, nq) N m, gravity's torque -g(q) at the nodes (empty if unknown).
         q_min, q_max: (nq,) rad, the bounds used.
         cost_terms: name -> value, see :data:`COST_TERM_NAMES`; objective: their sum.
         solver, transcription: names; status: the solver's text; success: bool.
         iterations: solver iterations; build_time_s, solve_time_s: s.
+        device: the stimulator profile that maps u to mA and us (None if unknown).
         w, lam_g, lam_w: the raw primal and dual vectors (for warm starts).
     """
 
@@ -62,6 +66,8 @@ class Solution:
     iterations: int
     build_time_s: float
     solve_time_s: float
+    tau_gravity: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    device: DeviceProfile | None = None
     w: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     lam_g: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     lam_w: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))

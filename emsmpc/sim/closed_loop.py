@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from emsmpc.controllers.base import Command, Controller
+from emsmpc.models.muscle import DeviceProfile
 from emsmpc.ocp.problems import NoiseCase, Problem
 from emsmpc.sim.plant import Plant
 
@@ -59,6 +60,7 @@ class ClosedLoopTrace:
     fallback: list[str | None]
     wall_time_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
+    device: DeviceProfile | None = None  # how u maps to mA and us on the stimulator
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The numeric arrays, for an NPZ file."""
@@ -161,7 +163,7 @@ def closed_loop(
         t=t_f, q=x_f[:, sl["q"]], qd=x_f[:, sl["qd"]], a=x_f[:, sl["a"]], q_ref=q_ref,
         u_applied=np.vstack(fine_u), t_s=t_s, q_meas=qm, qd_meas=qdm, u=us,
         solve_time_s=solve, prep_time_s=prep, feedback_time_s=feed,
-        status=status, fallback=fallback, wall_time_s=wall,
+        status=status, fallback=fallback, wall_time_s=wall, device=problem.model.device,
     )
     trace.metrics = metrics(trace)
     return trace
