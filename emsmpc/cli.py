@@ -2,20 +2,27 @@
 
     emsmpc model [--subject FILE] [--posture seated|supine|standing]
                  [--q-deg Q1 Q2 Q3 Q4 Q5] [--urdf PATH]
-    emsmpc check --problem K1|L5 [--exercise FILE] [--subject FILE] [--out DIR]
-    emsmpc optimize --problem K1|L5 [--exercise FILE] [--subject FILE]
+    emsmpc check --problem K1|L5 [--exercise FILE [--knee-sign auto|1|-1]]
+                 [--subject FILE] [--out DIR]
+    emsmpc optimize --problem K1|L5 [--exercise FILE [--knee-sign ...]] [--subject FILE]
                     [--transcription ms|collocation] [--solver ipopt|fatrop|sqp]
                     [--duration S] [--out DIR] [--quiet]
     emsmpc simulate [--problem K1|L5] [--controller rti|nmpc] [--qp osqp|NAME]
                     [--solver ipopt|fatrop|sqp] [--noise nominal|imu] [--duration S]
-                    [--seed N] [--subject FILE] [--out DIR] [--quiet]
-    emsmpc demo [--out DIR] [--duration S]
+                    [--seed N] [--exercise FILE [--knee-sign ...]] [--subject FILE]
+                    [--out DIR] [--quiet]
+    emsmpc demo [--out DIR] [--duration S] [--exercise FILE] [--subject FILE]
+
+Exit codes: 0 success; 1 the job ran but did not succeed (solver failed, exercise not
+reachable, a closed loop dominated by fallbacks); 2 bad input (one line on stderr).
     emsmpc bench [SCRIPT ...] [--quick] [--out DIR] [--list]
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
@@ -24,14 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from emsmpc.errors import ConfigError, EmsmpcError, ModelError
-from emsmpc.models import LowerLimb, Posture, Subject
+from emsmpc.models import LowerLimb, Posture
 
 
 def _model(args: argparse.Namespace) -> int:
     from emsmpc.io.model_report import model_report
+    from emsmpc.io.subject_files import load_subject
 
-    subject = Subject.from_toml(args.subject) if args.subject else Subject()
-    leg = LowerLimb(subject, posture=args.posture)
+    leg = LowerLimb(load_subject(args.subject) if args.subject else None, posture=args.posture)
     if args.q_deg is None:
         q = leg.q_default
     else:
@@ -64,30 +71,47 @@ _FREE_JOINTS: dict[str, tuple[str, ...]] = {
 }
 
 
-def _build_problem(problem: str, subject_file: str | None, exercise_file: str | None):
+def _build_problem(problem: str, subject_file: str | None, exercise_file: str | None,
+                   knee_sign: str = "auto"):
     """The reference problem ``problem`` (K1, L5; any case) for the subject file (default
     subject if None), tracking the exercise file (the built-in exercise if None).
 
     The exercise is read for the problem's free joints (:func:`emsmpc.io.opensim.
-    load_reference`) and passed to the factory as ``reference=``; every error about it
-    (missing file, missing column, outside the range of motion) is a ConfigError naming
-    the problem.
+    load_reference`; an OpenSim file's knee sign as ``knee_sign`` says, "auto": detected
+    from the file, and the choice printed) and passed to the factory as ``reference=``;
+    every error about it (missing file, missing column, outside the range of motion) is
+    a ConfigError naming the problem.
     """
-    from emsmpc.errors import ConfigError
-    from emsmpc.io.opensim import load_reference
+    from emsmpc.io.opensim import OPENSIM_SUFFIXES, detect_knee_sign, load_reference
+    from emsmpc.io.subject_files import load_subject
     from emsmpc.ocp.problems import PROBLEMS
 
     name = problem.strip().upper()
     if name not in PROBLEMS:
         raise ConfigError(f"--problem must be one of {sorted(PROBLEMS)}, got {problem!r}")
-    subject = Subject.from_toml(subject_file) if subject_file else None
+    subject = load_subject(subject_file) if subject_file else None
     if not exercise_file:
+        if knee_sign != "auto":
+            raise ConfigError("--knee-sign is for an OpenSim --exercise file")
         return PROBLEMS[name](subject)
     # Known without building the problem: its built-in exercise need not fit a subject
     # whose range of motion only the file's exercise respects.
     joints = _FREE_JOINTS.get(name) or PROBLEMS[name](subject).model.free_joints
+    opensim = Path(exercise_file).suffix.lower() in OPENSIM_SUFFIXES
+    if not opensim and knee_sign != "auto":
+        raise ConfigError(f"--knee-sign is for OpenSim .mot/.sto files; {exercise_file} is a "
+                          "CSV file in our conventions (knee flexion positive)")
     try:
-        reference = load_reference(exercise_file, joints)
+        kw = {}
+        if opensim and "knee_flexion" in joints:
+            if knee_sign == "auto":
+                sign, why = detect_knee_sign(exercise_file)
+                print(f"--exercise {exercise_file}: knee sign {sign:+d} ({why}); "
+                      "--knee-sign overrides", flush=True)
+            else:
+                sign = int(knee_sign)
+            kw["knee_sign"] = sign
+        reference = load_reference(exercise_file, joints, **kw)
         with_file = PROBLEMS[name](subject, reference=reference)
     except ConfigError as exc:
         raise ConfigError(
@@ -98,13 +122,6 @@ def _build_problem(problem: str, subject_file: str | None, exercise_file: str | 
         f"{', '.join(joints)}; stimulated {', '.join(with_file.model.stimulated)}"
     )
     return replace(with_file, description=description)
-
-
-#: Per problem: default transcription, solver and horizon (s; None = one reference period).
-OPTIMIZE_DEFAULTS: dict[str, tuple[str, str, float | None]] = {
-    "K1": ("ms", "ipopt", None),
-    "L5": ("collocation", "ipopt", 2.5),  # Ipopt with METIS: 4.2 s against fatrop's 5.5 s
-}
 
 
 def _flush_c_stdout() -> None:
@@ -125,29 +142,28 @@ def _optimize(args: argparse.Namespace) -> int:
     summary and the paths; exit code 0 if the solver succeeded, 1 if not (files still
     written), 2 on bad input.
     """
-    from emsmpc.errors import ConfigError
     from emsmpc.io.solution_files import write_solution
     from emsmpc.io.solution_plots import plot_solution
-    from emsmpc.ocp.offline import OfflineOptimizer, horizon_for
+    from emsmpc.ocp.offline import OfflineOptimizer, horizon_for, offline_defaults
     from emsmpc.ocp.solvers import SqpOptions, solver_options
     from emsmpc.ocp.transcription import TranscriptionOptions
 
-    problem = _build_problem(args.problem, args.subject, args.exercise)
+    problem = _build_problem(args.problem, args.subject, args.exercise, args.knee_sign)
     name = problem.name
-    scheme, solver_name, duration = OPTIMIZE_DEFAULTS.get(name, ("ms", "ipopt", None))
-    scheme = args.transcription or scheme
-    solver_name = args.solver or solver_name
-    period = float(getattr(problem.reference, "period", 5.0))
+    defaults = offline_defaults(problem)
+    scheme = args.transcription or defaults.transcription.scheme.value
+    solver_name = args.solver or defaults.solver
     notes = []
     if args.duration is not None:
         duration = args.duration
-    elif duration is not None and duration < period:
-        notes.append(
-            f"note: {name} optimises the first {duration:g} s by default; the full "
-            f"{period:g} s exercise works but takes minutes (--duration {period:g})"
-        )
+    else:
+        duration = defaults.duration
+        if defaults.note:
+            notes.append(f"note: {defaults.note.replace('(duration=', '(--duration ')}")
     N = horizon_for(problem, duration)  # ConfigError for a bad --duration
     horizon = N * problem.dt
+    if abs(horizon - duration) > 1e-9:
+        notes.append(f"note: --duration {duration:g} s rounded to {N} samples = {horizon:g} s")
     end = getattr(problem.reference, "end_time", None)
     if getattr(problem.reference, "repeat", True) is False and end is not None and (
         horizon > end + 1e-9
@@ -176,7 +192,7 @@ def _optimize(args: argparse.Namespace) -> int:
     print(f"horizon {horizon:g} s: N = {N} intervals of {1e3 * problem.dt:g} ms; "
           f"transcription {scheme}, solver {solver_name}")
     print("building the NLP ...", flush=True)
-    optimizer = OfflineOptimizer(problem, duration, transcription, solver)
+    optimizer = OfflineOptimizer(problem, horizon, transcription, solver)
     substeps = optimizer.transcription.substeps
     detail = (f" ({substeps} RK4 substep{'s' if substeps > 1 else ''} per interval)"
               if substeps else "")
@@ -212,7 +228,6 @@ def _check(args: argparse.Namespace) -> int:
     Prints the table, writes reachability.json and reachability.png to --out; exit code
     0 if the exercise is reachable in the (20 %-weaker) plant, 1 if not, 2 on bad input.
     """
-    from emsmpc.errors import ConfigError
     from emsmpc.io.reachability_report import (
         plot_reachability,
         reachability_text,
@@ -220,9 +235,9 @@ def _check(args: argparse.Namespace) -> int:
     )
     from emsmpc.ocp.reachability import check_reachability
 
-    problem = _build_problem(args.problem, args.subject, args.exercise)
+    problem = _build_problem(args.problem, args.subject, args.exercise, args.knee_sign)
     report = check_reachability(problem)
-    out = Path(args.out)
+    out = Path(args.out or f"emsmpc-out/check-{problem.name}")
     try:
         out.mkdir(parents=True, exist_ok=True)
         json_path = write_reachability_json(report, out / "reachability.json")
@@ -250,18 +265,18 @@ SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver
                      "noise": "nominal", "duration": 20.0}  # solver None: nmpc.default_solver
 
 
-def _build_controller(problem, controller: str, qp: str | None, solver: str | None):
+def _build_controller(problem, controller: str, qp: str | None, solver: str | None,
+                      sensor_std: tuple[float, float] | None = None):
     """The closed-loop controller by name: ``rti`` (RtiController with the QP solver
-    ``qp``) or ``nmpc`` (NmpcController with the NLP solver ``solver``, expanded to SX).
-    ConfigError for an unknown name or an option of the other controller."""
-    from emsmpc.errors import ConfigError
-
+    ``qp``) or ``nmpc`` (NmpcController with the NLP solver ``solver``, expanded to SX),
+    its estimator assuming ``sensor_std`` (rad, rad/s). ConfigError for an unknown name
+    or an option of the other controller."""
     if controller == "rti":
         if solver is not None:
             raise ConfigError("--solver is for --controller nmpc; rti takes --qp")
         from emsmpc.controllers.rti import RtiController
 
-        return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"])
+        return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std)
     if controller == "nmpc":
         if qp is not None:
             raise ConfigError("--qp is for --controller rti; nmpc takes --solver")
@@ -269,9 +284,10 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
         from emsmpc.ocp.solvers import solver_options
 
         name = solver or SIMULATE_DEFAULTS["solver"]
-        if name is None:
-            return NmpcController(problem)  # fatrop for multiple shooting, Ipopt for collocation
-        return NmpcController(problem, solver=solver_options(name, expand=True))
+        if name is None:  # fatrop for multiple shooting, Ipopt for collocation
+            return NmpcController(problem, sensor_std=sensor_std)
+        return NmpcController(problem, solver=solver_options(name, expand=True),
+                              sensor_std=sensor_std)
     raise ConfigError(f"--controller must be one of ['nmpc', 'rti'], got {controller!r}")
 
 
@@ -297,29 +313,29 @@ def _progress_printer(problem, every_s: float = 1.0):
 
 def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     """Build the problem and controller, run the closed loop, write files and plots,
-    print the summary and the paths. Exit code 0 once the run completed."""
-    import math
+    print the summary and the paths. Exit code 0 when the run's verdict is "ok", 1 when
+    it failed (dominated by fallbacks: the controller did not run as designed)."""
     import time
 
-    from emsmpc.errors import ConfigError
     from emsmpc.io.closed_loop_files import trace_summary_text, write_trace
     from emsmpc.io.closed_loop_plots import plot_trace
-    from emsmpc.ocp.problems import NOISE_CASES
+    from emsmpc.ocp.problems import samples_for
     from emsmpc.sim.closed_loop import closed_loop
+    from emsmpc.sim.scenario import MAX_DURATION_S, ClosedLoopSettings, noise_case
 
-    if args.noise not in NOISE_CASES:
-        raise ConfigError(f"--noise must be one of {sorted(NOISE_CASES)}, got {args.noise!r}")
-    if not (math.isfinite(args.duration) and args.duration > 0):
-        raise ConfigError(f"--duration must be a finite number of seconds > 0, got "
-                          f"{args.duration!r}")
-    problem = _build_problem(args.problem, args.subject, None)
-    # The noise case is a setting of the closed-loop test: the plant's sensor and delay,
-    # and the sensor noise the controller's estimator assumes.
-    problem = replace(problem, closed_loop=replace(problem.closed_loop,
-                                                   noise=NOISE_CASES[args.noise]))
-    if args.duration < problem.dt:
-        raise ConfigError(f"--duration must be at least one sample ({problem.dt:g} s), "
-                          f"got {args.duration!r}")
+    case = noise_case(args.noise) if args.noise in ("nominal", "imu") else None
+    if case is None:
+        raise ConfigError(f"--noise must be one of ['imu', 'nominal'], got {args.noise!r}")
+    if isinstance(args.seed, bool) or not isinstance(args.seed, int) or args.seed < 0:
+        raise ConfigError(f"--seed must be an integer >= 0 (numpy's generator seeds), "
+                          f"got {args.seed!r}")
+    problem = _build_problem(args.problem, args.subject, args.exercise,
+                             getattr(args, "knee_sign", "auto"))
+    K = samples_for(args.duration, problem.dt, "--duration", MAX_DURATION_S)
+    duration = K * problem.dt
+    # The noise case is the test's: the plant's sensor and delay; the controller's
+    # estimator assumes the same sensor noise.
+    settings = ClosedLoopSettings(duration=duration, noise=case)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -327,21 +343,26 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     quiet = getattr(args, "quiet", False)
     if not quiet:
         print(problem.description)
+        if abs(duration - args.duration) > 1e-9:
+            print(f"note: --duration {args.duration:g} s rounded to {K} samples = "
+                  f"{duration:g} s")
         print(f"building the {args.controller} controller ...", flush=True)
     t0 = time.perf_counter()
-    controller = _build_controller(problem, args.controller, args.qp, args.solver)
+    controller = _build_controller(problem, args.controller, args.qp, args.solver,
+                                   (case.q_std, case.qd_std))
     if not quiet:
         print(f"{controller.name} built in {time.perf_counter() - t0:.2f} s; running "
-              f"{args.duration:g} s of closed loop (noise {args.noise}, seed {args.seed}) "
+              f"{duration:g} s of closed loop (noise {case.name}, seed {args.seed}) "
               "...", flush=True)
-    trace = closed_loop(problem, controller, duration=args.duration, seed=args.seed,
+    trace = closed_loop(problem, controller, settings, seed=args.seed,
                         progress=None if quiet else _progress_printer(problem))
     _flush_c_stdout()
     if not quiet:
         print()
     print(trace_summary_text(trace))
     rti = args.controller == "rti"
-    extra = {"subject_file": args.subject, "requested_duration_s": args.duration,
+    extra = {"subject_file": args.subject, "exercise_file": args.exercise,
+             "requested_duration_s": args.duration,
              "description": problem.description,
              "qp": (args.qp or SIMULATE_DEFAULTS["qp"]) if rti else None,
              "solver": None if rti else controller.solver.name}
@@ -352,6 +373,13 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
         print(f"emsmpc {command}: warning: plots not written: {exc}", file=sys.stderr)
     for path in paths:
         print(f"{path} written")
+    m = trace.metrics
+    if m["verdict"] != "ok":
+        why = "; ".join(r for r in m["verdict_reasons"] if not r.startswith("note:"))
+        print(f"emsmpc {command}: FAILED RUN: {why}. The controller did not run as designed: "
+              "its stimulation came from old plans or ramp-downs (see fallbacks above); "
+              "exit code 1", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -367,7 +395,8 @@ def _demo(args: argparse.Namespace) -> int:
     d = SIMULATE_DEFAULTS
     run = argparse.Namespace(problem=d["problem"], controller=d["controller"], qp=d["qp"],
                              solver=None, noise=d["noise"], duration=args.duration,
-                             seed=0, subject=None, quiet=True)
+                             seed=0, subject=args.subject, exercise=args.exercise,
+                             knee_sign=args.knee_sign, quiet=True)
     print(f"emsmpc demo: {d['problem']} (seated knee extension) in closed loop with RTI and "
           f"{d['qp'].upper()}, {d['noise']} sensor noise, {args.duration:g} s on the "
           f"mismatched plant (20 % weaker muscles); files to {args.out}", flush=True)
@@ -395,7 +424,6 @@ def _benchmarks_dir() -> Path:
 def _bench(args: argparse.Namespace) -> int:
     """``emsmpc bench``: run benchmark scripts one after another, each in its own
     process with one BLAS/OpenMP thread, and report how long each took."""
-    import os
     import subprocess
     import time
 
@@ -432,6 +460,24 @@ def _bench(args: argparse.Namespace) -> int:
     return 0 if all(rc == 0 for _, _, rc in done) else 1
 
 
+def _add_subject_and_exercise(parser: argparse.ArgumentParser) -> None:
+    """--subject, --exercise and --knee-sign, the same on every command that takes them."""
+    parser.add_argument(
+        "--subject", metavar="FILE", help="subject TOML file (default: 75 kg, 1.75 m male)"
+    )
+    parser.add_argument(
+        "--exercise", metavar="FILE",
+        help="exercise reference file (.csv in our conventions, or OpenSim .mot/.sto) for "
+        "the problem's free joints, instead of the problem's built-in exercise",
+    )
+    parser.add_argument(
+        "--knee-sign", default="auto", choices=["auto", "1", "-1"],
+        help="OpenSim files only: 1 if knee_angle is + in flexion (Rajagopal2015), -1 if "
+        "- in flexion (gait2392 and models built on it); auto detects it from the file's "
+        "knee column and says which it used (default: %(default)s)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="emsmpc", description="Optimal control and MPC of FES for the lower limb."
@@ -459,17 +505,11 @@ def build_parser() -> argparse.ArgumentParser:
         "(exit code 0 reachable, 1 not)",
     )
     c.add_argument("--problem", required=True, metavar="K1|L5", help="the reference problem")
+    _add_subject_and_exercise(c)
     c.add_argument(
-        "--subject", metavar="FILE", help="subject TOML file (default: 75 kg, 1.75 m male)"
-    )
-    c.add_argument(
-        "--exercise", metavar="FILE",
-        help="exercise reference file (.csv in our conventions, or OpenSim .mot/.sto) for "
-        "the problem's free joints, instead of the problem's built-in exercise",
-    )
-    c.add_argument(
-        "--out", metavar="DIR", default="emsmpc-out/check",
-        help="directory for reachability.json and reachability.png (default: %(default)s)",
+        "--out", metavar="DIR",
+        help="directory for reachability.json and reachability.png (default: "
+        "emsmpc-out/check-<problem>)",
     )
     c.set_defaults(func=_check)
 
@@ -486,14 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(files still written), 2 on bad input.",
     )
     o.add_argument("--problem", required=True, metavar="K1|L5", help="the reference problem")
-    o.add_argument(
-        "--exercise", metavar="FILE",
-        help="exercise reference file (.csv in our conventions, or OpenSim .mot/.sto) for "
-        "the problem's free joints, instead of the problem's built-in exercise",
-    )
-    o.add_argument(
-        "--subject", metavar="FILE", help="subject TOML file (default: 75 kg, 1.75 m male)"
-    )
+    _add_subject_and_exercise(o)
     o.add_argument(
         "--transcription", choices=["ms", "collocation"],
         help="ms: multiple shooting with RK4 substeps; collocation: Radau, degree 3. "
@@ -551,9 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated time in s (default: %(default)g)")
     s.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the sensor noise (default: %(default)s)")
-    s.add_argument(
-        "--subject", metavar="FILE", help="subject TOML file (default: 75 kg, 1.75 m male)"
-    )
+    _add_subject_and_exercise(s)
     s.add_argument("--out", metavar="DIR",
                    help="directory for the files (default: "
                    "emsmpc-out/simulate-<problem>-<controller>)")
@@ -573,6 +604,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="directory for the files (default: %(default)s)")
     dm.add_argument("--duration", type=float, default=d["duration"], metavar="S",
                     help="simulated time in s (default: %(default)g)")
+    _add_subject_and_exercise(dm)
     dm.set_defaults(func=_demo)
 
     b = sub.add_parser(
@@ -593,13 +625,45 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _MessageFormatter(logging.Formatter):
+    """The emsmpc logger's records as ``emsmpc: message`` lines (compile notices)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        head = "emsmpc: warning: " if record.levelno >= logging.WARNING else "emsmpc: "
+        return head + record.getMessage()
+
+
+def _log_to_stderr() -> logging.Handler:
+    """Print the emsmpc logger's INFO and WARNING records (e.g. "compiling ... to C") to
+    stderr while a command runs; returns the handler to remove afterwards."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_MessageFormatter())
+    logger = logging.getLogger("emsmpc")
+    logger.addHandler(handler)
+    if logger.level == logging.NOTSET or logger.level > logging.INFO:
+        logger.setLevel(logging.INFO)
+    return handler
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    handler = _log_to_stderr()
     try:
         return args.func(args)
     except EmsmpcError as exc:
         print(f"emsmpc {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (``emsmpc model | head``): stop quietly. Point stdout at
+        # devnull so the interpreter's final flush does not raise again.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout is not a real file (a test's capture)
+            pass
+        return 1
+    finally:
+        logging.getLogger("emsmpc").removeHandler(handler)
 
 
 if __name__ == "__main__":

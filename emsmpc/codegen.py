@@ -9,11 +9,17 @@ runs in CasADi's virtual machine, slower, same results) and the status says why.
 
 Cache directory: ``$EMSMPC_CACHE_DIR``, else ``~/.cache/emsmpc``, else a temporary
 directory when the home is not writable.
+
+A compile takes seconds (L5's stage Jacobian ~8 s with gcc -O2); before it starts, and
+when a Function falls back to the VM, a message goes to the ``emsmpc`` logger (INFO and
+WARNING): the command line prints them, a library user sees them with
+``logging.basicConfig(level=logging.INFO)``.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import re
 import shutil
@@ -31,6 +37,8 @@ import casadi as ca
 DEFAULT_FLAGS: tuple[str, ...] = ("-O2",)
 #: Longest a compile may take before the Function runs in the VM instead, s.
 COMPILE_TIMEOUT_S = 600.0
+
+log = logging.getLogger("emsmpc")
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,14 @@ def cache_dir() -> Path:
 
 def compiled(f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS) -> CompiledFunction:
     """``f`` as compiled C (see the module docstring); never raises for want of a compiler."""
+    out = _compiled(f, flags)
+    if not out.is_compiled:
+        log.warning("%s runs in CasADi's virtual machine (%s): slower than generated C, "
+                    "same results", f.name(), out.status)
+    return out
+
+
+def _compiled(f: ca.Function, flags: tuple[str, ...]) -> CompiledFunction:
     if os.environ.get("EMSMPC_NO_COMPILE", "") not in ("", "0"):
         return CompiledFunction(f, "EMSMPC_NO_COMPILE set")
     cc = c_compiler()
@@ -114,6 +130,8 @@ def compiled(f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS) -> Compiled
             lib.unlink(missing_ok=True)  # a broken library: build it again
     src = folder / f"{f.name()}_{key}.c"
     src.write_text(source)
+    log.info("compiling %s to C with %s (once per machine, cached in %s; seconds) ...",
+             f.name(), Path(cc).name, folder)
     part = lib.with_suffix(f".{os.getpid()}.part")  # atomic: parallel processes race here
     t0 = time.perf_counter()
     try:
@@ -128,4 +146,6 @@ def compiled(f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS) -> Compiled
         return CompiledFunction(f, f"compile failed: {first[0] if first else type(exc).__name__}")
     finally:
         src.unlink(missing_ok=True)
-    return CompiledFunction(out, "compiled", time.perf_counter() - t0, lib)
+    elapsed = time.perf_counter() - t0
+    log.info("compiled %s in %.1f s", f.name(), elapsed)
+    return CompiledFunction(out, "compiled", elapsed, lib)

@@ -25,18 +25,15 @@ tuning does not depend on dt: over one sample the increment of d has standard de
 ``process_std_qd`` rad/s/sqrt(s), ``process_std_a`` and ``process_std_fit`` 1/sqrt(s).
 The sensor noises q_std (rad) and qd_std (rad/s) are per sample.
 
-Substeps and stiffness: RK4 over dt is stable while |lambda| dt / M <= 2.5 (its real-axis
-limit is 2.785). The stiffness is measured on the model (:func:`model_stiffness`, the
-largest |eigenvalue| of d xdot / dx over poses in the range of motion, at rest, with all
-activations and intensities at 0, 0.5 and 1). K1 measures ~60 1/s, so one substep at
-20 ms. L5 measures ~3700 1/s along its reference (M = 30, what
-:meth:`DisturbanceEKF.from_problem` uses) and 3770 1/s over sampled poses (M = 31).
-That stiff mode is *not* the activation dynamics (time constants 0.1 and 0.15 s,
-~10 1/s): it is the ankle velocity, damped by the active ankle muscles' force-velocity
-slope on the light foot (the eigenvector is 99.98 % ankle_dorsiflexion_rate, and
-|lambda| grows with activation: 65 1/s at a = 0, 1856 at 0.5, 3700 at 1). Integrating
-the activations exactly would therefore not help, and the prediction keeps plain RK4
-with M substeps (~1.1 ms of the L5 update).
+Substeps and stiffness: the prediction is explicit RK4 with M substeps over dt, M from
+the problem's measured stiffness (:func:`emsmpc.ocp.integrators.default_substeps`, the
+same number its multiple-shooting transcription uses): K1 1, L5 30. L5's stiff mode
+(~3700 1/s) is *not* the activation dynamics (time constants 0.1 and 0.15 s, ~10 1/s):
+it is the ankle velocity, damped by the active ankle muscles' force-velocity slope on
+the light foot (the eigenvector is 99.98 % ankle_dorsiflexion_rate, and |lambda| grows
+with activation: 65 1/s at a = 0, 1856 at 0.5, 3700 at 1). Integrating the activations
+exactly would therefore not help, and the prediction keeps plain RK4 with M substeps
+(~1.1 ms of the L5 update).
 
 Covariance propagation needs A = dz+/dz. Two ways, both one CasADi Function call per
 step (built once):
@@ -76,38 +73,17 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from emsmpc.checks import integer, positive, vector
 from emsmpc.controllers.base import Measurement
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel
-from emsmpc.ocp.problems import NoiseCase, Problem
-from emsmpc.ocp.transcription import RK4_STABILITY_MARGIN, default_substeps, rk4
+from emsmpc.ocp.integrators import default_substeps, rk4
+from emsmpc.ocp.problems import Problem
 
 JACOBIAN_MODES = ("auto", "exact", "averaged")
-_A_LEVELS = (0.0, 0.5, 1.0)
-
-
-def model_stiffness(model: LegModel, poses: int = 6, seed: int = 0) -> float:
-    """1/s, the largest |eigenvalue| of d xdot/dx over the start pose and ``poses`` poses
-    drawn uniformly in the range of motion, at rest, with activation, intensity (and
-    fitness) all at 0, 0.5 and 1 (nominal p)."""
-    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
-    jac = ca.Function("A", [x, u], [ca.jacobian(model.ode(x, u, ca.DM(model.p_nominal)), x)])
-    rng = np.random.default_rng(seed)
-    sl = model.slices()
-    q0 = model.state()[sl["q"]]
-    qs = [q0] + [rng.uniform(model.q_min, model.q_max) for _ in range(poses)]
-    worst = 0.0
-    for q in qs:
-        for level in _A_LEVELS:
-            xs = model.state(q=q, a=level, fit=max(level, 0.1))
-            ev = np.linalg.eigvals(np.array(jac(xs, np.full(model.nu, level))))
-            worst = max(worst, float(np.abs(ev).max()))
-    return worst
-
-
-def stable_substeps(stiffness: float, dt: float) -> int:
-    """The smallest RK4 substep count with stiffness * dt / M <= RK4_STABILITY_MARGIN."""
-    return max(1, math.ceil(stiffness * dt / RK4_STABILITY_MARGIN))
+#: Sensor noise (deg on q, deg/s on qd) the estimator assumes unless told otherwise: the
+#: nominal case of the closed-loop test (reference problems: 0.5 deg, 5 deg/s).
+NOMINAL_SENSOR_NOISE_DEG = (0.5, 5.0)
 
 
 @dataclass(frozen=True)
@@ -142,23 +118,12 @@ class EstimateResult:
     message: str = ""
 
 
-def _stds(name: str, value: object, n: int, *, allow_zero: bool = False) -> np.ndarray:
-    """(n,) standard deviations from a scalar or n numbers, finite and > 0 (>= 0)."""
-    arr = np.asarray(value, dtype=float)
-    arr = np.full(n, float(arr)) if arr.ndim == 0 else arr.ravel()
-    low_ok = np.all(arr >= 0) if allow_zero else np.all(arr > 0)
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or not low_ok:
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{name} must be {n} finite numbers {bound} (or one), got {value!r}")
-    return arr
-
-
 def _positive_std(name: str, value: object, n: int) -> np.ndarray:
-    return _stds(name, value, n)
+    return vector(value, name, n)
 
 
 def _non_negative_std(name: str, value: object, n: int) -> np.ndarray:
-    return _stds(name, value, n, allow_zero=True)
+    return vector(value, name, n, allow_zero=True)
 
 
 class DisturbanceEKF:
@@ -169,8 +134,8 @@ class DisturbanceEKF:
         dt: s, sample time (one :meth:`update` advances this much).
         q_std: rad, sensor noise std of q (scalar or (nq,)).
         qd_std: rad/s, sensor noise std of qd.
-        substeps: RK4 substeps per dt; None = :func:`stable_substeps` of the measured
-            :func:`model_stiffness`.
+        substeps: RK4 substeps per dt (:meth:`from_problem` takes the problem's
+            :func:`~emsmpc.ocp.integrators.default_substeps`).
         process_std_q: rad/sqrt(s), random-walk intensity on q.
         process_std_qd: rad/s/sqrt(s), on qd.
         process_std_a: 1/sqrt(s), on the activations.
@@ -195,7 +160,7 @@ class DisturbanceEKF:
         *,
         q_std: float | np.ndarray,
         qd_std: float | np.ndarray,
-        substeps: int | None = None,
+        substeps: int,
         process_std_q: float = 1e-3,
         process_std_qd: float = 0.1,
         process_std_a: float = 0.02,
@@ -206,12 +171,8 @@ class DisturbanceEKF:
         jacobian: str = "auto",
     ) -> None:
         t0 = time.perf_counter()
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ConfigError(f"dt must be a finite number > 0 s, got {dt!r}")
-        if substeps is not None and (
-            isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1
-        ):
-            raise ConfigError(f"substeps must be an integer >= 1 or None, got {substeps!r}")
+        dt = positive(dt, "dt", "s")
+        substeps = integer(substeps, "substeps", low=1)
         if jacobian not in JACOBIAN_MODES:
             raise ConfigError(f"jacobian must be one of {list(JACOBIAN_MODES)}, got {jacobian!r}")
         self.model = model
@@ -219,10 +180,7 @@ class DisturbanceEKF:
         nq, ns, nx = model.nq, model.n_stim, model.nx
         self.nq, self.nx, self.nz = nq, nx, nx + nq
         self._sl = model.slices()
-        self.substeps = (
-            substeps if substeps is not None
-            else stable_substeps(model_stiffness(model), self.dt)
-        )
+        self.substeps = substeps
         self.jacobian_mode = (
             ("exact" if self.substeps == 1 else "averaged") if jacobian == "auto" else jacobian
         )
@@ -266,17 +224,22 @@ class DisturbanceEKF:
 
     @classmethod
     def from_problem(
-        cls, problem: Problem, noise: NoiseCase | None = None, **kwargs: object
+        cls,
+        problem: Problem,
+        *,
+        q_std: float | np.ndarray | None = None,
+        qd_std: float | np.ndarray | None = None,
+        **kwargs: object,
     ) -> DisturbanceEKF:
-        """The filter for a problem: its model and dt, the sensor stds of its closed-loop
-        noise case (or ``noise``, a NoiseCase; deg converted to rad), the substeps of
-        :func:`emsmpc.ocp.transcription.default_substeps` (stiffness along the
-        reference); keywords override."""
-        case = problem.closed_loop.noise if noise is None else noise
-        kwargs.setdefault("q_std", math.radians(case.q_noise_deg))
-        kwargs.setdefault("qd_std", math.radians(case.qd_noise_deg_s))
+        """The filter for a problem: its model and dt, the substeps of
+        :func:`~emsmpc.ocp.integrators.default_substeps` (stiffness along the reference),
+        and the sensor noise ``q_std`` (rad) and ``qd_std`` (rad/s) the measurements carry
+        (default :data:`NOMINAL_SENSOR_NOISE_DEG`); keywords override the rest."""
+        q_deg, qd_deg = NOMINAL_SENSOR_NOISE_DEG
         kwargs.setdefault("substeps", default_substeps(problem))
-        ekf = cls(problem.model, problem.dt, **kwargs)
+        ekf = cls(problem.model, problem.dt,
+                  q_std=math.radians(q_deg) if q_std is None else q_std,
+                  qd_std=math.radians(qd_deg) if qd_std is None else qd_std, **kwargs)
         ekf.reset(problem.x0)
         return ekf
 

@@ -8,9 +8,17 @@ solution shifted by one stage, primal and dual.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from emsmpc.controllers.receding import Plan, RecedingHorizonController, planning_problem
+from emsmpc.controllers.receding import (
+    Drive,
+    Plan,
+    RecedingHorizonController,
+    planning_problem,
+)
+from emsmpc.errors import parse_choice
 from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.solvers import FatropOptions, IpoptOptions, NlpSolver, SolverOptions
 from emsmpc.ocp.transcription import (
@@ -41,8 +49,9 @@ class NmpcController(RecedingHorizonController):
         solver: solver options (default :func:`default_solver`: fatrop for multiple
             shooting, Ipopt for collocation).
         transcription: default :func:`controller_transcription` (scheme by measured stiffness).
-        drive: "recruitment" (default) or "stimulation", what the NLP plans.
-        **kwargs: estimator, safety, deadline_s, offset_free (see the base class).
+        drive: what the NLP plans (:class:`~emsmpc.controllers.receding.Drive`).
+        **kwargs: estimator, sensor_std, safety, deadline_s, offset_free (see the base
+            class).
     """
 
     name = "nmpc"
@@ -52,9 +61,11 @@ class NmpcController(RecedingHorizonController):
         problem: Problem,
         solver: SolverOptions | None = None,
         transcription: TranscriptionOptions | None = None,
-        drive: str = "recruitment",
-        **kwargs: object,
+        drive: Drive | str = Drive.RECRUITMENT,
+        **kwargs: Any,
     ) -> None:
+        drive = parse_choice(Drive, drive, "drive")
+        self._check_base_options(kwargs)
         plan_problem = planning_problem(problem, drive)
         self.transcription = transcribe(
             plan_problem, problem.N, transcription or controller_transcription(plan_problem)
@@ -62,6 +73,11 @@ class NmpcController(RecedingHorizonController):
         self.solver = NlpSolver(self.transcription, solver or default_solver(self.transcription))
         self.name = f"nmpc-{self.solver.name}"
         super().__init__(problem, drive=drive, **kwargs)
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """The base class's, plus the NLP solver."""
+        return {**super().info, "solver": self.solver.name}
 
     def _reset_solver(self) -> None:
         self._w: np.ndarray | None = None

@@ -8,7 +8,9 @@
    stimulation applied in the last sample;
 3. ask the subclass for a plan over the horizon (:meth:`_plan`), timing it;
 4. if the solve failed or took longer than the deadline: use the previous plan shifted
-   by one sample while it lasts, else ramp down;
+   by one sample while it lasts, else ramp down. A late but successful plan is not
+   thrown away: it takes over from the first sample whose deadline it met (shifted by
+   the samples it was late), the old plan bridging the samples in between;
 5. stop groups that push a joint further beyond its range of motion;
 6. pass everything through the one safety limiter and return a :class:`Command`.
 
@@ -18,25 +20,36 @@ It never raises out of :meth:`step`: an exception inside the optimiser is a fail
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
+from enum import Enum
+from typing import Any
 
 import numpy as np
 
+from emsmpc.checks import positive
 from emsmpc.controllers.base import Command, FallbackReason, Measurement, Status
 from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
-from emsmpc.errors import ConfigError
+from emsmpc.errors import ConfigError, parse_choice
 from emsmpc.ocp.problems import Problem
 
-#: What the optimiser's controls are: the recruited fraction r per group (default; the
-#: stimulation sent out is the model's inverse recruitment curve of the plan), or the
-#: stimulation intensity u itself.
-DRIVES = ("recruitment", "stimulation")
+
+class Drive(str, Enum):
+    """What the optimiser's controls are.
+
+    RECRUITMENT (default): the recruited fraction r per group; the stimulation sent out
+    is the model's inverse recruitment curve of the plan. STIMULATION: the stimulation
+    intensity u itself.
+    """
+
+    RECRUITMENT = "recruitment"
+    STIMULATION = "stimulation"
 
 
-def planning_problem(problem: Problem, drive: str = "recruitment") -> Problem:
-    """The problem the optimiser solves for a drive (see :data:`DRIVES`).
+def planning_problem(problem: Problem, drive: Drive | str = Drive.RECRUITMENT) -> Problem:
+    """The problem the optimiser solves for a drive (see :class:`Drive`).
 
     "stimulation": the problem itself. "recruitment": the same problem on the model's
     DIRECT variant (controls r in [R(u_min), R(u_max)], R the model's recruitment
@@ -46,23 +59,13 @@ def planning_problem(problem: Problem, drive: str = "recruitment") -> Problem:
     saturation, and on K1 RTI's QPs went infeasible (measured: RMSE 36 deg with a plant
     equal to the model, against 1.03 deg in r).
     """
-    if drive not in DRIVES:
-        raise ConfigError(f"drive must be one of {list(DRIVES)}, got {drive!r}")
-    if drive == "stimulation":
+    if parse_choice(Drive, drive, "drive") is Drive.STIMULATION:
         return problem
     m = problem.model
     return dataclasses.replace(
         problem, model=m.variant(recruitment="direct"),
         u_min=m.recruited(problem.u_min), u_max=m.recruited(problem.u_max),
     )
-
-
-def _checked_deadline(value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-        np.isfinite(value) and value > 0
-    ):
-        raise ConfigError(f"deadline_s must be a finite number of seconds > 0, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -83,13 +86,16 @@ class RecedingHorizonController:
 
     Args:
         problem: the reference problem (model, reference, settings, bounds).
-        estimator: state/disturbance estimator; default a :class:`DisturbanceEKF` with
-            the problem's nominal sensor noise.
+        estimator: state/disturbance estimator; default a :class:`DisturbanceEKF` of
+            the problem assuming the sensor noise ``sensor_std``.
+        sensor_std: (q_std rad, qd_std rad/s) the default estimator assumes; default
+            the nominal 0.5 deg and 5 deg/s
+            (:data:`~emsmpc.controllers.estimation.NOMINAL_SENSOR_NOISE_DEG`).
         safety: the limiter; default :class:`SafetyLimits` on the problem's device.
-        deadline_s: solve-time budget per step (default one sample, problem.dt).
+        deadline_s: solve-time budget per step, s (default one sample, problem.dt).
         offset_free: feed the estimated disturbance torque to the prediction model.
-        drive: "recruitment" (default) or "stimulation", what the optimiser plans
-            (:func:`planning_problem`); the Command's u is always stimulation.
+        drive: what the optimiser plans (:class:`Drive`, default recruitment); the
+            Command's u is always stimulation.
     """
 
     name = "receding"
@@ -99,27 +105,47 @@ class RecedingHorizonController:
         problem: Problem,
         *,
         estimator: DisturbanceEKF | None = None,
+        sensor_std: tuple[float, float] | None = None,
         safety: SafetyLayer | None = None,
         deadline_s: float | None = None,
         offset_free: bool = True,
-        drive: str = "recruitment",
+        drive: Drive | str = Drive.RECRUITMENT,
     ) -> None:
         self.problem = problem
-        if drive not in DRIVES:
-            raise ConfigError(f"drive must be one of {list(DRIVES)}, got {drive!r}")
-        self.drive = drive
+        self.drive = parse_choice(Drive, drive, "drive")
         m = problem.model
-        self.estimator = estimator or DisturbanceEKF.from_problem(problem)
+        if estimator is not None and sensor_std is not None:
+            raise ConfigError("give either estimator or sensor_std, not both")
+        q_std, qd_std = (None, None) if sensor_std is None else sensor_std
+        self.estimator = estimator or DisturbanceEKF.from_problem(
+            problem, q_std=q_std, qd_std=qd_std)
         self.safety = safety or SafetyLayer(
             SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
             m.free_joints,
         )
-        self.deadline_s = problem.dt if deadline_s is None else _checked_deadline(deadline_s)
+        self.deadline_s = problem.dt if deadline_s is None else positive(
+            deadline_s, "deadline_s", "s")
         self.offset_free = offset_free
         self.N = problem.N
         self._x_lo, self._x_hi = problem.x_min, problem.x_max
         self._ref_table = self._tabulate_reference()
         self.reset(problem.x0)
+
+    #: The keyword arguments of the base class (what subclasses pass on).
+    BASE_OPTIONS = ("estimator", "sensor_std", "safety", "deadline_s", "offset_free")
+
+    @classmethod
+    def _check_base_options(cls, kwargs: dict[str, Any]) -> None:
+        """Refuse unknown keywords and a bad deadline before a subclass builds anything
+        expensive (the base class checks everything again when it runs)."""
+        unknown = sorted(set(kwargs) - set(cls.BASE_OPTIONS))
+        if unknown:
+            raise ConfigError(f"unknown controller option(s) {unknown}; allowed: "
+                              f"{list(cls.BASE_OPTIONS)}")
+        if kwargs.get("deadline_s") is not None:
+            positive(kwargs["deadline_s"], "deadline_s", "s")
+        if kwargs.get("estimator") is not None and kwargs.get("sensor_std") is not None:
+            raise ConfigError("give either estimator or sensor_std, not both")
 
     # -- to implement --------------------------------------------------------------------
 
@@ -149,12 +175,12 @@ class RecedingHorizonController:
     def to_drive(self, u: np.ndarray) -> np.ndarray:
         """Stimulation (..., nu) -> the optimiser's controls (r for the recruitment drive)."""
         u = np.asarray(u, dtype=float)
-        return self.problem.model.recruited(u) if self.drive == "recruitment" else u
+        return self.problem.model.recruited(u) if self.drive is Drive.RECRUITMENT else u
 
     def to_stimulation(self, v: np.ndarray) -> np.ndarray:
         """The optimiser's controls (..., nu) -> stimulation intensities."""
         v = np.asarray(v, dtype=float)
-        return self.problem.model.stimulation_for(v) if self.drive == "recruitment" else v
+        return self.problem.model.stimulation_for(v) if self.drive is Drive.RECRUITMENT else v
 
     def reference_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(q_ref, qd_ref) (N+1, nq) from t on the controller grid."""
@@ -203,18 +229,46 @@ class RecedingHorizonController:
                         f"exception: {exc}".splitlines()[0])
         elapsed = time.perf_counter() - t0
         late = elapsed > self.deadline_s
-        if plan.success and not late and np.all(np.isfinite(plan.u)):
+        fresh = plan.success and bool(np.all(np.isfinite(plan.u)))
+        if fresh and not late:
             self._fallback = plan.u[1:].copy()
             return self._finish(plan.u[0], Status.OK, None, elapsed, plan.message,
                                 measurement, plan)
-        why = FallbackReason.DEADLINE_MISSED if plan.success and late else (
-            FallbackReason.SOLVER_FAILED)
+        u, status = self._next_fallback()
+        message = plan.message
+        if fresh:
+            # Late but good: this sample's output was due before the plan existed, so it
+            # comes from the old plan; the new one takes over at the first sample whose
+            # deadline it met, n samples on, the old plan bridging the samples between
+            # (a NaN row: nothing left of it, ramp down there).
+            n = math.ceil((elapsed - self.deadline_s) / self.problem.dt - 1e-12)
+            n = max(1, n)
+            bridge = np.full((n - 1, plan.u.shape[1]), np.nan)
+            if self._fallback is not None and len(self._fallback):
+                k = min(n - 1, len(self._fallback))
+                bridge[:k] = self._fallback[:k]
+            self._fallback = np.vstack([bridge, plan.u[n:]])
+            message = (f"{plan.message}; late by {1e3 * (elapsed - self.deadline_s):.1f} ms: "
+                       f"its plan applies from {n} sample{'s' if n > 1 else ''} on")
+            why = FallbackReason.DEADLINE_MISSED
+        else:
+            why = FallbackReason.SOLVER_FAILED
+        return self._finish(u, status, why, elapsed, message, measurement, plan)
+
+    def _next_fallback(self) -> tuple[np.ndarray, Status]:
+        """The next sample of the shifted plan (consumed), or a ramp down when none is
+        left (or the buffer holds no plan for this sample)."""
         if self._fallback is not None and len(self._fallback) > 0:
             u, self._fallback = self._fallback[0], self._fallback[1:]
-            status = Status.FALLBACK_SHIFTED
-        else:
-            u, status = self.safety.ramp_down(self.u_last), Status.FALLBACK_RAMP
-        return self._finish(u, status, why, elapsed, plan.message, measurement, plan)
+            if np.all(np.isfinite(u)):
+                return u, Status.FALLBACK_SHIFTED
+        return self.safety.ramp_down(self.u_last), Status.FALLBACK_RAMP
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """What a run should report about how this controller ran (name, deadline)."""
+        return {"controller": self.name, "deadline_s": self.deadline_s,
+                "drive": self.drive.value}
 
     def _finish(self, u_request, status, reason, solve_time, message, measurement, plan=None):
         stopped = np.zeros(self.problem.model.nu, bool)

@@ -385,3 +385,30 @@ def load_reference(
         f"{describe_file(path)} has the suffix {path.suffix!r}; reference files must be one of "
         f"{list(REFERENCE_SUFFIXES)}"
     )
+
+
+#: deg; a knee column that stays within this of straight says nothing about its sign.
+KNEE_SIGN_AMBIGUOUS_DEG = 5.0
+
+
+def detect_knee_sign(path: str | Path, side: str = "r") -> tuple[int, str]:
+    """(knee_sign, why) for an OpenSim file: -1 when its ``knee_angle_<side>`` column is
+    mostly negative (gait2392 writes flexion negative, range [-120, 10] deg), +1 when it
+    is mostly positive (Rajagopal2015, [0, 120] deg); +1 with a note when the knee stays
+    within :data:`KNEE_SIGN_AMBIGUOUS_DEG` of straight, or when the file has no knee
+    column (the reader then reports the missing column)."""
+    if side not in SIDES:
+        raise ConfigError(f"side must be one of {list(SIDES)}, got {side!r}")
+    table = read_storage(path)
+    label = opensim_column(table, f"knee_angle_{side}")
+    if label is None:
+        return KNEE_SIGN_RAJAGOPAL2015, f"no knee_angle_{side} column"
+    values = table.column(label) * (1.0 if table.in_degrees else 180.0 / math.pi)
+    lo, hi, mid = float(values.min()), float(values.max()), float(np.median(values))
+    span = f"{label} spans [{lo:.0f}, {hi:.0f}] deg"
+    if max(abs(lo), abs(hi)) < KNEE_SIGN_AMBIGUOUS_DEG:
+        return KNEE_SIGN_RAJAGOPAL2015, (f"{span}, too close to straight to tell; "
+                                         "Rajagopal2015's + in flexion assumed")
+    if mid < 0:
+        return KNEE_SIGN_GAIT2392, f"{span}: negative in flexion, gait2392's convention"
+    return KNEE_SIGN_RAJAGOPAL2015, f"{span}: positive in flexion, Rajagopal2015's convention"

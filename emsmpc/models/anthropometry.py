@@ -49,10 +49,9 @@ module uses the one above, and ``tests/test_anthropometry.py`` pins it.
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass
 
+from emsmpc.checks import positive
 from emsmpc.errors import SubjectError
 
 __all__ = [
@@ -167,16 +166,8 @@ class Segment:
 
 
 def _check_positive(field: str, value: object, unit: str) -> float:
-    """Return ``value`` as a float if it is a finite real number > 0, else raise."""
-    ok = (
-        isinstance(value, numbers.Real)
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value > 0
-    )
-    if not ok:
-        raise SubjectError(f"{field} must be a finite number > 0 {unit}, got {value!r}")
-    return float(value)
+    """``value`` as a float if it is a finite real number > 0, else SubjectError."""
+    return positive(value, field, unit, error=SubjectError)
 
 
 def _check_sex(sex: object) -> str:

@@ -100,7 +100,8 @@ from typing import Any, NamedTuple
 import casadi as ca
 import numpy as np
 
-from emsmpc.errors import ConfigError
+from emsmpc.checks import positive
+from emsmpc.errors import ConfigError, SubjectError
 
 Expr = Any  # float, numpy array, ca.SX, ca.MX or ca.DM
 
@@ -307,7 +308,7 @@ def default_muscle_parameters(
     group's T_max_able is multiplied by (body_mass * height) / (75 kg * 1.75 m); the
     default arguments give the factor 1.0 and reproduce the written numbers exactly. The
     placeholder groups (hip rotators, ab/adductors) are scaled the same way. No other
-    parameter depends on body size. Raises ConfigError unless body_mass and height are
+    parameter depends on body size. Raises SubjectError unless body_mass and height are
     finite numbers > 0.
 
     Shared by every group: fes_fraction 0.45 (Riener & Fuhr-style transcription
@@ -316,11 +317,8 @@ def default_muscle_parameters(
     0.15 s (engineering default inside the FES range 0.03-0.26 s, domain-facts 2.2 [U]);
     T_fat 30 s, T_rec 50 s, fit_min 0.2 (cocofest Riener/Veltink defaults [T]).
     """
-    for label, value in (("body_mass", body_mass), ("height", height)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and value > 0
-        ):
-            raise ConfigError(f"{label} must be a finite number > 0, got {value!r}")
+    body_mass = positive(body_mass, "body_mass", "kg", error=SubjectError)
+    height = positive(height, "height", "m", error=SubjectError)
     scale = (body_mass * height) / (75.0 * 1.75)  # 1.0 exactly for the reference subject
     P = MuscleGroupParameters
     groups = [

@@ -8,68 +8,13 @@ motion that replace the model's default joint limits, the muscle group
 parameters (:meth:`Subject.muscle_parameters`), the groups that carry
 electrodes and the seat contact (:meth:`Subject.seat_parameters`).
 
-Subject file (TOML)
--------------------
-Degrees appear only in the file (``*_deg`` names); they are converted to
-radians on loading::
-
-    [subject]                     # required
-    name = "s01"                  # optional, default: the file name without suffix
-    body_mass_kg = 75.0           # required, (0, 500]
-    height_m = 1.75               # required, (0, 3]
-    sex = "male"                  # required, "male" or "female"
-    hip_half_width_m = 0.10       # optional, default HIP_HALF_WIDTH_FRACTION * height_m
-
-    [segments.thigh]              # optional; thigh, shank, foot; any of:
-    mass_kg = 10.6
-    length_m = 0.42               # joint to joint; for the foot ankle -> toe
-    com_m = 0.17                  # from the proximal joint (foot: from the ankle)
-    inertia_kgm2 = [0.0425, 0.207, 0.207]   # (longitudinal, sagittal, transverse) about the COM
-
-    [range_of_motion_deg]         # optional, [lower, upper] per joint name
-    knee_flexion = [0, 120]
-
-    [electrodes]                  # optional; absent: the problem decides
-    groups = ["knee_extensors", "knee_flexors"]   # muscle group names, each at most once
-
-    [muscles.all]                 # optional; applied to every group, before its own table
-    fes_fraction = 0.40
-
-    [muscles.knee_extensors]      # optional, per group name; any of:
-    T_max_Nm = 180.0              # -> T_max_able, N m, > 0, able-bodied maximum (not scaled)
-    fes_fraction = 0.45           # (0, 1], stimulated maximum = T_max_Nm * fes_fraction
-    threshold = 0.15              # -> u_thr, normalised intensity in [0, 1)
-    saturation = 0.46             # -> u_sat, in (threshold, 1]
-    recruitment_sharpness = 10.0  # > 0
-    tau_act_s = 0.10              # -> tau_act, s, > 0
-    tau_deact_s = 0.15            # -> tau_deact, s, > 0
-    optimal_angle_deg = 65.0      # -> c3, rad inside, within [-180, 180] deg
-    angle_width_per_rad = 1.258   # -> c2, 1/rad, >= 0
-    omega_max_rad_s = 10.0        # -> omega_max, rad/s, > 0
-    fv_curvature = 0.25           # > 0
-    fv_ecc_max = 1.4              # [1, 2]
-    fl_floor = 0.05               # (0, 1)
-    T_fat_s = 30.0                # -> T_fat, s, > 0
-    T_rec_s = 50.0                # -> T_rec, s, > 0
-    fit_min = 0.2                 # [0, 1)
-
-    [seat]                        # optional; any of:
-    stiffness_N_per_m = 5.0e4     # -> stiffness, > 0
-    damping_Ns_per_m = 300.0      # -> damping, >= 0
-    smoothing_m = 0.001           # -> smoothing, > 0
-    point_fractions = [0.2, 0.8]  # contact points along the thigh, each in (0, 1]
-    thigh_radius_m = 0.07         # -> thigh_radius, >= 0
-    plane_height_m = -0.43        # -> plane_height; absent: placed for equilibrium
-
+Subject files (TOML) are read by :func:`emsmpc.io.subject_files.load_subject`; the
+file's spelling of each field (``subject.body_mass_kg``, ``muscles.<group>.tau_act_s``)
+is the one every error message here uses, so a message about a file points at its key.
 The file keys and the internal field names they map to are listed once, in
 :data:`MUSCLE_TOML_KEYS` and :data:`SEAT_TOML_KEYS`; the ranges are those of
 :class:`~emsmpc.models.muscle.MuscleGroupParameters` and
 :class:`~emsmpc.models.seat.SeatParameters`, which do the checking.
-
-Unknown sections or keys, values of the wrong type, a missing ``[subject]``
-table, a missing or unreadable file and invalid TOML all raise
-:class:`~emsmpc.errors.SubjectError` naming the file and the key. The
-allowed top-level sections are listed once, in :data:`TOML_SECTIONS`.
 
 Overrides and de Leva's proportions
 -----------------------------------
@@ -91,16 +36,13 @@ order, whatever order the file lists them in.
 from __future__ import annotations
 
 import math
-import numbers
-import os
 import re
-import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
+from emsmpc.checks import is_real, positive
 from emsmpc.errors import ConfigError, SubjectError, describe_source
 from emsmpc.models.anthropometry import (
     DE_LEVA_1996,
@@ -119,24 +61,23 @@ from emsmpc.models.muscle import (
 )
 from emsmpc.models.seat import SeatParameters
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 __all__ = [
-    "ELECTRODE_TOML_KEYS",
+    "INERTIA_KEYS",
     "JOINT_NAMES",
     "MAX_BODY_MASS_KG",
     "MAX_HEIGHT_M",
     "MAX_HIP_HALF_WIDTH_M",
     "MUSCLES_ALL",
+    "MUSCLE_FILE_KEYS",
     "MUSCLE_OVERRIDE_KEYS",
+    "MUSCLE_TABLES",
     "MUSCLE_TOML_KEYS",
+    "OVERRIDE_FILE_NAMES",
     "OVERRIDE_KEYS",
+    "SEAT_FILE_KEYS",
     "SEAT_OVERRIDE_KEYS",
     "SEAT_TOML_KEYS",
-    "TOML_SECTIONS",
+    "FileKey",
     "Subject",
 ]
 
@@ -149,18 +90,7 @@ JOINT_NAMES: tuple[str, ...] = (
 )
 """The leg's joints, in chain order (pelvis to foot)."""
 
-TOML_SECTIONS: tuple[str, ...] = (
-    "subject",
-    "segments",
-    "range_of_motion_deg",
-    "muscles",
-    "electrodes",
-    "seat",
-)
-"""Top-level tables a subject file may contain; add new sections here."""
 
-SUBJECT_KEYS: tuple[str, ...] = ("name", "body_mass_kg", "height_m", "sex", "hip_half_width_m")
-REQUIRED_SUBJECT_KEYS: tuple[str, ...] = ("body_mass_kg", "height_m", "sex")
 
 OVERRIDE_KEYS: tuple[str, ...] = (
     "mass",
@@ -172,9 +102,9 @@ OVERRIDE_KEYS: tuple[str, ...] = (
 )
 """Keys of ``Subject.segment_overrides[segment]`` (SI: kg, m, m, kg m^2)."""
 
-_INERTIA_KEYS = OVERRIDE_KEYS[3:]
+INERTIA_KEYS = OVERRIDE_KEYS[3:]
 # Subject-file spelling of each override key, for messages and parsing.
-_OVERRIDE_TOML_NAMES = {
+OVERRIDE_FILE_NAMES = {
     "mass": "mass_kg",
     "length": "length_m",
     "com": "com_m",
@@ -183,10 +113,9 @@ _OVERRIDE_TOML_NAMES = {
     "inertia_transverse": "inertia_kgm2[2] (transverse)",
 }
 _OVERRIDE_UNITS = {"mass": "kg", "length": "m", "com": "m"}
-SEGMENT_TOML_KEYS: tuple[str, ...] = ("mass_kg", "length_m", "com_m", "inertia_kgm2")
 
 
-class _FileKey(NamedTuple):
+class FileKey(NamedTuple):
     """One key of a subject-file table and the internal field it sets."""
 
     file: str  # spelling in the file; a name ending in _deg holds degrees (radians inside)
@@ -195,68 +124,61 @@ class _FileKey(NamedTuple):
     is_list: bool = False  # a list of numbers rather than one number
 
 
-_MUSCLE_KEYS: tuple[_FileKey, ...] = (
-    _FileKey("T_max_Nm", "T_max_able", "N m"),
-    _FileKey("fes_fraction", "fes_fraction", ""),
-    _FileKey("threshold", "u_thr", ""),
-    _FileKey("saturation", "u_sat", ""),
-    _FileKey("recruitment_sharpness", "recruitment_sharpness", ""),
-    _FileKey("tau_act_s", "tau_act", "s"),
-    _FileKey("tau_deact_s", "tau_deact", "s"),
-    _FileKey("optimal_angle_deg", "c3", "rad"),
-    _FileKey("angle_width_per_rad", "c2", "1/rad"),
-    _FileKey("omega_max_rad_s", "omega_max", "rad/s"),
-    _FileKey("fv_curvature", "fv_curvature", ""),
-    _FileKey("fv_ecc_max", "fv_ecc_max", ""),
-    _FileKey("fl_floor", "fl_floor", ""),
-    _FileKey("T_fat_s", "T_fat", "s"),
-    _FileKey("T_rec_s", "T_rec", "s"),
-    _FileKey("fit_min", "fit_min", ""),
+MUSCLE_FILE_KEYS: tuple[FileKey, ...] = (
+    FileKey("T_max_Nm", "T_max_able", "N m"),
+    FileKey("fes_fraction", "fes_fraction", ""),
+    FileKey("threshold", "u_thr", ""),
+    FileKey("saturation", "u_sat", ""),
+    FileKey("recruitment_sharpness", "recruitment_sharpness", ""),
+    FileKey("tau_act_s", "tau_act", "s"),
+    FileKey("tau_deact_s", "tau_deact", "s"),
+    FileKey("optimal_angle_deg", "c3", "rad"),
+    FileKey("angle_width_per_rad", "c2", "1/rad"),
+    FileKey("omega_max_rad_s", "omega_max", "rad/s"),
+    FileKey("fv_curvature", "fv_curvature", ""),
+    FileKey("fv_ecc_max", "fv_ecc_max", ""),
+    FileKey("fl_floor", "fl_floor", ""),
+    FileKey("T_fat_s", "T_fat", "s"),
+    FileKey("T_rec_s", "T_rec", "s"),
+    FileKey("fit_min", "fit_min", ""),
 )
-_SEAT_KEYS: tuple[_FileKey, ...] = (
-    _FileKey("stiffness_N_per_m", "stiffness", "N/m"),
-    _FileKey("damping_Ns_per_m", "damping", "N s/m"),
-    _FileKey("smoothing_m", "smoothing", "m"),
-    _FileKey("point_fractions", "point_fractions", "", is_list=True),
-    _FileKey("thigh_radius_m", "thigh_radius", "m"),
-    _FileKey("plane_height_m", "plane_height", "m"),
+SEAT_FILE_KEYS: tuple[FileKey, ...] = (
+    FileKey("stiffness_N_per_m", "stiffness", "N/m"),
+    FileKey("damping_Ns_per_m", "damping", "N s/m"),
+    FileKey("smoothing_m", "smoothing", "m"),
+    FileKey("point_fractions", "point_fractions", "", is_list=True),
+    FileKey("thigh_radius_m", "thigh_radius", "m"),
+    FileKey("plane_height_m", "plane_height", "m"),
 )
-_MUSCLE_BY_FIELD = {k.field: k for k in _MUSCLE_KEYS}
-_SEAT_BY_FIELD = {k.field: k for k in _SEAT_KEYS}
+_MUSCLE_BY_FIELD = {k.field: k for k in MUSCLE_FILE_KEYS}
+_SEAT_BY_FIELD = {k.field: k for k in SEAT_FILE_KEYS}
 
-MUSCLE_TOML_KEYS: Mapping[str, str] = MappingProxyType({k.file: k.field for k in _MUSCLE_KEYS})
+MUSCLE_TOML_KEYS: Mapping[str, str] = MappingProxyType({k.file: k.field for k in MUSCLE_FILE_KEYS})
 """``[muscles.<group>]`` file key -> :class:`MuscleGroupParameters` field it overrides."""
-MUSCLE_OVERRIDE_KEYS: tuple[str, ...] = tuple(k.field for k in _MUSCLE_KEYS)
+MUSCLE_OVERRIDE_KEYS: tuple[str, ...] = tuple(k.field for k in MUSCLE_FILE_KEYS)
 """Keys of ``Subject.muscles[group]``: overridable MuscleGroupParameters fields (SI, rad)."""
-SEAT_TOML_KEYS: Mapping[str, str] = MappingProxyType({k.file: k.field for k in _SEAT_KEYS})
+SEAT_TOML_KEYS: Mapping[str, str] = MappingProxyType({k.file: k.field for k in SEAT_FILE_KEYS})
 """``[seat]`` file key -> :class:`SeatParameters` field it overrides."""
-SEAT_OVERRIDE_KEYS: tuple[str, ...] = tuple(k.field for k in _SEAT_KEYS)
+SEAT_OVERRIDE_KEYS: tuple[str, ...] = tuple(k.field for k in SEAT_FILE_KEYS)
 """Keys of ``Subject.seat``: overridable SeatParameters fields (SI)."""
-ELECTRODE_TOML_KEYS: tuple[str, ...] = ("groups",)
-"""Keys of the ``[electrodes]`` table (``groups`` is required there)."""
 MUSCLES_ALL: str = "all"
 """Key of ``Subject.muscles`` (table ``[muscles.all]``) whose overrides apply to every group."""
-_MUSCLE_TABLES: tuple[str, ...] = (MUSCLES_ALL, *MUSCLE_GROUP_NAMES)
+MUSCLE_TABLES: tuple[str, ...] = (MUSCLES_ALL, *MUSCLE_GROUP_NAMES)
 
 
-def _field_pattern(keys: tuple[_FileKey, ...]) -> re.Pattern[str]:
+def _field_pattern(keys: tuple[FileKey, ...]) -> re.Pattern[str]:
     names = sorted((k.field for k in keys), key=len, reverse=True)
     return re.compile(r"\b(" + "|".join(map(re.escape, names)) + r")\b")
 
 
-_MUSCLE_FIELD_PATTERN = _field_pattern(_MUSCLE_KEYS)
-_SEAT_FIELD_PATTERN = _field_pattern(_SEAT_KEYS)
+_MUSCLE_FIELD_PATTERN = _field_pattern(MUSCLE_FILE_KEYS)
+_SEAT_FIELD_PATTERN = _field_pattern(SEAT_FILE_KEYS)
 
 # Plausibility bounds: they catch unit slips (grams, centimetres), not unusual people.
 MAX_BODY_MASS_KG: float = 500.0
 MAX_HEIGHT_M: float = 3.0
 MAX_HIP_HALF_WIDTH_M: float = 0.5
 _ANGLE_LIMIT = math.pi + 1e-12  # rad; the slack lets [-180, 180] deg through rounding
-
-
-def _is_real(value: object) -> bool:
-    # bool is an int subclass; a TOML `true` where a number belongs is a mistake.
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 def _number(
@@ -268,16 +190,8 @@ def _number(
     upper_note: str = "",
 ) -> float:
     """``value`` as a float if it is a finite real in (0, upper], else SubjectError."""
-    where = describe_source(source)
-    if not _is_real(value):
-        raise SubjectError(
-            f"{field_name} must be a number in {unit}, got {value!r} "
-            f"({type(value).__name__}){where}"
-        )
-    allowed = f"in (0, {upper:g}] {unit}{upper_note}" if upper is not None else f"> 0 {unit}"
-    if not (math.isfinite(value) and value > 0 and (upper is None or value <= upper)):
-        raise SubjectError(f"{field_name} must be a finite number {allowed}, got {value!r}{where}")
-    return float(value)
+    return positive(value, field_name, unit, upper=upper, note=upper_note, error=SubjectError,
+                    source=source)
 
 
 def _deg_text(value: float) -> str:
@@ -293,11 +207,11 @@ def _is_list_like(value: object) -> bool:
     return not isinstance(value, (str, bytes, Mapping)) and hasattr(value, "__len__")
 
 
-def _override_value(field_name: str, value: object, key: _FileKey, where: str) -> float:
+def _override_value(field_name: str, value: object, key: FileKey, where: str) -> float:
     """``value`` as a float if it is a finite real, else SubjectError; angles within +-180 deg."""
     in_degrees = key.file.endswith("_deg")
     unit = f" in {key.unit}" if key.unit else ""
-    if not _is_real(value):
+    if not is_real(value):
         raise SubjectError(
             f"{field_name} must be a number{unit}, got {value!r} ({type(value).__name__}){where}"
         )
@@ -456,7 +370,7 @@ class Subject:
                         f"segments.{seg_name} has unknown override {key!r}; allowed: "
                         f"{', '.join(OVERRIDE_KEYS)}{where}"
                     )
-                field_name = f"segments.{seg_name}.{_OVERRIDE_TOML_NAMES[key]}"
+                field_name = f"segments.{seg_name}.{OVERRIDE_FILE_NAMES[key]}"
                 unit = _OVERRIDE_UNITS.get(key, "kg m^2")
                 # A segment heavier than the body, or longer than it is tall, is a unit slip.
                 if key == "mass":
@@ -489,7 +403,7 @@ class Subject:
                 isinstance(bounds, (str, bytes))
                 or not hasattr(bounds, "__len__")
                 or len(bounds) != 2
-                or not all(_is_real(b) for b in bounds)
+                or not all(is_real(b) for b in bounds)
             ):
                 raise SubjectError(
                     f"{field_name} must be a pair of numbers [lower, upper], got {bounds!r}{where}"
@@ -539,10 +453,10 @@ class Subject:
         checked: dict[str, Mapping[str, float]] = {}
         for group, values in muscles.items():
             prefix = f"muscles.{group}"
-            if group not in _MUSCLE_TABLES:
+            if group not in MUSCLE_TABLES:
                 raise SubjectError(
                     f"{prefix} is not a known muscle group; allowed: "
-                    f"{', '.join(_MUSCLE_TABLES)}{where}"
+                    f"{', '.join(MUSCLE_TABLES)}{where}"
                 )
             if not isinstance(values, Mapping):
                 raise SubjectError(f"{prefix} must be a table of overrides, got {values!r}{where}")
@@ -558,7 +472,7 @@ class Subject:
             checked[group] = MappingProxyType(
                 {k: given[k] for k in MUSCLE_OVERRIDE_KEYS if k in given}
             )
-        return MappingProxyType({g: checked[g] for g in _MUSCLE_TABLES if g in checked})
+        return MappingProxyType({g: checked[g] for g in MUSCLE_TABLES if g in checked})
 
     def _checked_electrodes(self) -> tuple[str, ...] | None:
         where = describe_source(self.source)
@@ -628,13 +542,13 @@ class Subject:
                 return f"muscles.{MUSCLES_ALL}.{key} (applied to {group})"
             return f"muscles.{group}.{key} (default)"
 
-        names = {k.field: k.file for k in _MUSCLE_KEYS}
+        names = {k.field: k.file for k in MUSCLE_FILE_KEYS}
         text = _reworded(str(exc), _MUSCLE_FIELD_PATTERN, names, head)
         return SubjectError(f"{text or f'muscles.{group}: {exc}'}{describe_source(self.source)}")
 
     def _seat_error(self, exc: ConfigError) -> SubjectError:
         """``exc`` from building the seat parameters, in the file's spelling."""
-        names = {k.field: k.file for k in _SEAT_KEYS}
+        names = {k.field: k.file for k in SEAT_FILE_KEYS}
         text = _reworded(str(exc), _SEAT_FIELD_PATTERN, names, lambda f: f"seat.{names[f]}")
         return SubjectError(f"{text or f'seat: {exc}'}{describe_source(self.source)}")
 
@@ -709,7 +623,7 @@ class Subject:
                 endpoint_offset=heel_offset if name == "foot" else 0.0,
             )
             inertia = tuple(
-                given.get(k, v) for k, v in zip(_INERTIA_KEYS, scaled.inertia, strict=True)
+                given.get(k, v) for k, v in zip(INERTIA_KEYS, scaled.inertia, strict=True)
             )
             origin = self.source or "segment_overrides"
             result[name] = replace(
@@ -762,199 +676,3 @@ class Subject:
             return SeatParameters(**self.seat)
         except ConfigError as exc:
             raise self._seat_error(exc) from exc
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str | None = None) -> Subject:
-        """Build a subject from the parsed contents of a subject file.
-
-        Parameters
-        ----------
-        data : Mapping
-            Tables as in the module docstring (degrees in ``*_deg`` keys).
-        source : str, optional
-            Where ``data`` came from, for messages.
-
-        Raises
-        ------
-        SubjectError
-            On unknown sections or keys, wrong types or invalid values.
-        """
-        return cls._from_mapping(data, source, default_name="reference")
-
-    @classmethod
-    def from_toml(cls, path: str | os.PathLike[str]) -> Subject:
-        """Load a subject file (layout in the module docstring).
-
-        Parameters
-        ----------
-        path : str or PathLike
-            The TOML file. The subject's ``name`` defaults to its stem and its
-            ``source`` is "subject file <path>".
-
-        Raises
-        ------
-        SubjectError
-            If the file is missing, unreadable or not valid TOML, or its content
-            is invalid; the message names the file and the offending key.
-        """
-        path = Path(path)
-        try:
-            with path.open("rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError as exc:
-            raise SubjectError(f"subject file {path} does not exist") from exc
-        except OSError as exc:
-            raise SubjectError(f"cannot read subject file {path}: {exc.strerror or exc}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise SubjectError(f"subject file {path} is not valid TOML: {exc}") from exc
-        except UnicodeDecodeError as exc:
-            raise SubjectError(f"subject file {path} is not UTF-8 text: {exc}") from exc
-        return cls._from_mapping(data, f"subject file {path}", default_name=path.stem)
-
-    @classmethod
-    def _from_mapping(
-        cls, data: Mapping[str, Any], source: str | None, default_name: str
-    ) -> Subject:
-        # Structure (sections, keys, list shapes) is checked here; values and their
-        # types are checked by __post_init__, which already uses the file's spelling.
-        where = describe_source(source)
-        if not isinstance(data, Mapping):
-            raise SubjectError(f"a subject description must be a table, got {data!r}{where}")
-        for section in data:
-            if section not in TOML_SECTIONS:
-                allowed = ", ".join(f"[{s}]" for s in TOML_SECTIONS)
-                raise SubjectError(
-                    f"unknown top-level section [{section}]; allowed: {allowed}{where}"
-                )
-        if "subject" not in data:
-            raise SubjectError(
-                f"missing the [subject] table (with {', '.join(REQUIRED_SUBJECT_KEYS)}){where}"
-            )
-        table = _table(data["subject"], "subject", where)
-        _check_keys(table, "subject", SUBJECT_KEYS, where)
-        for key in REQUIRED_SUBJECT_KEYS:
-            if key not in table:
-                raise SubjectError(f"subject.{key} is missing (required){where}")
-
-        overrides: dict[str, dict[str, Any]] = {}
-        for seg_name, seg_table in _table(data.get("segments", {}), "segments", where).items():
-            prefix = f"segments.{seg_name}"
-            if seg_name not in SEGMENT_NAMES:
-                raise SubjectError(
-                    f"{prefix} is not a known segment; allowed: {', '.join(SEGMENT_NAMES)}{where}"
-                )
-            seg_table = _table(seg_table, prefix, where)
-            _check_keys(seg_table, prefix, SEGMENT_TOML_KEYS, where)
-            seg: dict[str, Any] = {}
-            for key, internal in (("mass_kg", "mass"), ("length_m", "length"), ("com_m", "com")):
-                if key in seg_table:
-                    seg[internal] = seg_table[key]
-            if "inertia_kgm2" in seg_table:
-                inertia = seg_table["inertia_kgm2"]
-                if not isinstance(inertia, list) or len(inertia) != 3:
-                    raise SubjectError(
-                        f"{prefix}.inertia_kgm2 must be a list of 3 numbers "
-                        f"[longitudinal, sagittal, transverse] in kg m^2, got {inertia!r}{where}"
-                    )
-                seg.update(zip(_INERTIA_KEYS, inertia, strict=True))
-            overrides[seg_name] = seg
-
-        rom: dict[str, tuple[float, float]] = {}
-        rom_table = _table(data.get("range_of_motion_deg", {}), "range_of_motion_deg", where)
-        for joint, bounds in rom_table.items():
-            if not (
-                isinstance(bounds, list) and len(bounds) == 2 and all(_is_real(b) for b in bounds)
-            ):
-                raise SubjectError(
-                    f"range_of_motion_deg.{joint} must be a list of 2 numbers [lower, upper] "
-                    f"in deg, got {bounds!r}{where}"
-                )
-            rom[joint] = (math.radians(bounds[0]), math.radians(bounds[1]))
-
-        muscles: dict[str, dict[str, Any]] = {}
-        for group, group_table in _table(data.get("muscles", {}), "muscles", where).items():
-            prefix = f"muscles.{group}"
-            if group not in _MUSCLE_TABLES:
-                raise SubjectError(
-                    f"{prefix} is not a known muscle group; allowed: "
-                    f"{', '.join(_MUSCLE_TABLES)}{where}"
-                )
-            muscles[group] = _overrides_from_table(
-                _table(group_table, prefix, where), prefix, _MUSCLE_KEYS, where
-            )
-
-        electrodes: tuple[Any, ...] | None = None
-        if "electrodes" in data:
-            el_table = _table(data["electrodes"], "electrodes", where)
-            _check_keys(el_table, "electrodes", ELECTRODE_TOML_KEYS, where)
-            if "groups" not in el_table:
-                raise SubjectError(
-                    f"electrodes.groups is missing (required in [electrodes]; leave out the "
-                    f"table to let the problem decide){where}"
-                )
-            groups = el_table["groups"]
-            if not isinstance(groups, list):
-                raise SubjectError(
-                    f"electrodes.groups must be a list of muscle group names, got {groups!r}{where}"
-                )
-            electrodes = tuple(groups)
-
-        seat = _overrides_from_table(
-            _table(data.get("seat", {}), "seat", where), "seat", _SEAT_KEYS, where
-        )
-
-        return cls(
-            mass=table["body_mass_kg"],
-            height=table["height_m"],
-            sex=table["sex"],
-            name=table.get("name", default_name),
-            segment_overrides=overrides,
-            hip_half_width=table.get("hip_half_width_m"),
-            range_of_motion=rom,
-            source=source,
-            muscles=muscles,
-            electrodes=electrodes,
-            seat=seat,
-        )
-
-
-def _table(value: object, name: str, where: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise SubjectError(f"{name} must be a table, got {value!r}{where}")
-    return value
-
-
-def _check_keys(table: Mapping[str, Any], name: str, allowed: tuple[str, ...], where: str) -> None:
-    for key in table:
-        if key not in allowed:
-            raise SubjectError(
-                f"{name}.{key} is not a known key; allowed: {', '.join(allowed)}{where}"
-            )
-
-
-def _overrides_from_table(
-    table: Mapping[str, Any], name: str, keys: tuple[_FileKey, ...], where: str
-) -> dict[str, Any]:
-    """File keys of ``table`` -> internal fields; degrees -> rad, lists checked as lists.
-
-    Numbers and their types are checked by ``Subject.__post_init__``; only what the
-    conversion needs (a number to convert from degrees, a list) is checked here.
-    """
-    _check_keys(table, name, tuple(k.file for k in keys), where)
-    result: dict[str, Any] = {}
-    for key in keys:
-        if key.file not in table:
-            continue
-        value = table[key.file]
-        field_name = f"{name}.{key.file}"
-        if key.is_list and not isinstance(value, list):
-            raise SubjectError(f"{field_name} must be a list of numbers, got {value!r}{where}")
-        if key.file.endswith("_deg"):
-            if not _is_real(value):
-                raise SubjectError(
-                    f"{field_name} must be a number in deg, got {value!r} "
-                    f"({type(value).__name__}){where}"
-                )
-            value = math.radians(value)
-        result[key.field] = value
-    return result

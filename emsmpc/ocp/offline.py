@@ -6,35 +6,94 @@
     sol = opt.solve()                              # Solution, with status
     sol2 = opt.solve(warm_start=sol)               # reuse primal and dual values
 
-The horizon covers ``duration`` seconds (default one period of the reference) on the
-problem's grid dt. The initial guess is the reference itself (q, qd on the reference,
-no activation, no stimulation) or, with ``initial_guess="simulate"``, the model run from
-x0 with no stimulation.
+The horizon covers ``duration`` seconds on the problem's grid dt. The defaults, the same
+for this module and ``emsmpc optimize`` (:func:`offline_defaults`): the transcription by
+the problem's measured stiffness (multiple shooting for K1, Radau collocation for L5),
+Ipopt, and one period of the reference unless the NLP would exceed
+:data:`DEFAULT_STATE_INTERVALS` (L5: the first 2.5 s of its 11.5 s period). The initial
+guess is the reference itself (q, qd on the reference, no activation, no stimulation) or,
+with ``initial_guess="simulate"``, the model run from x0 with no stimulation.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from enum import Enum
 
 import casadi as ca
 import numpy as np
 
-from emsmpc.errors import ConfigError
-from emsmpc.ocp.problems import Problem
+from emsmpc.errors import ConfigError, parse_choice
+from emsmpc.ocp.problems import Problem, samples_for
 from emsmpc.ocp.solution import COST_TERM_NAMES, Solution
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver, SolverOptions
-from emsmpc.ocp.transcription import Transcription, TranscriptionOptions, transcribe
+from emsmpc.ocp.transcription import (
+    Transcription,
+    TranscriptionOptions,
+    default_transcription,
+    transcribe,
+)
 
-INITIAL_GUESSES = ("reference", "simulate")
+
+class InitialGuess(str, Enum):
+    """Where an offline solve starts: on the reference (q, qd on it, no activation, no
+    stimulation) or an unstimulated simulation of the model from x0."""
+
+    REFERENCE = "reference"
+    SIMULATE = "simulate"
+
+
+#: Default budget of an offline NLP, in state-intervals (nx x N): one reference period when
+#: it fits (K1: 4 x 250 = 1000), else the first budget / nx intervals. 2500 gives L5
+#: (nx 20) 125 intervals, 2.5 s: measured 4.2 s with Ipopt for 1 s and about 10 s for
+#: 2.5 s, where its full 11.5 s period takes minutes.
+DEFAULT_STATE_INTERVALS = 2500
+
+
+@dataclass(frozen=True)
+class OfflineDefaults:
+    """What an offline solve uses unless told otherwise (:func:`offline_defaults`).
+
+    Attributes:
+        transcription: :func:`~emsmpc.ocp.transcription.default_transcription`.
+        solver: "ipopt" (MUMPS with METIS: L5 over 1 s 4.2 s, against fatrop's 5.5 s).
+        duration: s, the horizon.
+        note: why the horizon is shorter than the reference's period, or "".
+    """
+
+    transcription: TranscriptionOptions
+    solver: str
+    duration: float
+    note: str = ""
+
+
+def offline_defaults(problem: Problem) -> OfflineDefaults:
+    """The defaults of an offline solve of ``problem`` (see the module docstring)."""
+    period = float(getattr(problem.reference, "period", 5.0))
+    n_period = samples_for(period, problem.dt)
+    n_max = max(1, DEFAULT_STATE_INTERVALS // problem.model.nx)
+    note = ""
+    duration = period
+    if n_period > n_max:
+        duration = n_max * problem.dt
+        note = (f"{problem.name} optimises the first {duration:g} s by default; the full "
+                f"{period:g} s exercise works but takes minutes (duration={period:g})")
+    return OfflineDefaults(default_transcription(problem), "ipopt", duration, note)
+
+
+#: Longest offline horizon, s: an NLP over 15 000 intervals already needs hours of Ipopt
+#: and gigabytes (L5 collocation: ~80 variables per interval).
+MAX_OFFLINE_DURATION_S = 300.0
 
 
 def horizon_for(problem: Problem, duration: float | None) -> int:
-    """Intervals covering ``duration`` s (default: one reference period, else 5 s)."""
+    """Intervals covering ``duration`` s (default: one reference period, else 5 s), by
+    the rule of :func:`~emsmpc.ocp.problems.samples_for` (at least one sample, rounded to
+    whole samples, at most :data:`MAX_OFFLINE_DURATION_S`)."""
     if duration is None:
         duration = float(getattr(problem.reference, "period", 5.0))
-    if not (np.isfinite(duration) and duration > 0):
-        raise ConfigError(f"duration must be > 0 s, got {duration!r}")
-    return max(1, round(duration / problem.dt))
+    return samples_for(duration, problem.dt, "duration", MAX_OFFLINE_DURATION_S)
 
 
 class OfflineOptimizer:
@@ -42,8 +101,10 @@ class OfflineOptimizer:
 
     Args:
         problem: the reference problem.
-        duration: s, horizon length (default one period of the reference).
-        transcription: how to transcribe (default multiple shooting).
+        duration: s, horizon length (default :func:`offline_defaults`: one period of the
+            reference, L5 its first 2.5 s).
+        transcription: how to transcribe (default :func:`offline_defaults`: by the
+            problem's stiffness, multiple shooting for K1, collocation for L5).
         solver: solver options (default Ipopt).
     """
 
@@ -56,8 +117,11 @@ class OfflineOptimizer:
     ) -> None:
         t0 = time.perf_counter()
         self.problem = problem
-        self.N = horizon_for(problem, duration)
-        self.transcription: Transcription = transcribe(problem, self.N, transcription)
+        defaults = offline_defaults(problem) if duration is None or transcription is None \
+            else None
+        self.N = horizon_for(problem, defaults.duration if duration is None else duration)
+        self.transcription: Transcription = transcribe(
+            problem, self.N, defaults.transcription if transcription is None else transcription)
         self.solver = NlpSolver(self.transcription, solver or IpoptOptions())
         m = problem.model
         xs, us = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
@@ -78,13 +142,14 @@ class OfflineOptimizer:
         q, qd, _ = self.problem.reference(t)
         return t, q, qd
 
-    def initial_guess(self, how: str, x0: np.ndarray, t0: float = 0.0) -> np.ndarray:
-        """A decision vector: the reference ("reference") or an unstimulated run ("simulate")."""
+    def initial_guess(
+        self, how: InitialGuess | str, x0: np.ndarray, t0: float = 0.0
+    ) -> np.ndarray:
+        """A decision vector: on the reference or an unstimulated run (:class:`InitialGuess`)."""
         tr, m = self.transcription, self.problem.model
-        if how not in INITIAL_GUESSES:
-            raise ConfigError(f"initial_guess must be one of {list(INITIAL_GUESSES)}, got {how!r}")
+        how = parse_choice(InitialGuess, how, "initial_guess")
         _, q, qd = self.reference_window(t0)
-        if how == "reference":
+        if how is InitialGuess.REFERENCE:
             return tr.reference_guess(x0, q, qd)
         xs = ca.SX.sym("x", m.nx)
         ode = m.ode(xs, ca.DM.zeros(m.nu), ca.DM(m.p_nominal))
@@ -100,10 +165,13 @@ class OfflineOptimizer:
         t0: float = 0.0,
         *,
         warm_start: Solution | None = None,
-        initial_guess: str = "reference",
+        initial_guess: InitialGuess | str = InitialGuess.REFERENCE,
         p: np.ndarray | None = None,
     ) -> Solution:
-        """Solve from state x0 (default the problem's) at reference time t0 (s)."""
+        """Solve from state x0 (default the problem's) at reference time t0 (s), from the
+        warm start of an earlier Solution or the ``initial_guess``
+        (:class:`InitialGuess`); ``p`` the model parameters (default nominal)."""
+        initial_guess = parse_choice(InitialGuess, initial_guess, "initial_guess")
         pr, tr = self.problem, self.transcription
         x0 = pr.x0 if x0 is None else np.asarray(x0, float)
         t, q_ref, qd_ref = self.reference_window(t0)
@@ -174,4 +242,13 @@ def optimize(
     return OfflineOptimizer(problem, duration, transcription, solver).solve(**solve_kwargs)
 
 
-__all__ = ["INITIAL_GUESSES", "OfflineOptimizer", "horizon_for", "optimize"]
+__all__ = [
+    "DEFAULT_STATE_INTERVALS",
+    "MAX_OFFLINE_DURATION_S",
+    "InitialGuess",
+    "OfflineDefaults",
+    "OfflineOptimizer",
+    "horizon_for",
+    "offline_defaults",
+    "optimize",
+]

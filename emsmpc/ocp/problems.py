@@ -7,9 +7,10 @@
 
 Each returns an inert :class:`Problem`: the model (whose ``ode`` is the leg ODE with
 the nominal parameters as default ``p``), the start state, the exercise reference,
-bounds, the controller settings and the closed-loop test settings. Every number of
-reference-problems.md lives in the defaults below or in the factory's keywords, and any
-of them can be overridden by keyword.
+bounds and the controller settings. Every number of the reference problems (docs/
+reference-problems.md) lives in the defaults below or in the factory's keywords, and any
+of them can be overridden by keyword; the closed-loop test around a problem (plant
+mismatch, sensor noise, duration) is :mod:`emsmpc.sim.scenario`'s.
 """
 
 from __future__ import annotations
@@ -21,28 +22,12 @@ from typing import Any
 
 import numpy as np
 
+from emsmpc.checks import integer, non_negative, number, positive
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel, Recruitment
 from emsmpc.models.muscle import MUSCLE_GROUPS, DeviceProfile
 from emsmpc.models.subject import JOINT_NAMES, Subject
 from emsmpc.ocp.references import Reference, via_pose_reference_deg
-
-
-def _positive(obj: object, name: str) -> None:
-    val = getattr(obj, name)
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
-        math.isfinite(val) and val > 0
-    ):
-        raise ConfigError(f"{name} must be a finite number > 0, got {val!r}")
-
-
-def _non_negative(obj: object, name: str) -> None:
-    val = getattr(obj, name)
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
-        math.isfinite(val) and val >= 0
-    ):
-        raise ConfigError(f"{name} must be a finite number >= 0, got {val!r}")
-
 
 
 @dataclass(frozen=True)
@@ -63,67 +48,16 @@ class ControllerSettings:
     terminal_factor: float = 10.0
 
     def __post_init__(self) -> None:
-        _positive(self, "dt")
-        if isinstance(self.N, bool) or not isinstance(self.N, int) or self.N < 1:
-            raise ConfigError(f"N must be an integer >= 1, got {self.N!r}")
+        object.__setattr__(self, "dt", positive(self.dt, "dt", "s"))
+        integer(self.N, "N", low=1)
         for name in ("Wq", "Wv", "R", "S", "terminal_factor"):
-            _non_negative(self, name)
-
-
-@dataclass(frozen=True)
-class NoiseCase:
-    """A sensor model of the closed-loop test: Gaussian noise plus a drifting bias."""
-
-    name: str
-    q_noise_deg: float  # standard deviation on q
-    qd_noise_deg_s: float  # standard deviation on qd
-    bias_max_deg: float = 0.0  # largest |bias| per joint
-    delay_s: float = 0.0  # stimulation-to-activation delay of the plant
-
-    def __post_init__(self) -> None:
-        for name in ("q_noise_deg", "qd_noise_deg_s", "bias_max_deg", "delay_s"):
-            _non_negative(self, name)
-
-
-#: Sensor noise 0.5 deg and 5 deg/s (reference-problems.md, closed-loop test).
-NOMINAL_NOISE = NoiseCase("nominal", q_noise_deg=0.5, qd_noise_deg_s=5.0)
-#: IMU-realistic: 3 deg RMS, a bias drifting up to 3 deg, and a 25 ms plant delay
-#: (OpenSense 3-6 deg RMS against optical capture; Riener-Fuhr delay 25 ms).
-IMU_NOISE = NoiseCase(
-    "imu", q_noise_deg=3.0, qd_noise_deg_s=5.0, bias_max_deg=3.0, delay_s=0.025
-)
-NOISE_CASES: Mapping[str, NoiseCase] = {c.name: c for c in (NOMINAL_NOISE, IMU_NOISE)}
-
-
-@dataclass(frozen=True)
-class ClosedLoopSettings:
-    """The closed-loop test of reference-problems.md."""
-
-    duration: float = 20.0  # s
-    plant_output_dt: float = 1e-3  # s, the plant's output grid (1 kHz)
-    plant_strength_scale: float = 0.8  # every T_max 20 % lower in the plant
-    plant_fatigue: bool = True  # fatigue in the plant only, where fatigue is on
-    noise: NoiseCase = NOMINAL_NOISE
-
-    def __post_init__(self) -> None:
-        _positive(self, "duration")
-        _positive(self, "plant_output_dt")
-        _positive(self, "plant_strength_scale")
-        if isinstance(self.noise, str):
-            if self.noise not in NOISE_CASES:
-                raise ConfigError(
-                    f"noise must be one of {list(NOISE_CASES)}, got {self.noise!r}"
-                )
-            object.__setattr__(self, "noise", NOISE_CASES[self.noise])
-        elif not isinstance(self.noise, NoiseCase):
-            raise ConfigError(
-                f"noise must be a NoiseCase or one of {list(NOISE_CASES)}, got {self.noise!r}"
-            )
+            object.__setattr__(self, name, non_negative(getattr(self, name), name))
 
 
 @dataclass(frozen=True)
 class Problem:
-    """A reference problem: model, start, exercise, bounds, settings.
+    """A reference problem: model, start, exercise, bounds, settings; the optimal-control
+    problem only (the closed-loop test around it is :mod:`emsmpc.sim.scenario`'s).
 
     Attributes:
         name: "K1", "L5", or "L1" ... "L5" for :func:`chain`.
@@ -131,7 +65,6 @@ class Problem:
         x0: (nx,) the start state (start pose, at rest, no activation, full fitness).
         reference: q_ref(t) for the model's free joints.
         settings: sampling, horizon, cost weights.
-        closed_loop: plant mismatch, noise, duration.
         q_min, q_max: (nq,) rad, range of motion of the free joints.
         u_min, u_max: (nu,) stimulation bounds (0 and 1).
         description: one line.
@@ -142,7 +75,6 @@ class Problem:
     x0: np.ndarray
     reference: Reference
     settings: ControllerSettings = field(default_factory=ControllerSettings)
-    closed_loop: ClosedLoopSettings = field(default_factory=ClosedLoopSettings)
     q_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
     q_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
     u_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -172,27 +104,23 @@ class Problem:
         return self.settings.N
 
 
-def _split_settings(
-    kw: Mapping[str, Any], own: tuple[str, ...] = ()
-) -> tuple[ControllerSettings, ClosedLoopSettings]:
+def _controller_settings(kw: Mapping[str, Any], own: tuple[str, ...] = ()) -> ControllerSettings:
     ctrl_names = {f.name for f in fields(ControllerSettings)}
-    loop_names = {f.name for f in fields(ClosedLoopSettings)}
-    unknown = set(kw) - ctrl_names - loop_names
+    unknown = set(kw) - ctrl_names
     if unknown:
         raise ConfigError(
             f"unknown problem setting(s) {sorted(unknown)}; allowed: "
-            f"{sorted(ctrl_names | loop_names | set(own))}"
+            f"{sorted(ctrl_names | set(own))} (the closed-loop test's plant, noise and "
+            "duration are emsmpc.sim.scenario.ClosedLoopSettings)"
         )
-    ctrl = replace(ControllerSettings(), **{k: v for k, v in kw.items() if k in ctrl_names})
-    loop = replace(ClosedLoopSettings(), **{k: v for k, v in kw.items() if k in loop_names})
-    return ctrl, loop
+    return replace(ControllerSettings(), **kw)
 
 
 def _assemble(
     name: str, model: LegModel, reference: Reference, description: str,
     settings: Mapping[str, Any], own: tuple[str, ...] = (),
 ) -> Problem:
-    ctrl, loop = _split_settings(settings, own)
+    ctrl = _controller_settings(settings, own)
     if tuple(reference.joint_names) != model.free_joints:
         raise ConfigError(
             f"{name}'s reference must give the joints {list(model.free_joints)} in this order, "
@@ -205,13 +133,27 @@ def _assemble(
         x0=model.state(),
         reference=reference,
         settings=ctrl,
-        closed_loop=loop,
         q_min=model.q_min.copy(),
         q_max=model.q_max.copy(),
         u_min=np.zeros(model.nu),
         u_max=np.ones(model.nu),
         description=description,
     )
+
+
+def samples_for(
+    duration: object, dt: float, field: str = "duration", upper: float | None = None
+) -> int:
+    """How many samples of dt (s) a duration (s) spans: the one rule of every command
+    and run. ``duration`` must be a finite number of seconds, at least one sample and at
+    most ``upper``; it is rounded to the nearest whole number of samples (the caller
+    reports the duration used, samples x dt). ConfigError names ``field`` otherwise."""
+    d = number(duration, field, "s", low=0.0)
+    if d < dt * (1 - 1e-9):
+        raise ConfigError(f"{field} must be at least one sample ({dt:g} s), got {duration!r}")
+    if upper is not None and d > upper:
+        raise ConfigError(f"{field} must be at most {upper:g} s, got {duration!r}")
+    return max(1, round(d / dt))
 
 
 #: The seated pose (rotation, abduction, flexion, knee, ankle), deg.
@@ -240,7 +182,7 @@ def k1(
     returns in ``move_s``, repeated (period 5 s by default). Why 30 deg and not 10:
     reference-problems.md (the stretched hamstrings' passive moment).
     ``reference``: another exercise for the knee (e.g. loaded from a file) instead.
-    ``settings``: any field of :class:`ControllerSettings` or :class:`ClosedLoopSettings`.
+    ``settings``: any field of :class:`ControllerSettings`.
     """
     pose = [math.radians(v) for v in SEATED_POSE_DEG]
     pose[3] = math.radians(knee_start_deg)
@@ -289,7 +231,7 @@ def l5(
     """L5: all five joints free, all ten groups stimulated, seated with the thigh on the
     seat; the via-poses of reference-problems.md (period 11.5 s), repeated.
     ``reference``: another exercise for the five joints (e.g. loaded from a file) instead.
-    ``settings``: any field of :class:`ControllerSettings` or :class:`ClosedLoopSettings`.
+    ``settings``: any field of :class:`ControllerSettings`.
     """
     problem = chain(JOINT_NAMES, subject, moves_deg=moves_deg, fatigue=fatigue,
                     recruitment=recruitment, device=device, reference=reference, **settings)
@@ -361,7 +303,7 @@ def chain(
       ODE, reference, bounds and settings), under the name "L5".
 
     ``reference``: another exercise for the free joints instead. ``settings``: any field
-    of :class:`ControllerSettings` or :class:`ClosedLoopSettings` (e.g. ``N=50``).
+    of :class:`ControllerSettings` (e.g. ``N=50``).
     Raises ConfigError for an unknown, repeated or empty ``free_joints``.
     """
     free = _checked_free_joints(free_joints)

@@ -24,8 +24,8 @@ activation (a = 1, full fitness):
 
     C_j = sum_{k on j, sign_k = sign(tau_req)} s * T_max_fes,k * f_l,k(q_j) * f_v,k(qd_j)
 
-with s the strength scale (default the plant's, ``closed_loop.plant_strength_scale``,
-0.8: every T_max 20 % lower; the nominal s = 1 is reported too). The margin is
+with s the strength scale (default :data:`DEFAULT_STRENGTH_SCALE`, 0.8, the closed-loop
+test's plant: every T_max 20 % lower; the nominal s = 1 is reported too). The margin is
 
     margin = 1 - |tau_req| / C_j
 
@@ -72,6 +72,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from emsmpc.checks import positive
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel
 from emsmpc.models.muscle import force_length, force_velocity
@@ -293,6 +294,11 @@ def _finite_or_none(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
+#: The strength the check assumes by default: the closed-loop test's plant, every T_max
+#: 20 % lower than the model's (reference problems, mismatch).
+DEFAULT_STRENGTH_SCALE = 0.8
+
+
 # ------------------------------------------------------------------------------ check
 
 
@@ -307,7 +313,7 @@ def check_reachability(
     Args:
         problem: a reference problem (``problems.k1()``, ``problems.l5()``, ...).
         strength_scale: > 0, the muscles' strength multiplier to check against;
-            default the plant's ``problem.closed_loop.plant_strength_scale`` (0.8).
+            default :data:`DEFAULT_STRENGTH_SCALE` (0.8, the test plant's).
             Nominal strength (1) is reported alongside.
         resolution: s, > 0, the sampling step along the reference; default
             ``problem.dt``. Samples run from 0 to one period inclusive.
@@ -318,11 +324,9 @@ def check_reachability(
     Raises:
         ConfigError: a strength scale or resolution that is not a finite number > 0.
     """
-    scale = _positive_number(
-        problem.closed_loop.plant_strength_scale if strength_scale is None else strength_scale,
-        "strength_scale",
-    )
-    step = _positive_number(problem.dt if resolution is None else resolution, "resolution")
+    scale = positive(DEFAULT_STRENGTH_SCALE if strength_scale is None else strength_scale,
+                     "strength_scale")
+    step = positive(problem.dt if resolution is None else resolution, "resolution", "s")
     model = problem.model
     duration = _duration(problem)
     t = step * np.arange(math.floor(duration / step + 1e-9) + 1)  # 0 .. duration
@@ -409,19 +413,12 @@ def check_reachability(
 # ---------------------------------------------------------------------------- helpers
 
 
-def _positive_number(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not (
-        math.isfinite(value) and value > 0
-    ):
-        raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
-
-
 def _duration(problem: Problem) -> float:
-    """s, one period of the reference (a reference without one: the closed-loop length)."""
+    """s, one period of the reference."""
     period = getattr(problem.reference, "period", None)
     if period is None or not (math.isfinite(period) and period > 0):
-        return float(problem.closed_loop.duration)
+        raise ConfigError(f"{problem.name}'s reference has no finite period to check over, "
+                          f"got {period!r}")
     return float(period)
 
 

@@ -3,15 +3,13 @@
 Two schemes from the same description (model ODE, cost, bounds):
 
 * Multiple shooting (``"ms"``): x_{k+1} = F(x_k, u_k), F = M explicit RK4 substeps over
-  dt. The substep count defaults to the smallest M with |lambda_max| dt / M <= 2.5
-  (RK4's real-axis stability limit is 2.785), where lambda_max is the largest
-  eigenvalue modulus of the ODE Jacobian measured along the reference
-  (:func:`stiffness`). K1 measures ~59 1/s (M = 1); L5 ~3700 1/s (the seat's 5e4 N/m
-  under a light thigh and the light foot), which would need M = 30: collocation is the
-  better choice there.
+  dt (:func:`~emsmpc.ocp.integrators.rk4`). M defaults to the substeps that are stable
+  along the reference (:func:`~emsmpc.ocp.integrators.default_substeps`): K1 1, L5 30,
+  so collocation is the better choice there.
 * Direct collocation (``"collocation"``): on each interval a degree-d polynomial through
   x_k and d collocation states, Radau (default, stiffly accurate and L-stable) or
-  Legendre points; the ODE holds at the collocation points, continuity at the ends.
+  Legendre points; the ODE holds at the collocation points, continuity at the ends
+  (:func:`~emsmpc.ocp.integrators.collocation_interval`).
 
 Decision variables are ordered stage by stage, w = [x_0, v_0, u_0, (X^c_0), x_1, v_1,
 u_1, ..., x_N, v_N], and the constraints likewise: per stage k the gap x_{k+1} - x_end,k,
@@ -30,7 +28,6 @@ parameter. The stage Function is SX (the ODE inlined), mapped over the horizon.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from enum import Enum
@@ -39,11 +36,9 @@ import casadi as ca
 import numpy as np
 
 from emsmpc.errors import ConfigError, parse_choice
-from emsmpc.models.leg import LegModel
 from emsmpc.ocp.costs import TrackingCost, tracking_cost
+from emsmpc.ocp.integrators import collocation_interval, default_substeps, rk4
 from emsmpc.ocp.problems import Problem
-
-RK4_STABILITY_MARGIN = 2.5  # |lambda h| allowed per substep (RK4 limit 2.785 on the real axis)
 
 
 class Scheme(str, Enum):
@@ -51,27 +46,6 @@ class Scheme(str, Enum):
 
     MULTIPLE_SHOOTING = "ms"
     COLLOCATION = "collocation"
-
-
-def stiffness(problem: Problem, samples: int = 40) -> float:
-    """1/s, the largest |eigenvalue| of d xdot/dx along the reference (a in {0, 0.5, 1})."""
-    m = problem.model
-    x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
-    A = ca.Function("A", [x, u], [ca.jacobian(m.ode(x, u, ca.DM(m.p_nominal)), x)])
-    period = getattr(problem.reference, "period", 1.0)
-    t = np.linspace(0.0, period, samples)
-    q, qd, _ = problem.reference(t)
-    worst = 0.0
-    for i in range(samples):
-        for a in (0.0, 0.5, 1.0):
-            ev = np.linalg.eigvals(np.array(A(m.state(q[i], qd[i], a), np.full(m.nu, a))))
-            worst = max(worst, float(np.abs(ev).max()))
-    return worst
-
-
-def default_substeps(problem: Problem) -> int:
-    """The smallest RK4 substep count that is stable along the reference."""
-    return max(1, math.ceil(stiffness(problem) * problem.dt / RK4_STABILITY_MARGIN))
 
 
 #: Above this many RK4 substeps per interval, collocation is the default transcription.
@@ -136,47 +110,6 @@ class TranscriptionOptions:
             raise ConfigError(f"points must be 'radau' or 'legendre', got {self.points!r}")
         if self.qd_max is not None and not (np.isfinite(self.qd_max) and self.qd_max > 0):
             raise ConfigError(f"qd_max must be > 0 rad/s or None, got {self.qd_max!r}")
-
-
-def rk4(model: LegModel, dt: float, substeps: int) -> ca.Function:
-    """SX Function ``F(x, u, p) -> x_next``: ``substeps`` RK4 steps over dt (s)."""
-    x, u, p = (ca.SX.sym(s, n) for s, n in (("x", model.nx), ("u", model.nu),
-                                             ("p", model.np_)))
-    h = dt / substeps
-    xk = x
-    for _ in range(substeps):
-        k1 = model.ode(xk, u, p)
-        k2 = model.ode(xk + h / 2 * k1, u, p)
-        k3 = model.ode(xk + h / 2 * k2, u, p)
-        k4 = model.ode(xk + h * k3, u, p)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("rk4", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
-
-
-def _lagrange_basis(nodes: np.ndarray, j: int) -> np.poly1d:
-    """The Lagrange polynomial that is 1 at nodes[j] and 0 at the other nodes."""
-    basis = np.poly1d([1.0])
-    for r, t in enumerate(nodes):
-        if r != j:
-            basis *= np.poly1d([1.0, -t]) / (nodes[j] - t)
-    return basis
-
-
-def collocation_matrices(degree: int, points: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(tau (d+1,), C (d+1, d+1), B (d,)): points with tau_0 = 0; C[j, r] the derivative of
-    Lagrange basis j (over all d+1 points) at tau_r; B[j] the quadrature weight of
-    collocation point j+1, the integral over [0, 1] of the Lagrange basis on the d
-    collocation points, so that x(1) = x(0) + h sum_j B_j f(x_j) once the collocation
-    equations hold (the polynomial's derivative is that degree d-1 interpolant)."""
-    tau = np.array([0.0, *ca.collocation_points(degree, points)])
-    C = np.zeros((degree + 1, degree + 1))
-    for j in range(degree + 1):
-        C[j] = np.polyder(_lagrange_basis(tau, j))(tau)
-    B = np.zeros(degree)
-    for j in range(degree):
-        integral = np.polyint(_lagrange_basis(tau[1:], j))
-        B[j] = integral(1.0) - integral(0.0)
-    return tau, C, B
 
 
 @dataclass
@@ -394,25 +327,12 @@ def transcribe(
     substeps = None
     if collocation:
         xcs = ca.SX.sym("xc", nxc)
-        _, C, B = collocation_matrices(d, opts.points)
-        states = [xs] + [xcs[j * nx : (j + 1) * nx] for j in range(d)]
-        residuals, slopes = [], []
-        for r in range(1, d + 1):
-            f_r = m.ode(states[r], us, ps)
-            slopes.append(f_r)
-            residuals.append(sum(C[j, r] * states[j] for j in range(d + 1)) - dt * f_r)
-        # The end state by quadrature of the collocated slopes (equal to the polynomial's
-        # end value once the residuals vanish). Written this way, x_{k+1} is an explicit
-        # function of the stage's (x_k, u_k, X^c_k), the form fatrop's detection expects;
-        # the polynomial form x_end = sum D_j x_j makes Radau's x_{k+1} = x^c_d look like
-        # a new stage to it.
-        x_end = xs + dt * sum(B[j] * slopes[j] for j in range(d))
+        dynamics = collocation_interval(m, dt, d, opts.points)
+        x_end, residuals = dynamics(xs, us, xcs, ps)
         stage = ca.Function(
             "stage", [xs, us, xcs, ps, up, qr, qdr],
-            [x_end, ca.vertcat(*residuals), l_k, ca.vertcat(*l_terms)],
+            [x_end, residuals, l_k, ca.vertcat(*l_terms)],
         )
-        dynamics = ca.Function("stage_dynamics", [xs, us, xcs, ps],
-                               [x_end, ca.vertcat(*residuals)])
         x_end_all, res_all, l_all, terms_all = stage.map(N)(
             X[:, :N], U, XC, ca.repmat(p_mod, 1, N), V[:, :N], q_ref[:, :N], qd_ref[:, :N],
         )
@@ -422,7 +342,8 @@ def transcribe(
         substeps = opts.substeps or default_substeps(problem)
         F = rk4(m, dt, substeps)
         dynamics = ca.Function("stage_dynamics", [xs, us, ca.SX.sym("z", 0), ps],
-                               [F(xs, us, ps), ca.SX(0, 1)])
+                               [F(xs, us, ps), ca.SX(0, 1)], ["x", "u", "z", "p"],
+                               ["x_end", "residuals"])
         stage = ca.Function(
             "stage", [xs, us, ps, up, qr, qdr],
             [F(xs, us, ps), l_k, ca.vertcat(*l_terms)],

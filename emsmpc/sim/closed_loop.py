@@ -1,6 +1,6 @@
-"""The closed-loop test of reference-problems.md: one short loop you can copy.
+"""The closed-loop test of a problem: one short loop you can copy.
 
-    trace = closed_loop(problem, controller, duration=20.0, seed=0)
+    trace = closed_loop(problem, controller, ClosedLoopSettings(noise="imu"), seed=0)
     print(trace.metrics["rmse_deg"])
 
 Each sample: the plant's sensor reading goes to ``controller.step``; the command's
@@ -14,15 +14,16 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from emsmpc.controllers.base import Command, Controller
 from emsmpc.models.muscle import DeviceProfile
-from emsmpc.ocp.problems import NoiseCase, Problem
+from emsmpc.ocp.problems import Problem, samples_for
 from emsmpc.sim.plant import Plant
+from emsmpc.sim.scenario import ClosedLoopSettings, NoiseCase, noise_case
 
 
 @dataclass
@@ -61,6 +62,7 @@ class ClosedLoopTrace:
     wall_time_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
     device: DeviceProfile | None = None  # how u maps to mA and us on the stimulator
+    controller_info: dict[str, Any] = field(default_factory=dict)  # controller.info
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The numeric arrays, for an NPZ file."""
@@ -72,6 +74,11 @@ class ClosedLoopTrace:
         return out
 
 
+#: A run in which more than this fraction of the samples fell back (a shifted old plan, a
+#: ramp-down, a stop) did not run as designed: its verdict is "failed".
+FALLBACK_DOMINATED_FRACTION = 0.5
+
+
 def _quantiles(x: np.ndarray) -> dict[str, float]:
     if x.size == 0:
         return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
@@ -81,14 +88,32 @@ def _quantiles(x: np.ndarray) -> dict[str, float]:
 
 def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
     """RMSE and peak error per joint (deg, after ``settle_s``), total stimulation (s),
-    solve-time quantiles (s), fallback counts, deadline misses."""
+    solve-time quantiles (s), fallback counts and fraction, deadline misses, and the
+    run's verdict: "failed" when more than :data:`FALLBACK_DOMINATED_FRACTION` of the
+    samples fell back (the controller did not run as designed, whatever the tracking),
+    else "ok"; ``verdict_reasons`` says why, and notes a linearisation that ran in
+    CasADi's VM instead of generated C."""
     keep = trace.t >= settle_s
     err = trace.q[keep] - trace.q_ref[keep]
     rmse = np.degrees(np.sqrt(np.mean(err**2, axis=0)))
     peak = np.degrees(np.abs(err).max(axis=0))
     dt_fine = float(trace.t[1] - trace.t[0]) if trace.t.size > 1 else 0.0
     fallbacks = Counter(f for f in trace.fallback if f)
+    steps = len(trace.status)
+    n_fallback = sum(fallbacks.values())
+    fraction = n_fallback / steps if steps else 0.0
+    reasons = []
+    if fraction > FALLBACK_DOMINATED_FRACTION:
+        top = ", ".join(f"{k} {v}" for k, v in fallbacks.most_common())
+        reasons.append(f"dominated by fallbacks: {n_fallback} of {steps} samples "
+                       f"({100 * fraction:.0f} %) did not use a fresh solution ({top})")
+    lin = trace.controller_info.get("linearisation_status")
+    if lin not in (None, "compiled", "cached", "vm", "horizon"):
+        reasons.append(f"note: the linearisation ran in CasADi's VM ({lin}), slower than "
+                       "generated C")
     return {
+        "verdict": "failed" if any(not r.startswith("note:") for r in reasons) else "ok",
+        "verdict_reasons": reasons,
         "rmse_deg": {j: float(v) for j, v in zip(trace.joint_names, rmse, strict=True)},
         "rmse_deg_overall": float(math.sqrt(np.mean(rmse**2))),
         "peak_error_deg": {j: float(v) for j, v in zip(trace.joint_names, peak, strict=True)},
@@ -99,28 +124,48 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
         "deadline_s": trace.deadline_s,
         "deadline_misses": int(np.sum(trace.solve_time_s > trace.deadline_s)),
         "fallbacks": dict(fallbacks),
+        "fallback_fraction": fraction,
         "statuses": dict(Counter(trace.status)),
-        "steps": len(trace.status),
+        "steps": steps,
         "settle_s": settle_s,
         "wall_time_s": trace.wall_time_s,
+        "controller_info": dict(trace.controller_info),
     }
 
 
 def closed_loop(
     problem: Problem,
     controller: Controller,
+    settings: ClosedLoopSettings | None = None,
+    *,
     plant: Plant | None = None,
     duration: float | None = None,
     seed: int = 0,
     noise: NoiseCase | str | None = None,
     progress: Callable[[int, int, Command], None] | None = None,
 ) -> ClosedLoopTrace:
-    """Run ``controller`` on the problem's closed-loop plant for ``duration`` s (default
-    the problem's closed-loop duration, 20 s) and return the trace with its metrics."""
+    """Run ``controller`` on the problem's closed-loop test plant and return the trace
+    with its metrics.
+
+    Args:
+        problem: the optimal-control problem (model, reference, sample time).
+        controller: anything with ``reset(x0)`` and ``step(t, measurement) -> Command``.
+        settings: the test (plant mismatch, sensor noise, duration); default
+            :class:`~emsmpc.sim.scenario.ClosedLoopSettings`.
+        plant: a plant to use instead of ``Plant.from_problem(problem, settings)``.
+        duration: s, overrides ``settings.duration``.
+        seed: of the sensor noise.
+        noise: a noise case (or its name) overriding ``settings.noise``.
+        progress: called after every sample with (k, K, command).
+    """
+    settings = settings or ClosedLoopSettings()
+    if duration is not None or noise is not None:
+        settings = replace(settings, duration=settings.duration if duration is None
+                           else duration, noise=settings.noise if noise is None
+                           else noise_case(noise))
     dt = problem.dt
-    duration = problem.closed_loop.duration if duration is None else float(duration)
-    K = max(1, round(duration / dt))
-    plant = plant or Plant.from_problem(problem, noise=noise, seed=seed)
+    K = samples_for(settings.duration, dt)
+    plant = plant or Plant.from_problem(problem, settings, seed=seed)
     plant.reset(problem.x0)
     controller.reset(problem.x0)
     m = plant.model
@@ -164,6 +209,7 @@ def closed_loop(
         u_applied=np.vstack(fine_u), t_s=t_s, q_meas=qm, qd_meas=qdm, u=us,
         solve_time_s=solve, prep_time_s=prep, feedback_time_s=feed,
         status=status, fallback=fallback, wall_time_s=wall, device=problem.model.device,
+        controller_info=dict(getattr(controller, "info", {})),
     )
     trace.metrics = metrics(trace)
     return trace

@@ -13,8 +13,8 @@ method wants anyway.
 What a plant may differ in from the controller's model, without rebuilding anything:
 the parameter vector ``p`` (strength per group, disturbance torques), its own
 recruitment curve (Veltink's piecewise-linear one by default), fatigue states, and the
-delay. ``Plant.from_problem`` makes the plant of reference-problems.md's closed-loop
-test.
+delay. ``Plant.from_problem`` makes the plant of a problem's closed-loop test
+(:mod:`emsmpc.sim.scenario`).
 
 The plant refuses nothing silently: an intensity outside [0, 1] or NaN, a NaN state,
 or a failed integration raises :class:`~emsmpc.errors.PlantError`. Clamping is the
@@ -31,7 +31,8 @@ import numpy as np
 
 from emsmpc.errors import ConfigError, PlantError
 from emsmpc.models.leg import LegModel
-from emsmpc.ocp.problems import NoiseCase, Problem
+from emsmpc.ocp.problems import Problem
+from emsmpc.sim.scenario import ClosedLoopSettings, NoiseCase, noise_case
 from emsmpc.sim.sensors import JointSensor, Measurement
 
 
@@ -112,27 +113,24 @@ class Plant:
     def from_problem(
         cls,
         problem: Problem,
+        settings: ClosedLoopSettings | None = None,
         *,
         noise: NoiseCase | str | None = None,
         seed: int = 0,
         fatigue: bool | None = None,
         strength_scale: float | None = None,
-        recruitment: str = "piecewise",
+        recruitment: str | None = None,
     ) -> Plant:
         """The closed-loop test plant of a problem: the same description with the
-        problem's mismatch (strength x plant_strength_scale), fatigue if the problem's
-        closed-loop settings say so, piecewise recruitment, and the noise case's sensor
-        and delay. Keywords override the problem's settings."""
-        loop = problem.closed_loop
-        case = loop.noise if noise is None else noise
-        if isinstance(case, str):
-            from emsmpc.ocp.problems import NOISE_CASES
-
-            if case not in NOISE_CASES:
-                raise ConfigError(f"noise must be one of {list(NOISE_CASES)}, got {case!r}")
-            case = NOISE_CASES[case]
+        mismatch of ``settings`` (default :class:`ClosedLoopSettings`: strength x 0.8,
+        fatigue states in the plant whether or not the model has them, piecewise
+        recruitment) and
+        its noise case's sensor and delay. Keywords override the settings."""
+        loop = settings or ClosedLoopSettings()
+        case = loop.noise if noise is None else noise_case(noise)
         fat = loop.plant_fatigue if fatigue is None else fatigue
-        model = problem.model.variant(recruitment=recruitment, fatigue=fat)
+        model = problem.model.variant(recruitment=recruitment or loop.plant_recruitment,
+                                      fatigue=fat)
         scale = loop.plant_strength_scale if strength_scale is None else strength_scale
         plant = cls(
             model,

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from emsmpc.controllers.base import Measurement
-from emsmpc.ocp.problems import NoiseCase
+from emsmpc.sim.scenario import NoiseCase
 
 BIAS_PERIOD_RANGE_S = (20.0, 60.0)
 

@@ -7,8 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from emsmpc.controllers import receding
 from emsmpc.controllers.base import FallbackReason, Measurement, Status
-from emsmpc.controllers.receding import Plan
+from emsmpc.controllers.receding import Plan, RecedingHorizonController
 from emsmpc.controllers.rti import RtiController
 from emsmpc.sim.closed_loop import closed_loop
 
@@ -49,17 +50,81 @@ def test_solver_crash_ramps_down_and_never_raises(k1):
     assert np.all(np.diff(seen, axis=0) <= 0) and np.all(seen[-1] == 0.0)
 
 
-def test_missed_deadline_uses_the_shifted_plan_then_ramps(k1):
-    ctrl = RtiController(k1, deadline_s=RELAXED)
+class _Clock:
+    """Stands in for ``time`` in the controller module: every solve takes ``solve`` s."""
+
+    def __init__(self) -> None:
+        self.now, self.solve, self._calls = 0.0, 0.0, 0
+
+    def perf_counter(self) -> float:
+        self._calls += 1
+        if self._calls % 2 == 0:  # the call after the plan
+            self.now += self.solve
+        return self.now
+
+
+class _Scripted(RecedingHorizonController):
+    """Plans whose every entry says which step made it: u[j] = 0.2 + 1e-4 (100 k + j)."""
+
+    name = "scripted"
+    succeed = True
+
+    def _reset_solver(self) -> None:
+        self.k = 0
+
+    def _plan(self, t, x_hat, p_hat, u_prev):
+        codes = 100 * self.k + np.arange(self.N)
+        u = 0.2 + 1e-4 * codes[:, None] * np.ones(self.problem.model.nu)
+        self.k += 1
+        return Plan(u=u, success=self.succeed, message="scripted")
+
+
+def _origin(u: np.ndarray) -> tuple[int, int]:
+    """(step k, stage j) of a scripted plan entry."""
+    code = round((float(u[0]) - 0.2) / 1e-4)
+    return code // 100, code % 100
+
+
+@pytest.mark.parametrize(("solve_ms", "n"), [(25.0, 1), (50.0, 2)])
+def test_a_late_plan_takes_over_shifted_by_the_samples_it_was_late(k1, monkeypatch, solve_ms,
+                                                                    n):
+    """Deadline 20 ms: a 25 ms solve at sample k meets sample k+1's deadline, a 50 ms one
+    sample k+2's; until then the older plan bridges, and the stage used is the sample's
+    offset from the plan's own start."""
+    clock = _Clock()
+    monkeypatch.setattr(receding, "time", clock)
+    ctrl = _Scripted(k1, drive="stimulation")
     meas = Measurement(0.0, np.radians([90.0]), np.zeros(1))
-    ok = ctrl.step(0.0, meas)
-    ok = ctrl.step(0.02, replace(meas, t=0.02))
-    assert ok.status is Status.OK
-    ctrl.deadline_s = 0.0  # every solve is now late
-    statuses = [ctrl.step(0.02 * k, replace(meas, t=0.02 * k)) for k in range(2, 2 + k1.N + 3)]
-    assert statuses[0].status is Status.FALLBACK_SHIFTED
-    assert all(c.fallback_reason is FallbackReason.DEADLINE_MISSED for c in statuses)
-    assert statuses[-1].status is Status.FALLBACK_RAMP  # the plan ran out
+    first = ctrl.step(0.0, meas)  # on time: plan 0, stage 0
+    assert first.status is Status.OK and _origin(first.u) == (0, 0)
+    clock.solve = solve_ms * 1e-3
+    used = []
+    for k in range(1, 8):
+        cmd = ctrl.step(0.02 * k, replace(meas, t=0.02 * k))
+        assert cmd.status is Status.FALLBACK_SHIFTED, (k, cmd.status)
+        assert cmd.fallback_reason is FallbackReason.DEADLINE_MISSED
+        assert "late by" in cmd.message
+        used.append(_origin(cmd.u))
+    # The plan made at sample m is first usable at m + n: sample k > n uses plan k - n at
+    # its stage n.
+    for k, (made, stage) in enumerate(used, start=1):
+        if k <= n:  # the on-time plan 0 bridges until the first late plan is due
+            assert (made, stage) == (0, k)
+        else:
+            assert (made, stage) == (k - n, n)
+
+
+def test_failed_solves_use_the_shifted_plan_then_ramp(k1, monkeypatch):
+    monkeypatch.setattr(receding, "time", _Clock())
+    ctrl = _Scripted(k1, drive="stimulation")
+    meas = Measurement(0.0, np.radians([90.0]), np.zeros(1))
+    assert ctrl.step(0.0, meas).status is Status.OK
+    ctrl.succeed = False
+    cmds = [ctrl.step(0.02 * k, replace(meas, t=0.02 * k)) for k in range(1, k1.N + 3)]
+    assert all(c.fallback_reason is FallbackReason.SOLVER_FAILED for c in cmds)
+    shifted = [c for c in cmds if c.status is Status.FALLBACK_SHIFTED]
+    assert [_origin(c.u) for c in shifted] == [(0, j) for j in range(1, k1.N)]
+    assert cmds[-1].status is Status.FALLBACK_RAMP  # the plan ran out
 
 
 @pytest.mark.parametrize(

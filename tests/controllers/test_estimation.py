@@ -14,14 +14,11 @@ import numpy as np
 import pytest
 
 from emsmpc.controllers.base import Measurement
-from emsmpc.controllers.estimation import (
-    DisturbanceEKF,
-    EstimateResult,
-    model_stiffness,
-)
+from emsmpc.controllers.estimation import DisturbanceEKF, EstimateResult
 from emsmpc.errors import ConfigError
-from emsmpc.ocp.problems import NOMINAL_NOISE, NoiseCase
+from emsmpc.ocp.integrators import RK4_STABILITY_MARGIN, default_substeps, stiffness
 from emsmpc.sim.plant import Plant
+from emsmpc.sim.scenario import NOMINAL_NOISE, NoiseCase
 
 NO_NOISE = NoiseCase("none", q_noise_deg=0.0, qd_noise_deg_s=0.0)
 
@@ -98,7 +95,7 @@ def test_k1_plant_equal_to_the_model_needs_no_disturbance(k1):
     plant = Plant.from_problem(
         k1, noise=NO_NOISE, fatigue=False, strength_scale=1.0, recruitment="smooth"
     )
-    ekf = DisturbanceEKF.from_problem(k1, noise=NOMINAL_NOISE)
+    ekf = DisturbanceEKF.from_problem(k1, q_std=NOMINAL_NOISE.q_std, qd_std=NOMINAL_NOISE.qd_std)
     r = _run_k1(k1, plant, ekf, duration=4.0)
     assert np.abs(r["d_hat"]).max() < 0.5
     err = np.abs(r["x_hat"] - r["x"])
@@ -167,9 +164,9 @@ def test_correction_only_and_reset(k1):
     with pytest.raises(ConfigError):
         ekf.reset(np.zeros(m.nx + 1))
     with pytest.raises(ConfigError):
-        DisturbanceEKF(m, k1.dt, q_std=0.0, qd_std=0.1)
+        DisturbanceEKF(m, k1.dt, q_std=0.0, qd_std=0.1, substeps=1)
     with pytest.raises(ConfigError):
-        DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, jacobian="numeric")
+        DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1, jacobian="numeric")
 
 
 # ------------------------------------------------------------------ the discrete model
@@ -177,8 +174,8 @@ def test_correction_only_and_reset(k1):
 
 def test_exact_jacobian_matches_finite_differences_and_averaged_is_close(k1):
     m = k1.model
-    exact = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, jacobian="exact")
-    avg = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, jacobian="averaged")
+    exact = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1, jacobian="exact")
+    avg = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1, jacobian="averaged")
     z = np.concatenate([m.state(q=[math.radians(60.0)], qd=[0.5], a=0.2), [1.5]])
     u, s = np.array([0.0, 0.3]), np.zeros(m.n_stim)
     z_next, A = (np.array(v, dtype=float) for v in exact.transition(z, u, s))
@@ -199,13 +196,20 @@ def test_exact_jacobian_matches_finite_differences_and_averaged_is_close(k1):
     assert np.abs(A_avg - A).max() / np.abs(A).max() < 0.05
 
 
-def test_substeps_follow_the_measured_stiffness(k1, l5):
-    assert model_stiffness(k1.model) < 100.0  # ~59 1/s: one RK4 step per 20 ms
-    assert DisturbanceEKF(k1.model, k1.dt, q_std=0.01, qd_std=0.1).substeps == 1
-    stiff = model_stiffness(l5.model)
+def test_substeps_follow_the_one_stiffness_estimate(k1, l5):
+    """The estimator predicts with the substeps the problem's stiffness asks for, the same
+    number multiple shooting uses (one estimate, not two)."""
+    assert stiffness(k1) < 100.0  # ~59 1/s: one RK4 step per 20 ms
+    assert DisturbanceEKF.from_problem(k1).substeps == default_substeps(k1) == 1
+    stiff = stiffness(l5)
     assert stiff > 3000.0  # the active ankle's damping on the light foot
-    ekf = DisturbanceEKF(l5.model, l5.dt, q_std=0.01, qd_std=0.1)
-    assert ekf.substeps * 2.785 >= stiff * l5.dt and ekf.jacobian_mode == "averaged"
+    ekf = DisturbanceEKF.from_problem(l5)
+    assert ekf.substeps == default_substeps(l5)
+    assert ekf.substeps * RK4_STABILITY_MARGIN >= stiff * l5.dt
+    assert (ekf.substeps - 1) * RK4_STABILITY_MARGIN < stiff * l5.dt  # the smallest such
+    assert ekf.jacobian_mode == "averaged"
+    with pytest.raises(ConfigError, match="substeps"):
+        DisturbanceEKF(k1.model, k1.dt, q_std=0.01, qd_std=0.1, substeps=0)
 
 
 # ------------------------------------------------------------------ L5 at rest

@@ -16,7 +16,7 @@ from emsmpc.models.anthropometry import (
     HEEL_OFFSET_FRACTION,
     segment_parameters,
 )
-from emsmpc.models.subject import JOINT_NAMES, TOML_SECTIONS, Subject
+from emsmpc.models.subject import JOINT_NAMES, Subject
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "subjects"
 
@@ -54,9 +54,6 @@ def test_joint_names():
         "hip_flexion",
         "knee_flexion",
         "ankle_dorsiflexion",
-    )
-    assert TOML_SECTIONS == (
-        "subject", "segments", "range_of_motion_deg", "muscles", "electrodes", "seat"
     )
 
 
@@ -113,25 +110,6 @@ def test_foot_length_override_is_ankle_to_toe():
     assert foot.inertia[0] == pytest.approx(foot.mass * (row.r_longitudinal * L) ** 2)
 
 
-def test_com_and_inertia_overrides_are_literal(tmp_path):
-    path = write(
-        tmp_path,
-        VALID
-        + """
-[segments.shank]
-com_m = 0.2
-inertia_kgm2 = [0.007, 0.041, 0.039]
-""",
-    )
-    s = Subject.from_toml(path)
-    shank = s.segments()["shank"]
-    assert shank.com == 0.2
-    assert shank.inertia == (0.007, 0.041, 0.039)
-    assert shank.mass == pytest.approx(3.248, rel=2e-3)
-    assert shank.source == (
-        f"de Leva 1996, male; com, inertia_long, inertia_sagittal, inertia_transverse "
-        f"from subject file {path}"
-    )
 
 
 @pytest.mark.parametrize(
@@ -169,153 +147,21 @@ def test_invalid_subject(kwargs, expected):
 # ---------------------------------------------------------------- subject files
 
 
-def test_load_file_converts_degrees(tmp_path):
-    path = write(
-        tmp_path,
-        VALID
-        + """
-hip_half_width_m = 0.09
-
-[range_of_motion_deg]
-knee_flexion = [0, 120]
-ankle_dorsiflexion = [-30.0, 15]
-""",
-    )
-    s = Subject.from_toml(path)
-    assert s.name == "s01"
-    assert s.source == f"subject file {path}"
-    assert s.hip_half_width_m == 0.09
-    assert s.range_of_motion["knee_flexion"] == pytest.approx((0.0, math.radians(120)))
-    assert s.range_of_motion["ankle_dorsiflexion"] == pytest.approx(
-        (math.radians(-30), math.radians(15))
-    )
 
 
-def test_name_defaults_to_file_stem(tmp_path):
-    text = VALID.replace('name = "s01"\n', "")
-    assert Subject.from_toml(write(tmp_path, text, "patient_7.toml")).name == "patient_7"
 
 
-@pytest.mark.parametrize("name", ["reference_male.toml", "example_female.toml"])
-def test_example_files_load(name):
-    s = Subject.from_toml(EXAMPLES / name)
-    segments = s.segments()
-    assert tuple(segments) == ("thigh", "shank", "foot")
-    assert all(seg.mass > 0 and 0 < seg.com < seg.length for seg in segments.values())
 
 
-def test_reference_example_is_the_default_subject():
-    s = Subject.from_toml(EXAMPLES / "reference_male.toml")
-    assert s.segments() == Subject().segments()
-    assert s.hip_half_width_m == pytest.approx(Subject().hip_half_width_m)
 
 
-BAD_FILES = [
-    pytest.param(VALID.replace("75.0", "-75.0"), "subject.body_mass_kg", id="negative-mass"),
-    pytest.param(VALID.replace("1.75", "0.0"), "subject.height_m", id="zero-height"),
-    pytest.param(
-        VALID + "[range_of_motion_deg]\nknee_flexion = [150, 0]\n",
-        "range_of_motion_deg.knee_flexion must have lower < upper, got [150.0, 0.0] deg",
-        id="inverted-rom",
-    ),
-    pytest.param(VALID + "[stimulator]\nquadriceps = 1\n", "[stimulator]", id="unknown-section"),
-    pytest.param(VALID + "mass = 75.0\n", "subject.mass is not a known key", id="unknown-key"),
-    pytest.param(
-        VALID + "[segments.thigh]\nmass = 10.0\n",
-        "segments.thigh.mass is not a known key",
-        id="unknown-segment-key",
-    ),
-    pytest.param(
-        VALID + "[segments.pelvis]\nmass_kg = 10.0\n",
-        "segments.pelvis is not a known segment",
-        id="unknown-segment",
-    ),
-    pytest.param(
-        VALID + "[range_of_motion_deg]\nknee = [0, 120]\n",
-        "range_of_motion_deg.knee is not a known joint",
-        id="unknown-joint",
-    ),
-    pytest.param(VALID.replace('"male"', '"robot"'), "subject.sex", id="unknown-sex"),
-    pytest.param(
-        VALID.replace("75.0", '"75 kg"'), "subject.body_mass_kg must be a number", id="str-mass"
-    ),
-    pytest.param(
-        VALID.replace("1.75", "true"), "subject.height_m must be a number", id="bool-height"
-    ),
-    pytest.param(
-        VALID + "[segments.foot]\ninertia_kgm2 = [0.001, 0.004]\n",
-        "segments.foot.inertia_kgm2 must be a list of 3 numbers",
-        id="inertia-length",
-    ),
-    pytest.param(
-        VALID + '[segments.foot]\ninertia_kgm2 = [0.001, 0.004, "x"]\n',
-        "segments.foot.inertia_kgm2[2]",
-        id="inertia-type",
-    ),
-    pytest.param(
-        VALID + "[range_of_motion_deg]\nknee_flexion = [0, 120, 150]\n",
-        "range_of_motion_deg.knee_flexion must be a list of 2 numbers",
-        id="rom-length",
-    ),
-    pytest.param(
-        VALID + '[range_of_motion_deg]\nknee_flexion = ["0", "120"]\n',
-        "range_of_motion_deg.knee_flexion",
-        id="rom-type",
-    ),
-    pytest.param(
-        VALID + "[range_of_motion_deg]\nknee_flexion = [0, 200]\n",
-        "[-180, 180] deg",
-        id="rom-beyond-180",
-    ),
-    pytest.param(VALID + "segments = 3\n", "subject.segments is not a known key", id="misplaced"),
-    pytest.param("segments = 3\n" + VALID, "segments must be a table", id="flat"),
-    pytest.param(
-        VALID + "[segments]\nthigh = 3\n", "segments.thigh must be a table", id="segment-not-table"
-    ),
-    pytest.param("[segments.thigh]\nmass_kg = 10.0\n", "missing the [subject] table", id="no-subj"),
-    pytest.param(
-        VALID.replace("height_m = 1.75\n", ""), "subject.height_m is missing", id="missing-height"
-    ),
-    pytest.param(
-        VALID + "[segments.thigh]\ncom_m = 0.5\n", "segments.thigh.com_m must lie in", id="com"
-    ),
-    pytest.param(VALID + "[subject\n", "not valid TOML", id="invalid-toml"),
-    pytest.param(VALID + "[subject]\n", "not valid TOML", id="duplicate-table"),
-]
 
 
-@pytest.mark.parametrize(("text", "expected"), BAD_FILES)
-def test_bad_subject_file(tmp_path, text, expected):
-    path = write(tmp_path, text, "bad_subject.toml")
-    with pytest.raises(SubjectError) as info:
-        Subject.from_toml(path)
-    message = str(info.value)
-    assert expected in message
-    assert "bad_subject.toml" in message
 
 
-def test_missing_file(tmp_path):
-    with pytest.raises(SubjectError, match=r"nowhere\.toml does not exist"):
-        Subject.from_toml(tmp_path / "nowhere.toml")
 
 
-def test_directory_instead_of_file(tmp_path):
-    with pytest.raises(SubjectError, match="cannot read subject file"):
-        Subject.from_toml(tmp_path)
 
 
-def test_not_utf8(tmp_path):
-    path = tmp_path / "latin1.toml"
-    path.write_bytes(VALID.replace("s01", "J\xfcrgen").encode("latin-1"))
-    with pytest.raises(SubjectError, match=r"latin1\.toml"):
-        Subject.from_toml(path)
 
 
-def test_from_mapping_without_file():
-    s = Subject.from_mapping(
-        {"subject": {"body_mass_kg": 60, "height_m": 1.6, "sex": "female"}}, source="test dict"
-    )
-    assert (s.mass, s.height, s.sex, s.name) == (60.0, 1.6, "female", "reference")
-    assert s.source == "test dict"
-    with pytest.raises(SubjectError, match=r"\(test dict\)"):
-        Subject.from_mapping({"subject": {"body_mass_kg": 60}}, source="test dict")

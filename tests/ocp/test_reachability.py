@@ -27,6 +27,7 @@ from emsmpc.io.reachability_report import (
     reachability_text,
     write_reachability_json,
 )
+from emsmpc.io.subject_files import load_subject
 from emsmpc.models.muscle import muscle_group
 from emsmpc.ocp import problems
 from emsmpc.ocp.reachability import ReachabilityReport, check_reachability
@@ -280,9 +281,8 @@ def _quadriceps_only(tmp_path):
 def test_a_need_without_capacity_is_unreachable(tmp_path):
     """No hamstring electrode: at the 90 deg start the knee needs 2.9 N m of flexion
     (the passive moment pushes it toward extension), and nothing can give it."""
-    from emsmpc.models import Subject
 
-    r = check_reachability(problems.k1(Subject.from_toml(_quadriceps_only(tmp_path))))
+    r = check_reachability(problems.k1(load_subject(_quadriceps_only(tmp_path))))
     knee = r.joint("knee_flexion")
     assert knee.groups == ("knee_extensors",)
     assert knee.worst_margin == -math.inf and not r.reachable

@@ -16,14 +16,29 @@ against 0.43 ms for the evaluation itself).
 
 from __future__ import annotations
 
+from enum import Enum
+
 import casadi as ca
 import numpy as np
 
 from emsmpc.codegen import CompiledFunction, compiled, function_name
+from emsmpc.errors import ConfigError, parse_choice
 from emsmpc.ocp.transcription import Transcription
 
-#: How the stage Jacobians are evaluated.
-MODES = ("compiled", "vm")
+
+class Linearisation(str, Enum):
+    """How the receding-horizon QP linearises the dynamics every sample.
+
+    COMPILED: one interval's Jacobian mapped over the horizon in generated C (compiled
+    once per machine, cached; in CasADi's VM where no C compiler works, and it says so).
+    VM: the same mapped Function in CasADi's virtual machine.
+    HORIZON: the Jacobian of the whole constraint vector, one SX Function (the reference
+    route the other two are tested against).
+    """
+
+    COMPILED = "compiled"
+    VM = "vm"
+    HORIZON = "horizon"
 
 
 class StageLinearisation:
@@ -31,17 +46,20 @@ class StageLinearisation:
 
     Args:
         tr: the transcription (collocation or multiple shooting).
-        mode: "compiled" (C, falling back to the VM where no compiler works; see
-            :attr:`status`) or "vm" (CasADi's virtual machine).
+        mode: :attr:`Linearisation.COMPILED` (C, falling back to the VM where no compiler
+            works; see :attr:`status`) or :attr:`Linearisation.VM`.
 
     Attributes:
         status: how the mapped Function runs ("compiled", "cached", or why in the VM).
         compile_time_s: s in the C compiler at construction (0 when cached).
     """
 
-    def __init__(self, tr: Transcription, mode: str = "compiled") -> None:
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
+    def __init__(self, tr: Transcription, mode: Linearisation | str = Linearisation.COMPILED
+                 ) -> None:
+        mode = parse_choice(Linearisation, mode, "linearisation")
+        if mode is Linearisation.HORIZON:
+            raise ConfigError("StageLinearisation is the per-interval route: mode must be "
+                              "'compiled' or 'vm', got 'horizon'")
         dyn = tr.stage_dynamics
         m = tr.problem.model
         nx, nu, N = m.nx, m.nu, tr.N
@@ -56,7 +74,7 @@ class StageLinearisation:
                             [x, u, z, p], [out])
         # The interval's Function is compiled, not the map: one library per model,
         # whatever the horizon.
-        c = compiled(stage) if mode == "compiled" else CompiledFunction(stage, "vm")
+        c = compiled(stage) if mode is Linearisation.COMPILED else CompiledFunction(stage, "vm")
         self.status, self.compile_time_s = c.status, c.compile_time_s
         self.function = c.function.map(f"{stage.name()}_map{N}", "serial", N, [3], [])
         nv = nx + nu + nz

@@ -21,7 +21,7 @@ its implicit integrators the same way.
 Multiple shooting is the case d = 0: nothing to eliminate, the same dense gap blocks.
 
 The QP data come either from the whole horizon's g and Jacobian (:meth:`condense`) or
-from the per-interval blocks of :class:`~emsmpc.controllers.linearisation.StageLinearisation`
+from the per-interval blocks of :class:`~emsmpc.ocp.qp.linearisation.StageLinearisation`
 (:meth:`condense_stages`), which skips the horizon-sized Jacobian altogether.
 """
 

@@ -1,0 +1,286 @@
+"""The QP of one receding-horizon step: linearise at (w, P), condense, solve.
+
+The horizon NLP of a transcription has a quadratic cost, so its Hessian is exact,
+constant and is the Gauss-Newton Hessian. :class:`RtiQp` is built once per
+transcription; each :meth:`RtiQp.step` at a linearisation point w and parameters P
+
+* (preparation, needs no new measurement) evaluates every interval's dynamics and their
+  Jacobian (one interval's Function, compiled to C and mapped over the horizon:
+  :mod:`emsmpc.ocp.qp.linearisation`) and the cost gradient (affine in w and P); for
+  collocation, eliminates the collocation states interval by interval
+  (:mod:`emsmpc.ocp.qp.condensing`), which leaves the QP of a multiple-shooting problem;
+* (feedback) solves the QP with a backend (:mod:`emsmpc.ocp.qp.backends`) and returns
+  the step dw of the full decision vector.
+
+The new state estimate enters only the initial-state rows x_0 - x0, which are linear in
+x0, so linearising before or after the measurement gives the same QP; the reported
+split times the linearisation (preparation) and the QP (feedback).
+
+QP: min 1/2 dv' H dv + grad' dv  s.t.  lbg - g <= J dv <= ubg - g,  lbw - w <= dv <= ubw - w,
+over the kept variables v (all of w but the collocation states, when condensed).
+
+Bounds the QP leaves out: the range of motion on q. In a full-step linearised QP they
+make it infeasible whenever the linear prediction crosses them for every u (measured on
+K1 from a cold start); a controller enforces the RoM instead (the reference check before
+a run, the NMPC's hard bounds, and the safety layer's RoM guard on every output).
+Activation bounds stay: without them the tangent of the recruitment curve lets the
+prediction use negative activation (measured: RMSE 7 deg instead of ~1).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from emsmpc.errors import ConfigError, parse_choice
+from emsmpc.ocp.qp.backends import (
+    HpipmBackend,
+    OsqpBackend,
+    QpBackend,
+    QpsolversBackend,
+    QpStructure,
+    check_qp_name,
+)
+from emsmpc.ocp.qp.condensing import StageCondenser
+from emsmpc.ocp.qp.linearisation import Linearisation, StageLinearisation
+from emsmpc.ocp.transcription import Transcription
+
+
+def csc(M: ca.DM) -> sp.csc_matrix:
+    """A CasADi DM as a scipy CSC matrix with the same sparsity."""
+    spars = M.sparsity()
+    return sp.csc_matrix(
+        (np.asarray(M.nonzeros(), float), np.asarray(spars.row()), np.asarray(spars.colind())),
+        shape=spars.shape,
+    )
+
+
+@dataclass(frozen=True)
+class QpStep:
+    """What one :meth:`RtiQp.step` produced.
+
+    Attributes:
+        dw: (n_w,) the step of the full decision vector (zeros when not ``success``).
+        success: the QP solved (or stopped near-feasible, OSQP) and dw is finite.
+        status: the backend's status text (or why the QP was not solved).
+        finite: False when the linearisation itself was not finite (NaN, inf, an
+            inverted bound or a singular collocation block): no QP was solved, and a
+            controller should restart its linearisation point.
+        iterations: the backend's iterations.
+        prep_time_s, feedback_time_s: s, linearisation and QP solve.
+    """
+
+    dw: np.ndarray
+    success: bool
+    status: str
+    finite: bool = True
+    iterations: int = 0
+    prep_time_s: float = 0.0
+    feedback_time_s: float = 0.0
+
+
+class RtiQp:
+    """The Gauss-Newton QP of a transcription's horizon NLP, built once.
+
+    Args:
+        tr: the transcription (receding-horizon: not periodic).
+        qp: the backend, "osqp" (default), "hpipm" (multiple shooting only) or a
+            qpsolvers solver name (:func:`~emsmpc.ocp.qp.backends.qp_backend_names`).
+        condense: eliminate collocation states before the QP; False keeps the full QP,
+            linearised over the whole horizon.
+        linearisation: see :class:`~emsmpc.ocp.qp.linearisation.Linearisation`.
+        osqp_settings: OSQP settings overriding the measured defaults.
+
+    Attributes:
+        kept: (n_v,) positions in w of the QP's variables.
+        linearisation: the route used (HORIZON whenever ``condense`` is False).
+        linearisation_status: how the stage Jacobian runs: "compiled" (built now),
+            "cached", the reason it runs in CasADi's VM, or "vm"/"horizon" as asked.
+        compile_time_s: s spent in the C compiler while building (0 when cached).
+        backend: the QP solver object.
+    """
+
+    def __init__(
+        self,
+        tr: Transcription,
+        qp: str = "osqp",
+        *,
+        condense: bool = True,
+        linearisation: Linearisation | str = Linearisation.COMPILED,
+        osqp_settings: dict | None = None,
+    ) -> None:
+        check_qp_name(qp)
+        linearisation = parse_choice(Linearisation, linearisation, "linearisation")
+        if qp == "hpipm" and tr.xc_idx is not None and condense:
+            # Measured on L5 (3 s closed loop): 44 of 150 condensed collocation QPs failed
+            # in CasADi's HPIPM interface where OSQP solves them, and a solve took 1.3 ms
+            # per interior-point iteration (17 ms median); not offered.
+            raise ConfigError("qp='hpipm' is for multiple-shooting transcriptions; "
+                              "use qp='osqp' with collocation")
+        if not np.array_equal(tr.lbg, tr.ubg):
+            raise ConfigError("the receding-horizon QP expects equality constraints only")
+        self.tr = tr
+        self.condensed = condense
+        self.linearisation = Linearisation.HORIZON if not condense else linearisation
+        w, P = tr.nlp["x"], tr.nlp["p"]
+        f, g = tr.nlp["f"], tr.nlp["g"]
+        lin = ca.Function("rti_linearise", [w, P],
+                          [g, ca.jacobian(g, w), ca.gradient(f, w)], ["w", "P"],
+                          ["g", "J", "grad"])
+        horizon = self.linearisation is Linearisation.HORIZON
+        # The whole-horizon Function: the hot path only for HORIZON (then expanded to SX,
+        # measured 2.4x faster than MX on L5); otherwise used once, here.
+        self._lin = lin.expand() if horizon else lin
+        H = ca.Function("H", [w, P], [ca.hessian(f, w)[0]]).expand()
+        n_w, n_p = tr.n_w, P.shape[0]
+        H_full = csc(H(np.zeros(n_w), np.zeros(n_p)))  # constant: quadratic cost
+        J_sp = self._lin.sparsity_out("J")
+        colind = np.asarray(J_sp.colind())
+        self._stage_lin: StageLinearisation | None = None
+        self.linearisation_status = self.linearisation.value
+        self.compile_time_s = 0.0
+        if condense:
+            cols = np.repeat(np.arange(n_w), np.diff(colind))  # CasADi's nonzeros are CSC
+            self._condenser: StageCondenser | None = StageCondenser(
+                tr, np.asarray(J_sp.row()), cols)
+            J_pattern = self._condenser.sparsity
+            self.kept, self._rows = self._condenser.kept, self._condenser.rows
+            if tr.xc_idx is not None and np.any(H_full[tr.xc_idx.ravel()].data != 0):
+                raise ConfigError("the cost must not depend on the collocation states")
+            if not horizon:
+                self._stage_lin = StageLinearisation(tr, self.linearisation)
+                self.linearisation_status = self._stage_lin.status
+                self.compile_time_s = self._stage_lin.compile_time_s
+                self._setup_stage_route(H_full)
+        else:
+            self._condenser = None
+            J_pattern = sp.csc_matrix((np.ones(J_sp.nnz()), np.asarray(J_sp.row()), colind),
+                                      shape=J_sp.shape)
+            self.kept, self._rows = np.arange(n_w), np.arange(J_sp.size1())
+        J_pattern.sort_indices()
+        self._J_pattern = J_pattern
+        H_kept = H_full[self.kept][:, self.kept].tocsc()
+        self.n_v, self.n_g = int(self.kept.size), int(J_pattern.shape[0])
+        self._lbg, self._ubg = tr.lbg[self._rows], tr.ubg[self._rows]
+        lbw, ubw = tr.lbw.copy(), tr.ubw.copy()
+        m = tr.problem.model
+        lbw[tr.x_idx[: m.nq]], ubw[tr.x_idx[: m.nq]] = -np.inf, np.inf  # no RoM rows
+        if tr.xc_idx is not None:
+            for j in range(tr.xc_idx.shape[0] // m.nx):
+                rows = tr.xc_idx[j * m.nx : j * m.nx + m.nq]
+                lbw[rows], ubw[rows] = -np.inf, np.inf
+        self._lbw, self._ubw = lbw[self.kept], ubw[self.kept]
+        structure = QpStructure(H_kept, J_pattern, self._stage_structure() if qp == "hpipm"
+                                else None)
+        self.structure = structure
+        self.backend: QpBackend
+        if qp == "osqp":
+            self.backend = OsqpBackend(structure, osqp_settings)
+        elif qp == "hpipm":
+            self.backend = HpipmBackend(structure)
+        else:
+            self.backend = QpsolversBackend(structure, qp)
+
+    # -- construction ------------------------------------------------------------------
+
+    def _setup_stage_route(self, H_full: sp.csc_matrix) -> None:
+        """Constants of the stage-block route: the cost gradient is affine in (w, P)
+        (quadratic cost), grad = H w + G P + c; the kept rows' constant Jacobian entries
+        from the whole-horizon Jacobian, checked equal at two points."""
+        tr = self.tr
+        w, P = tr.nlp["x"], tr.nlp["p"]
+        grad = ca.gradient(tr.nlp["f"], w)
+        GP = ca.Function("GP", [w, P], [ca.jacobian(grad, P), grad]).expand()
+        n_w, n_p = tr.n_w, P.shape[0]
+        G, c0 = GP(np.zeros(n_w), np.zeros(n_p))
+        kept = self.kept
+        self._grad_H = H_full[kept].tocsr()
+        self._grad_G = csc(G)[kept].tocsr()
+        self._grad_c = np.asarray(c0, float).ravel()[kept]
+        rng = np.random.default_rng(0)
+        values = []
+        for _ in range(2):
+            wr = np.clip(rng.uniform(-1, 1, n_w), tr.lbw, tr.ubw)
+            Pr = rng.uniform(-1, 1, n_p)
+            values.append(self._condenser.direct_values(self._lin(wr, Pr)[1].nonzeros()))
+        if not np.array_equal(values[0], values[1]):
+            raise ConfigError("the gap, rate and initial-state rows must be affine in w "
+                              "for the stage-block linearisation; use linearisation='horizon'")
+        self._condenser.set_constants(values[0])
+
+    def _stage_structure(self) -> dict:
+        """HPIPM's stage structure of the QP's variables: per stage the state (x_k, v_k),
+        the control u_k (and, uncondensed, the collocation states)."""
+        tr = self.tr
+        st = tr.stages
+        if self.condensed:
+            m = tr.problem.model
+            ns, nu = m.nx + m.nu, m.nu
+            return {"N": tr.N, "nx": [ns] * (tr.N + 1), "nu": [nu] * tr.N + [0],
+                    "ng": [ns] + [0] * (tr.N - 1) + [st["ng"][-1]]}
+        return {"N": st["N"], "nx": st["nx"], "nu": st["nu"], "ng": st["ng"]}
+
+    # -- the step ----------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the backend's warm start."""
+        self.backend.reset()
+
+    def linearise(
+        self, w: np.ndarray, P: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(g (n_g,), J's values in CSC order, grad (n_v,), M) at w (n_w,), P: the QP's
+        constraint values, Jacobian and gradient on the kept variables; M the condensing
+        blocks (None uncondensed). Non-finite entries (a singular collocation block)
+        come back as NaN."""
+        M = None
+        if self._stage_lin is not None:
+            blocks = self._stage_lin(w, P)
+            q = self._grad_H @ w + self._grad_G @ P + self._grad_c
+            try:
+                g, J_values, M = self._condenser.condense_stages(w, P, *blocks)
+            except np.linalg.LinAlgError:
+                g = np.full(self.n_g, np.nan)
+                J_values = np.full(self._J_pattern.nnz, np.nan)
+        else:
+            g, J, grad = self._lin(w, P)
+            g = np.asarray(g, float).ravel()
+            J_values = np.asarray(J.nonzeros(), float)
+            q = np.asarray(grad, float).ravel()[self.kept]
+            if self._condenser is not None:
+                try:
+                    g, J_values, M = self._condenser.condense(g, J_values)
+                except np.linalg.LinAlgError:
+                    J_values = np.full(self._J_pattern.nnz, np.nan)
+        return g, J_values, q, M
+
+    def step(self, w: np.ndarray, P: np.ndarray) -> QpStep:
+        """Linearise at w (n_w,) for parameters P and solve the QP (module docstring)."""
+        t0 = time.perf_counter()
+        g, J_values, q, M = self.linearise(w, P)
+        w_v = w[self.kept]
+        lo = np.concatenate([self._lbg - g, self._lbw - w_v])
+        hi = np.concatenate([self._ubg - g, self._ubw - w_v])
+        t1 = time.perf_counter()
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(J_values))
+                and np.all(np.isfinite(q)) and np.all(lo <= hi)):
+            # OSQP would reject the update and silently solve its previous QP.
+            return QpStep(np.zeros(self.tr.n_w), False, "linearisation not finite",
+                          finite=False, prep_time_s=t1 - t0)
+        sol = self.backend.solve(q, J_values, lo, hi)
+        ok = sol.ok and bool(np.all(np.isfinite(sol.dv)))
+        dw = np.zeros(self.tr.n_w)
+        if ok:
+            dw[self.kept] = sol.dv
+            if M is not None and M.shape[1]:
+                cond = self._condenser
+                dw[cond.z_cols] = cond.collocation_step(M, dw[cond.xu_cols])
+        t2 = time.perf_counter()
+        return QpStep(dw, ok, sol.status, True, sol.iterations, t1 - t0, t2 - t1)
+
+
+__all__ = ["QpStep", "RtiQp", "csc"]
