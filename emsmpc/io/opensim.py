@@ -313,7 +313,9 @@ def load_opensim_reference(
             missing.append(coordinate)
             continue
         sign = m.sign * (knee_sign if joint == "knee_flexion" else 1)
-        columns.append(ReferenceColumn(joint, label, sign * unit * table.column(label)))
+        written = table.column(label)
+        columns.append(ReferenceColumn(joint, label, sign * unit * written, written,
+                                       "deg" if table.in_degrees else "rad", sign))
     if missing:
         raise ConfigError(
             f"{describe_file(path)} has no column for the coordinate(s) {missing} (for "

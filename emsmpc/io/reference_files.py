@@ -22,6 +22,9 @@ first cell starts with ``#`` and blank lines are skipped (use them for notes)::
 
 Radians inside: the result is a :class:`~emsmpc.ocp.references.SampledReference`.
 :func:`emsmpc.io.opensim.load_reference` picks this reader or the OpenSim one by suffix.
+The reference keeps each sample's line and value as written
+(:class:`~emsmpc.ocp.references.SampleOrigin`): a sample outside a joint's range of motion
+is reported at that line, with its time and angle as the file gives them.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from emsmpc.errors import ConfigError
-from emsmpc.ocp.references import SampledReference
+from emsmpc.ocp.references import SampledReference, SampleOrigin
 
 #: Names the CSV time column may have (seconds).
 CSV_TIME_COLUMNS: tuple[str, ...] = ("time", "time_s")
@@ -51,11 +54,18 @@ class ReferenceColumn:
         joint: our joint name.
         label: the file's column name (for messages).
         values: (K,) rad, in our sign convention.
+        written: (K,) the column's values as the file gives them, in ``unit`` and the
+            file's sign (for messages); None: ``values`` as written.
+        unit: the unit of ``written``: "deg" or "rad".
+        sign: +1 or -1, our angle = sign x the written one (after the unit).
     """
 
     joint: str
     label: str
     values: np.ndarray
+    written: np.ndarray | None = None
+    unit: str = "rad"
+    sign: int = 1
 
 
 def describe_file(path: Path) -> str:
@@ -91,7 +101,8 @@ def build_reference(
     """The :class:`SampledReference` of ``columns`` (in their order) at times t (K,) s.
 
     Checks the times and that every angle is finite first, so that messages name the
-    file, the column, the joint, the time and the line.
+    file, the column, the joint, the time and the line; the reference keeps each sample's
+    line and written value (its ``origin``) for the range-of-motion check's message.
     """
     if t.size < 2:
         raise ConfigError(
@@ -108,8 +119,18 @@ def build_reference(
                 "finite"
             )
     q = np.column_stack([col.values for col in columns])
+    origin = SampleOrigin(
+        lines=lines,
+        columns=tuple(col.label for col in columns),
+        written=np.column_stack(
+            [col.values if col.written is None else col.written for col in columns]
+        ),
+        units=tuple(col.unit for col in columns),
+        signs=tuple(col.sign for col in columns),
+    )
     return SampledReference(
-        tuple(col.joint for col in columns), t, q, repeat=repeat, source=describe_file(path)
+        tuple(col.joint for col in columns), t, q, repeat=repeat, source=describe_file(path),
+        origin=origin,
     )
 
 
@@ -193,12 +214,12 @@ def load_csv_reference(
                 f"{len(names)}"
             )
         t_vals.append(_number(path, row[index[time_cols[0]]], line, time_cols[0]))
-        q_vals.append([_number(path, row[index[col]], line, col) * factor
-                       for _, col, factor in picked])
+        q_vals.append([_number(path, row[index[col]], line, col) for _, col, _ in picked])
         lines.append(line)
-    q = np.array(q_vals, dtype=float).reshape(len(lines), len(picked))
-    columns = [ReferenceColumn(joint, col, q[:, j])
-               for j, (joint, col, _) in enumerate(picked)]
+    written = np.array(q_vals, dtype=float).reshape(len(lines), len(picked))
+    columns = [ReferenceColumn(joint, col, factor * written[:, j], written[:, j],
+                               col[len(joint) + 1:])
+               for j, (joint, col, factor) in enumerate(picked)]
     return build_reference(path, np.array(t_vals, dtype=float), np.array(lines), columns,
                            repeat)
 

@@ -12,7 +12,9 @@ then periodic with the sum of all durations and holds. Angles in rad, times in s
 A :class:`SampledReference` holds samples q(t_k) (e.g. read from a file by
 :mod:`emsmpc.io.opensim`) and interpolates them with a C2 cubic spline: clamped
 (zero velocity) at both ends, so that it joins the holds outside the samples without
-a jump in qd_ref, or periodic when the reference repeats.
+a jump in qd_ref, or periodic when the reference repeats. Read from a file, it carries a
+:class:`SampleOrigin` (line, column, value as written of every sample), so that its
+range-of-motion check names the file's own offending sample.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ class Reference(Protocol):
     def check_within(
         self, q_min: Sequence[float], q_max: Sequence[float], resolution: float = 0.01
     ) -> None:
-        """Raise ConfigError naming joint, time and bound if q_ref leaves the range."""
+        """Raise ConfigError naming joint, time, angle and the allowed range (q_min,
+        q_max (n,) rad) if q_ref leaves it; sampled every ``resolution`` s."""
         ...
 
 
@@ -185,6 +188,51 @@ def _pose(values: Sequence[float], n: int, name: str) -> tuple[float, ...]:
     return tuple(float(v) for v in arr)
 
 
+#: rad, how far past a bound an angle may be before it counts as outside (round-off).
+BOUND_TOLERANCE = 1e-12
+
+
+def _bounds(
+    joint_names: Sequence[str], q_min: Sequence[float], q_max: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """q_min and q_max as (n,) float arrays (rad), or ConfigError if not one per joint."""
+    lo, hi = np.asarray(q_min, float).ravel(), np.asarray(q_max, float).ravel()
+    n = len(joint_names)
+    if lo.shape != (n,) or hi.shape != (n,):
+        raise ConfigError(
+            f"q_min and q_max must give {n} bounds (rad), one per joint {list(joint_names)}; "
+            f"got {lo.size} and {hi.size}"
+        )
+    return lo, hi
+
+
+def _first_outside(
+    q: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[int, int, str] | None:
+    """(row k, joint j, "below" or "above") of the earliest row of q (K, n) rad outside
+    [lo, hi] (the first such joint in that row), or None if every row is inside."""
+    below = q < lo - BOUND_TOLERANCE
+    above = q > hi + BOUND_TOLERANCE
+    bad = below | above
+    if not np.any(bad):
+        return None
+    k = int(np.argmax(bad.any(axis=1)))
+    j = int(np.argmax(bad[k]))
+    return k, j, "below" if below[k, j] else "above"
+
+
+def _allowed(lo: float, hi: float) -> str:
+    """How messages give a joint's range of motion (lo, hi rad): 'allowed A deg to B deg'."""
+    return f"allowed {math.degrees(lo):.2f} deg to {math.degrees(hi):.2f} deg"
+
+
+def _as_written(value: float) -> str:
+    """A number read from a file, as the shortest text that reads back to it ('0.05',
+    '400', '89.992478'): the file's own value, without trailing zeros."""
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
+
+
 def _check_samples_within(
     joint_names: Sequence[str],
     t: np.ndarray,
@@ -193,29 +241,95 @@ def _check_samples_within(
     q_max: Sequence[float],
     source: str | None = None,
 ) -> None:
-    """ConfigError naming the joint, the first time and the bound where q leaves [q_min, q_max].
+    """ConfigError naming the joint, the earliest time, the angle and the range where q
+    leaves [q_min, q_max].
 
     t (K,) s, q (K, n) rad, q_min and q_max (n,) rad; ``source`` (e.g. "file knee.csv")
     is added to the message.
     """
-    lo, hi = np.asarray(q_min, float).ravel(), np.asarray(q_max, float).ravel()
-    n = len(joint_names)
-    if lo.shape != (n,) or hi.shape != (n,):
-        raise ConfigError(
-            f"q_min and q_max must give {n} bounds (rad), one per joint {list(joint_names)}; "
-            f"got {lo.size} and {hi.size}"
+    lo, hi = _bounds(joint_names, q_min, q_max)
+    found = _first_outside(q, lo, hi)
+    if found is None:
+        return
+    k, j, word = found
+    raise ConfigError(
+        f"reference for {joint_names[j]}{describe_source(source)} is {word} its range of "
+        f"motion at t = {t[k]:.2f} s: {math.degrees(q[k, j]):.2f} deg, {_allowed(lo[j], hi[j])}"
+    )
+
+
+#: Units a :class:`SampleOrigin` column may be written in.
+ORIGIN_UNITS: tuple[str, ...] = ("deg", "rad")
+
+
+@dataclass(frozen=True, eq=False)
+class SampleOrigin:
+    """Where each sample of a :class:`SampledReference` stands in the file it was read
+    from; only for messages (the reference's own ``t`` and ``q`` are what it computes
+    with).
+
+    Attributes:
+        lines: (K,) the file line (1-based) of each sample.
+        columns: (n,) the file's column label of each joint.
+        written: (K, n) each angle as the file gives it, in its column's unit and the
+            file's sign convention.
+        units: (n,) the unit of each column as written: "deg" or "rad".
+        signs: (n,) +1 or -1: our angle = sign x the written one (after the unit).
+    """
+
+    lines: np.ndarray
+    columns: tuple[str, ...]
+    written: np.ndarray
+    units: tuple[str, ...]
+    signs: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        lines = np.array(self.lines, dtype=int).ravel()
+        written = np.array(self.written, dtype=float)
+        if written.ndim == 1:
+            written = written[:, None]
+        columns, units = tuple(self.columns), tuple(self.units)
+        signs = tuple(int(s) for s in self.signs)
+        n = len(columns)
+        if written.shape != (lines.size, n) or len(units) != n or len(signs) != n:
+            raise ConfigError(
+                f"a sample origin needs written (K, n) = ({lines.size}, {n}) for {lines.size} "
+                f"lines and the columns {list(columns)}, and one unit and sign per column; got "
+                f"written {written.shape}, {len(units)} unit(s), {len(signs)} sign(s)"
+            )
+        bad_units = [u for u in units if u not in ORIGIN_UNITS]
+        if bad_units:
+            raise ConfigError(
+                f"sample origin units must be among {list(ORIGIN_UNITS)}, got {bad_units}"
+            )
+        if any(s not in (1, -1) for s in signs):
+            raise ConfigError(f"sample origin signs must be +1 or -1, got {list(signs)}")
+        lines.setflags(write=False)
+        written.setflags(write=False)
+        object.__setattr__(self, "lines", lines)
+        object.__setattr__(self, "columns", columns)
+        object.__setattr__(self, "written", written)
+        object.__setattr__(self, "units", units)
+        object.__setattr__(self, "signs", signs)
+
+    def select(self, cols: Sequence[int]) -> SampleOrigin:
+        """The origin of the joints at the indices ``cols``, in that order."""
+        return SampleOrigin(
+            self.lines, tuple(self.columns[c] for c in cols), self.written[:, list(cols)],
+            tuple(self.units[c] for c in cols), tuple(self.signs[c] for c in cols),
         )
-    where = describe_source(source)
-    for j, name in enumerate(joint_names):
-        for bad, bound, word in ((q[:, j] < lo[j] - 1e-12, lo[j], "below"),
-                                 (q[:, j] > hi[j] + 1e-12, hi[j], "above")):
-            if np.any(bad):
-                k = int(np.argmax(bad))
-                raise ConfigError(
-                    f"reference for {name}{where} is {word} its range of motion at t = "
-                    f"{t[k]:.2f} s: {math.degrees(q[k, j]):.2f} deg against the bound "
-                    f"{math.degrees(bound):.2f} deg"
-                )
+
+    def value_text(self, k: int, j: int) -> str:
+        """Sample k of joint j as messages give it: in deg, and as written when the file
+        writes it otherwise (in rad, or with the other sign)."""
+        written, unit, sign = float(self.written[k, j]), self.units[j], self.signs[j]
+        if unit == "deg":
+            ours = f"{_as_written(sign * written)} deg"
+        else:
+            ours = f"{math.degrees(sign * written):.6g} deg"
+        if unit == "deg" and sign == 1:
+            return ours
+        return f"{ours} ({_as_written(written)} {unit} as written)"
 
 
 #: rad, how far apart the first and last pose of a repeated sampled reference may be.
@@ -250,6 +364,8 @@ class SampledReference(_Sampled):
         q: (K, n) rad, the samples (a (K,) array is accepted for n = 1).
         repeat: periodic (True) or held at the ends (False).
         source: where the samples come from (e.g. "file knee.csv"), for messages.
+        origin: line, column and written value of every sample in that file (a reader
+            gives it), for messages; None for samples that come from no file.
     """
 
     joint_names: tuple[str, ...]
@@ -257,6 +373,7 @@ class SampledReference(_Sampled):
     q: np.ndarray
     repeat: bool = False
     source: str | None = None
+    origin: SampleOrigin | None = None
     _spline: CubicSpline = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -284,6 +401,17 @@ class SampledReference(_Sampled):
                 f"{list(names)}, got {q.shape}{where}"
             )
         _check_times(t, where)
+        if self.origin is not None:
+            if not isinstance(self.origin, SampleOrigin):
+                raise ConfigError(
+                    f"origin must be a SampleOrigin or None, got {type(self.origin).__name__}"
+                )
+            if self.origin.written.shape != q.shape:
+                raise ConfigError(
+                    f"origin must describe the {q.shape[0]} samples of the {n} joints "
+                    f"{list(names)}, got written values of shape {self.origin.written.shape}"
+                    f"{where}"
+                )
         bad = ~np.isfinite(q)
         if np.any(bad):
             k = int(np.argmax(bad.any(axis=1)))
@@ -353,16 +481,62 @@ class SampledReference(_Sampled):
     def check_within(
         self, q_min: Sequence[float], q_max: Sequence[float], resolution: float = 0.01
     ) -> None:
-        """ConfigError naming the joint, time and bound if q_ref leaves [q_min, q_max] (rad).
+        """ConfigError naming the joint, time, angle and range if q_ref leaves
+        [q_min, q_max] (rad, (n,) each).
 
-        Checks every sample and the spline every ``resolution`` s between the first and
-        the last sample (the holds outside repeat the end poses).
+        First the samples themselves: the earliest sample outside is named as given
+        (its time and angle as the file writes them, its line and column when read from
+        a file). Then, all samples inside, the spline every ``resolution`` s between the
+        first and the last sample, which may overshoot them: named at the interpolated
+        time, with the two samples around it. The holds outside repeat the end poses.
         """
         _check_resolution(resolution)
+        lo, hi = _bounds(self.joint_names, q_min, q_max)
+        self._check_samples(lo, hi)
         grid = np.arange(self.start_time, self.end_time, resolution)
-        t = np.union1d(grid, self.t)
-        q, _, _ = self(t)
-        _check_samples_within(self.joint_names, t, q, q_min, q_max, self.source)
+        q, _, _ = self(grid)
+        found = _first_outside(q, lo, hi)
+        if found is None:
+            return
+        k, j, word = found
+        after = int(np.searchsorted(self.t, grid[k], side="right"))
+        a, b = max(after - 1, 0), min(after, self.t.size - 1)
+        raise ConfigError(
+            f"reference for {self.joint_names[j]}{describe_source(self.source)} is {word} its "
+            f"range of motion at t = {grid[k]:.2f} s, where the spline between the samples at "
+            f"{self._sample_place(a)} and {self._sample_place(b)} overshoots them: "
+            f"{math.degrees(q[k, j]):.2f} deg, {_allowed(lo[j], hi[j])} (the samples are "
+            "inside; sample more densely or smooth the data)"
+        )
+
+    def _sample_place(self, k: int) -> str:
+        """Sample k as messages name it: 't = 0.05 s (line 3)', or '(sample 1)'."""
+        if self.origin is not None:
+            return f"t = {_as_written(self.t[k])} s (line {self.origin.lines[k]})"
+        return f"t = {self.t[k]:g} s (sample {k})"
+
+    def _check_samples(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """ConfigError naming the earliest sample outside [lo, hi] (rad, (n,) each)."""
+        found = _first_outside(self.q, lo, hi)
+        if found is None:
+            return
+        k, j, word = found
+        name = self.joint_names[j]
+        outside = int(np.sum((self.q[:, j] < lo[j] - BOUND_TOLERANCE)
+                             | (self.q[:, j] > hi[j] + BOUND_TOLERANCE)))
+        more = f"; first of {outside} samples outside" if outside > 1 else ""
+        origin = self.origin
+        if origin is not None:
+            where = (f"t = {_as_written(self.t[k])} s (line {origin.lines[k]}, column "
+                     f"{origin.columns[j]}{more})")
+            value = origin.value_text(k, j)
+        else:
+            where = f"t = {self.t[k]:g} s (sample {k}{more})"
+            value = f"{math.degrees(self.q[k, j]):.6g} deg"
+        raise ConfigError(
+            f"reference for {name}{describe_source(self.source)} is {word} its range of "
+            f"motion at {where}: {value}, {_allowed(lo[j], hi[j])}"
+        )
 
     def covers(self, t_end: float) -> bool:
         """True if the reference is defined from its samples up to t_end (s): always when
@@ -396,7 +570,9 @@ class SampledReference(_Sampled):
                 f"has {list(self.joint_names)}"
             )
         cols = [self.joint_names.index(j) for j in wanted]
-        return SampledReference(wanted, self.t, self.q[:, cols], self.repeat, self.source)
+        origin = self.origin.select(cols) if self.origin is not None else None
+        return SampledReference(wanted, self.t, self.q[:, cols], self.repeat, self.source,
+                                origin)
 
 
 def sampled_reference_deg(

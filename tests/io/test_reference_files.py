@@ -53,35 +53,52 @@ def _min_jerk(t: np.ndarray, via: list[tuple[float, tuple[float, ...]]]) -> np.n
 
 def knee_extension_csv_text() -> str:
     """K1-compatible: knee 90 -> 40 -> 90 deg over 6 s, 20 Hz."""
-    t = np.round(np.arange(121) * 0.05, 10)
+    t = np.round(np.arange(121) * EXAMPLE_DT, 10)
     via = [(0.0, (90.0,)), (0.5, (90.0,)), (2.5, (40.0,)), (3.5, (40.0,)), (5.5, (90.0,)),
            (6.0, (90.0,))]
     q = _min_jerk(t, via)
     lines = [
         "# Seated knee extension (K1): knee 90 -> 40 -> 90 deg; minimum-jerk moves of 2 s,",
         "# holds of 0.5 s, 1 s and 0.5 s. Our conventions: knee_flexion + flexion, 0 straight.",
-        "# Written by tests/test_reference_files.py (knee_extension_csv_text).",
+        "# Written by tests/io/test_reference_files.py (knee_extension_csv_text).",
         "time_s,knee_flexion_deg",
     ]
     lines += [f"{tk:.2f},{qk:.6f}" for tk, qk in zip(t, q[:, 0], strict=True)]
     return "\n".join(lines) + "\n"
 
 
-#: Our poses (rotation, abduction, flexion, knee, ankle) deg of the seated .mot example.
+#: Our poses (rotation, abduction, flexion, knee, ankle) deg of the seated .mot example
+#: (time s, pose): three movements, each from and back to the seated pose, one at a time so
+#: that no two of them combine badly on the seat. Hip flexion stays at 90 deg throughout
+#: (below 90 the knee goes down into the seat; above it the hip flexors must lift the whole
+#: leg), hip rotation never meets abduction (with the hip flexed that tilts the thigh into
+#: the seat), and the ankle dorsiflexes only with the knee flexed (with a near-straight
+#: knee the stretched calf does not let it).
 SEATED_VIA_DEG: list[tuple[float, tuple[float, ...]]] = [
-    (0.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (0.0, (0.0, 0.0, 90.0, 90.0, 0.0)),  # seated, at rest
     (0.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (2.5, (-10.0, 15.0, 85.0, 45.0, -15.0)),  # external rotation, abduction, extension
-    (3.5, (-10.0, 15.0, 85.0, 45.0, -15.0)),
-    (5.5, (5.0, 5.0, 90.0, 70.0, 10.0)),
-    (7.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (8.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (2.5, (0.0, 0.0, 90.0, 40.0, -15.0)),  # knee extension, toes pointed (plantarflexion)
+    (3.5, (0.0, 0.0, 90.0, 40.0, -15.0)),
+    (5.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (6.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (7.5, (-10.0, 0.0, 90.0, 90.0, 10.0)),  # external rotation, toes pulled up (knee bent)
+    (8.0, (-10.0, 0.0, 90.0, 90.0, 10.0)),
+    (9.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (10.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (11.5, (0.0, 15.0, 90.0, 90.0, 0.0)),  # abduction: the knee moves out along the seat
+    (12.0, (0.0, 15.0, 90.0, 90.0, 0.0)),
+    (13.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (14.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
 ]
+#: s, the sample interval of the example files (20 Hz).
+EXAMPLE_DT = 0.05
 
 
 def seated_leg_mot_text() -> str:
-    """OpenSim-style motion (Rajagopal2015 knee sign, degrees), right leg, 20 Hz, 8 s."""
-    t = np.round(np.arange(161) * 0.05, 10)
+    """OpenSim-style motion (Rajagopal2015 coordinates and knee sign, degrees), right leg,
+    20 Hz, 14 s; the header as OpenSim 4's inverse kinematics writes it."""
+    end = SEATED_VIA_DEG[-1][0]
+    t = np.round(np.arange(round(end / EXAMPLE_DT) + 1) * EXAMPLE_DT, 10)
     ours = _min_jerk(t, SEATED_VIA_DEG)
     rot, abd, flex, knee, ankle = ours.T
     # OpenSim columns from our angles: hip_adduction = -hip_abduction, the rest +1.
@@ -101,6 +118,13 @@ def seated_leg_mot_text() -> str:
         f"nRows={t.size}",
         f"nColumns={len(cols) + 1}",
         "inDegrees=yes",
+        "",
+        "Units are S.I. units (second, meters, Newtons, ...)",
+        "If the header above contains a line with 'inDegrees', this indicates whether "
+        "rotational values are in degrees (yes) or radians (no).",
+        "",
+        "Seated exercise for emsmpc problem L5 (examples/README.md); written by "
+        "tests/io/test_reference_files.py (seated_leg_mot_text).",
         "endheader",
         "\t".join(["time", *cols]),
     ]
@@ -444,7 +468,7 @@ def test_nan_in_a_column_not_requested_is_ignored(tmp_path):
 # -- range of motion and horizon -----------------------------------------------------------
 
 
-def test_out_of_range_reference_names_joint_time_and_bound(tmp_path):
+def test_out_of_range_reference_names_the_first_sample_outside(tmp_path):
     t = np.linspace(0.0, 2.0, 21)
     knee = 60.0 + 50.0 * np.sin(np.pi * t / 2.0) ** 2  # peaks at 110 deg at t = 1 s
     path = _write(tmp_path / "deep.csv", _csv({"knee_flexion_deg": knee}, t))
@@ -453,10 +477,117 @@ def test_out_of_range_reference_names_joint_time_and_bound(tmp_path):
         ref.check_within([0.0], [math.radians(100.0)])
     msg = str(err.value)
     assert "knee_flexion" in msg and "deep.csv" in msg and "above" in msg
-    assert "100.00 deg" in msg
-    t_cross = 2.0 / np.pi * np.arcsin(np.sqrt(0.8))  # 60 + 50 sin^2 = 100
-    assert abs(_time_in(msg) - t_cross) <= 0.011
+    assert "allowed 0.00 deg to 100.00 deg" in msg
+    # the spline crosses 100 deg at 0.705 s; the first sample above it is t = 0.8 s
+    assert _time_in(msg) == 0.8 and "(line 10, column knee_flexion_deg" in msg
+    assert f": {float(knee[8])!r} deg," in msg and "first of 5 samples outside" in msg
     assert ref.check_within([0.0], [math.radians(110.0) + 1e-9]) is None
+
+
+#: A knee motion at 20 Hz with one bad sample: 400 deg at t = 0.05 s.
+BAD_KNEE_DEG = (90.0, 400.0, 90.0, 88.0, 85.0, 85.0)
+BAD_KNEE_T = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25)
+
+
+def test_csv_sample_outside_the_range_is_reported_at_the_files_sample(tmp_path):
+    """A 400 deg sample: named at its own time, value, line and column, not where the
+    spline towards it crosses the bound (about 0.01 s)."""
+    from emsmpc.ocp import problems
+
+    rows = "\n".join(f"{tk:.3f},{v:.6f}" for tk, v in zip(BAD_KNEE_T, BAD_KNEE_DEG,
+                                                          strict=True))
+    path = _write(tmp_path / "spike.csv",
+                  "# one bad sample\ntime_s,knee_flexion_deg\n" + rows + "\n")
+    ref = load_reference(path, ["knee_flexion"])
+    with pytest.raises(ConfigError) as err:
+        problems.k1(reference=ref)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert msg == (
+        f"reference for knee_flexion (file {path}) is above its range of motion at "
+        "t = 0.05 s (line 4, column knee_flexion_deg): 400 deg, allowed 0.00 deg to "
+        "150.00 deg"
+    )
+
+
+def test_mot_sample_outside_the_range_is_reported_at_the_files_sample(tmp_path):
+    from emsmpc.ocp import problems
+
+    t = np.array(BAD_KNEE_T)
+    path = _write(tmp_path / "spike.mot", _mot({"knee_angle_r": np.array(BAD_KNEE_DEG)}, t))
+    ref = load_reference(path, ["knee_flexion"])
+    with pytest.raises(ConfigError) as err:
+        problems.k1(reference=ref)
+    msg = str(err.value)
+    lines = path.read_text().splitlines()
+    line = next(i for i, ln in enumerate(lines, start=1) if ln.startswith("0.05\t"))
+    assert msg == (
+        f"reference for knee_flexion (file {path}) is above its range of motion at "
+        f"t = 0.05 s (line {line}, column knee_angle_r): 400 deg, allowed 0.00 deg to "
+        "150.00 deg"
+    )
+
+
+def test_a_sample_in_radians_or_of_the_other_sign_is_given_in_deg_and_as_written(tmp_path):
+    t = np.array(BAD_KNEE_T)
+    rad = np.radians(BAD_KNEE_DEG)
+    sto = _write(tmp_path / "spike.sto", _mot({"knee_angle_r": rad}, t, header="inDegrees=no"))
+    with pytest.raises(ConfigError) as err:
+        load_reference(sto, ["knee_flexion"]).check_within([0.0], [math.radians(150.0)])
+    msg = str(err.value)
+    assert _time_in(msg) == 0.05 and f"400 deg ({float(rad[1])!r} rad as written)" in msg
+    csv_rad = _write(tmp_path / "spike.csv", _csv({"knee_flexion_rad": rad}, t))
+    with pytest.raises(ConfigError) as err:
+        load_reference(csv_rad, ["knee_flexion"]).check_within([0.0], [math.radians(150.0)])
+    assert "column knee_flexion_rad" in str(err.value)
+    assert f"400 deg ({float(rad[1])!r} rad as written)" in str(err.value)
+    # OpenSim's hip_adduction is minus our abduction: -50 in the file is abduction 50 deg
+    add = np.array([0.0, 0.0, -50.0, 0.0])
+    mot = _write(tmp_path / "abd.mot", _mot({"hip_adduction_r": add}, np.arange(4) * 0.5))
+    with pytest.raises(ConfigError) as err:
+        load_reference(mot, ["hip_abduction"]).check_within(
+            [math.radians(-20.0)], [math.radians(40.0)])
+    msg = str(err.value)
+    assert "reference for hip_abduction" in msg and "above" in msg and "t = 1 s" in msg
+    assert "column hip_adduction_r): 50 deg (-50 deg as written), allowed -20.00 deg to " \
+           "40.00 deg" in msg
+
+
+def test_the_earliest_sample_outside_is_named_whichever_joint(tmp_path):
+    t = np.round(np.arange(5) * 0.1, 10)  # written as 0.1, 0.2, ...
+    path = _write(tmp_path / "two.csv", _csv({
+        "knee_flexion_deg": np.array([90.0, 90.0, 90.0, 160.0, 90.0]),  # out at 0.3 s
+        "hip_flexion_deg": np.array([90.0, 120.0, 90.0, 90.0, 90.0]),  # out at 0.1 s
+    }, t))
+    ref = load_reference(path, ["knee_flexion", "hip_flexion"])
+    with pytest.raises(ConfigError) as err:
+        ref.check_within(np.radians([0.0, -30.0]), np.radians([150.0, 100.0]))
+    msg = str(err.value)
+    assert "reference for hip_flexion" in msg and _time_in(msg) == 0.1
+    assert "(line 3, column hip_flexion_deg): 120 deg" in msg
+    # select keeps where each sample came from
+    with pytest.raises(ConfigError) as err:
+        ref.select(["knee_flexion"]).check_within([0.0], [math.radians(150.0)])
+    assert "t = 0.3 s (line 5, column knee_flexion_deg): 160 deg" in str(err.value)
+
+
+def test_spline_overshoot_between_samples_inside_is_still_caught(tmp_path):
+    """Every sample within 100 deg, but the spline rises past it between the last two
+    rising samples: named at the interpolated time, with the samples around it."""
+    t = np.arange(7) * 0.1
+    knee = np.array([60.0, 70.0, 80.0, 90.0, 100.0, 100.0, 100.0])
+    path = _write(tmp_path / "over.csv", _csv({"knee_flexion_deg": knee}, t))
+    ref = load_reference(path, ["knee_flexion"])
+    with pytest.raises(ConfigError) as err:
+        ref.check_within([0.0], [math.radians(100.0)])
+    msg = str(err.value)
+    assert "reference for knee_flexion" in msg and "over.csv" in msg and "above" in msg
+    assert 0.4 < _time_in(msg) < 0.5
+    assert "between the samples at t = 0.4 s (line 6) and t = 0.5 s (line 7)" in msg
+    assert "allowed 0.00 deg to 100.00 deg" in msg
+    peak = np.degrees(ref(np.linspace(0.4, 0.5, 1001))[0]).max()
+    assert peak > 100.0
+    assert ref.check_within([0.0], [math.radians(peak) + 1e-9]) is None
 
 
 def test_reference_shorter_than_the_horizon_is_rejected(motion):
@@ -595,9 +726,11 @@ def test_seated_mot_example_loads_and_l5_accepts_it():
 
     ref = load_reference(SEATED_MOT, JOINT_NAMES)
     assert ref.joint_names == JOINT_NAMES
-    # at t = 2.5 s the pose is the second via-pose, in our conventions
-    np.testing.assert_allclose(np.degrees(ref(2.5)[0]), SEATED_VIA_DEG[2][1], atol=1e-9)
+    assert ref.end_time == pytest.approx(SEATED_VIA_DEG[-1][0])
+    # at every via-pose's time the pose is that via-pose, in our conventions
+    for when, pose in SEATED_VIA_DEG:
+        np.testing.assert_allclose(np.degrees(ref(when)[0]), pose, atol=1e-9)
     l5 = problems.l5(reference=ref)
     assert l5.reference is ref
     sub = ref.select(("knee_flexion",))
-    np.testing.assert_allclose(np.degrees(sub(2.5)[0]), [45.0], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(sub(2.5)[0]), [40.0], atol=1e-9)

@@ -10,7 +10,14 @@ import pytest
 from scipy.optimize import brentq
 
 from emsmpc.errors import ConfigError
-from emsmpc.ocp.references import Move, ViaPoseReference, via_pose_reference_deg
+from emsmpc.ocp.references import (
+    Move,
+    SampledReference,
+    SampleOrigin,
+    ViaPoseReference,
+    sampled_reference_deg,
+    via_pose_reference_deg,
+)
 
 JOINTS = ("knee_flexion", "ankle_dorsiflexion")
 START_DEG = (10.0, -20.0)
@@ -206,7 +213,7 @@ def test_check_within_names_joint_time_and_lower_bound():
         r.check_within([0.0], [math.radians(150.0)])
     msg = str(err.value)
     assert "knee_flexion" in msg and "below" in msg
-    assert "0.00 deg" in msg
+    assert "allowed 0.00 deg to 150.00 deg" in msg
     assert abs(_time_in(msg) - t_cross) <= 0.011, (msg, t_cross)
 
 
@@ -230,6 +237,103 @@ def test_check_within_names_the_joint_that_leaves_the_upper_bound():
 def test_check_within_passes_inside_and_on_the_bound(ref):
     assert ref.check_within(np.radians([10.0, -20.0]), np.radians([50.0, 30.0])) is None
     assert ref.check_within(np.radians([0.0, -40.0]), np.radians([150.0, 40.0])) is None
+
+
+def test_check_within_needs_one_bound_per_joint(ref):
+    with pytest.raises(ConfigError, match=r"q_min and q_max must give 2 bounds \(rad\)"):
+        ref.check_within([0.0], [1.0])
+
+
+# -- check_within of sampled references: the samples first, then the spline between ------
+
+
+def test_a_sample_outside_is_named_at_the_sample_not_where_the_spline_crosses():
+    """400 deg at t = 0.05 s: the spline towards it leaves [0, 150] deg at about 0.01 s,
+    but the sample is what the data says; it is named with its time, index and value."""
+    r = sampled_reference_deg(("knee_flexion",), [0.0, 0.05, 0.1, 0.15, 0.2],
+                              [90.0, 400.0, 90.0, 88.0, 90.0])
+    assert np.degrees(r(0.02)[0][0]) > 150.0  # the spline is outside before the sample
+    with pytest.raises(ConfigError) as err:
+        r.check_within([0.0], [math.radians(150.0)])
+    assert str(err.value) == (
+        "reference for knee_flexion is above its range of motion at t = 0.05 s (sample 1): "
+        "400 deg, allowed 0.00 deg to 150.00 deg"
+    )
+
+
+def test_the_earliest_sample_outside_is_named_and_the_others_counted():
+    r = sampled_reference_deg(("knee_flexion", "ankle_dorsiflexion"), [0.0, 1.0, 2.0, 3.0],
+                              [[90.0, 0.0], [90.0, -60.0], [-5.0, -70.0], [90.0, 0.0]],
+                              source="test data")
+    with pytest.raises(ConfigError) as err:
+        r.check_within(np.radians([0.0, -40.0]), np.radians([150.0, 20.0]))
+    msg = str(err.value)
+    assert msg.startswith("reference for ankle_dorsiflexion (test data) is below its range "
+                          "of motion at t = 1 s (sample 1; first of 2 samples outside): "
+                          "-60 deg, allowed -40.00 deg to 20.00 deg")
+
+
+def test_spline_overshoot_between_samples_inside_is_named_with_both_samples():
+    r = sampled_reference_deg(("knee_flexion",), [0.0, 1.0, 2.0, 3.0, 4.0],
+                              [0.0, 50.0, 100.0, 100.0, 100.0])
+    with pytest.raises(ConfigError) as err:
+        r.check_within([0.0], [math.radians(100.0)])
+    msg = str(err.value)
+    assert 2.0 < _time_in(msg) < 3.0 and "above" in msg
+    assert "between the samples at t = 2 s (sample 2) and t = 3 s (sample 3)" in msg
+    assert "allowed 0.00 deg to 100.00 deg" in msg
+
+
+def test_sampled_check_within_passes_inside():
+    r = sampled_reference_deg(("knee_flexion",), [0.0, 1.0, 2.0], [90.0, 40.0, 90.0],
+                              repeat=True)
+    assert r.check_within([0.0], [math.radians(150.0)]) is None
+
+
+def _origin(**change: object) -> SampleOrigin:
+    kw: dict[str, object] = {
+        "lines": np.array([3, 4, 5]), "columns": ("knee_angle_r",),
+        "written": np.array([[-90.0], [-400.0], [-90.0]]), "units": ("deg",), "signs": (-1,),
+    }
+    kw.update(change)
+    return SampleOrigin(**kw)  # type: ignore[arg-type]
+
+
+def test_sample_origin_names_line_column_and_the_written_value():
+    r = SampledReference(("knee_flexion",), np.array([0.0, 0.05, 0.1]),
+                         np.radians([90.0, 400.0, 90.0]), source="file x.mot",
+                         origin=_origin())
+    with pytest.raises(ConfigError) as err:
+        r.check_within([0.0], [math.radians(150.0)])
+    assert str(err.value) == (
+        "reference for knee_flexion (file x.mot) is above its range of motion at t = 0.05 s "
+        "(line 4, column knee_angle_r): 400 deg (-400 deg as written), allowed 0.00 deg to "
+        "150.00 deg"
+    )
+    assert r.origin is not None and not r.origin.written.flags.writeable
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"written": np.zeros((2, 1))}, r"written \(K, n\) = \(3, 1\)"),
+        ({"units": ("deg", "rad")}, "one unit and sign per column"),
+        ({"units": ("grad",)}, r"units must be among \['deg', 'rad'\], got \['grad'\]"),
+        ({"signs": (2,)}, r"signs must be \+1 or -1, got \[2\]"),
+    ],
+)
+def test_sample_origin_is_validated(change, message):
+    with pytest.raises(ConfigError, match=message):
+        _origin(**change)
+
+
+def test_sample_origin_must_match_the_samples():
+    with pytest.raises(ConfigError, match="origin must describe the 2 samples"):
+        SampledReference(("knee_flexion",), np.array([0.0, 1.0]), np.zeros(2),
+                         origin=_origin())
+    with pytest.raises(ConfigError, match="origin must be a SampleOrigin or None, got dict"):
+        SampledReference(("knee_flexion",), np.array([0.0, 1.0]), np.zeros(2),
+                         origin={"lines": [1, 2]})  # type: ignore[arg-type]
 
 
 # -- call shapes ---------------------------------------------------------------------------
