@@ -45,7 +45,7 @@ Peers:
   u0 = u_prev at every stage.
 * :class:`OptiMsController` -- what a user writes by hand with ``casadi.Opti``: multiple
   shooting, x_{k+1} = F(x_k, r_k, p) with F = M explicit RK4 substeps of the ODE over dt
-  (M = :func:`emsmpc.ocp.transcription.default_substeps` of the planning problem: K1 1,
+  (M = :func:`emsmpc.ocp.integrators.default_substeps` of the planning problem: K1 1,
   L5 30), the same cost and bounds (as Opti constraints), Ipopt with its defaults, built
   once with ``opti.parameter`` for x0, the reference window, u_prev and p. Warm start:
   the previous solution shifted by one stage (the last stage repeated), x_0 set to x_hat;
@@ -70,8 +70,8 @@ import numpy as np
 
 from emsmpc.controllers.receding import Plan, RecedingHorizonController, planning_problem
 from emsmpc.ocp.costs import TrackingCost, tracking_cost
+from emsmpc.ocp.integrators import default_substeps
 from emsmpc.ocp.problems import Problem
-from emsmpc.ocp.transcription import default_substeps
 
 #: Ipopt's console output off (the option set the brief and do-mpc's docs give).
 QUIET_IPOPT = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"}

@@ -1,7 +1,7 @@
 """Per-step time and tracking of the MPC controllers in the reference closed loop.
 
 For each case (problem, controller) the controller is built once (its build time is
-reported) and run in the closed loop of reference-problems.md (plant 20 % weaker,
+reported) and run in the closed loop of docs/problems.md (plant 20 % weaker,
 piecewise recruitment, fatigue, the nominal noise case, seed 0) with a relaxed deadline
 (10 s), so that every sample is planned and the timing distribution is that of the
 solver, not of the fallbacks. Reported per case, over all samples after the first

@@ -64,14 +64,10 @@ import numpy as np
 from _common import machine_info
 
 from emsmpc.ocp import problems
+from emsmpc.ocp.integrators import default_substeps, stiffness
 from emsmpc.ocp.offline import OfflineOptimizer
 from emsmpc.ocp.solvers import FatropOptions, IpoptOptions, SqpOptions
-from emsmpc.ocp.transcription import (
-    TranscriptionOptions,
-    default_substeps,
-    stiffness,
-    transcribe,
-)
+from emsmpc.ocp.transcription import TranscriptionOptions, transcribe
 
 RESULTS = Path(__file__).resolve().parent / "results"
 FACTORIES = {"K1": problems.k1, "L5": problems.l5}

@@ -38,7 +38,7 @@ discarded by the base class anyway (deadline fallback), so this only bounds the 
 a step that hits it is reported with that status (its time is censored at ~10 s).
 
 The closed loop is ``benchmarks/mpc_step.py``'s: the reference closed loop of
-reference-problems.md (plant 20 % weaker, piecewise recruitment, the nominal noise case,
+docs/problems.md (plant 20 % weaker, piecewise recruitment, the nominal noise case,
 seed 0), deadline relaxed to 10 s so every sample is planned. Per case: build time (s),
 the first step (warm-up, ms) on its own, then per-step time (ms: min, median, p90, p99,
 max), the steps above the 20 ms sample (count, median and max factor over 20 ms), the

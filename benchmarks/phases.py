@@ -1,6 +1,6 @@
 """Where an RTI step's time goes, phase by phase, and what each speed-up bought.
 
-For K1 and L5 (reference-problems.md), each phase is timed on its own, repeated, with
+For K1 and L5 (docs/problems.md), each phase is timed on its own, repeated, with
 the warm-up calls excluded (and reported), as distributions (min, median, p90, p99, max):
 
 1. build: problem and model, transcription, RTI controller (total), the C compile of
@@ -37,14 +37,13 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import osqp
-import scipy.sparse as sp
 from _common import machine_info, quantiles_ms, script_parser, write_results
 
-from emsmpc.controllers.linearisation import StageLinearisation
 from emsmpc.controllers.rti import RtiController
 from emsmpc.ocp import problems
 from emsmpc.ocp.offline import OfflineOptimizer
+from emsmpc.ocp.qp import StageLinearisation
+from emsmpc.ocp.qp.backends import OSQP_SETTINGS, OsqpBackend
 from emsmpc.sim.closed_loop import closed_loop
 
 RELAXED_S = 10.0
@@ -80,7 +79,7 @@ def build_phase(name: str, N: int | None, cold_compile: bool) -> tuple[dict, Rti
                 t0 = time.perf_counter()
                 cold = RtiController(problem, deadline_s=RELAXED_S)
                 out["rti_cold_s"] = time.perf_counter() - t0
-                out["compile_cold_s"] = cold._stage_lin.compile_time_s
+                out["compile_cold_s"] = cold.qp_problem.compile_time_s
             finally:
                 if old is None:
                     del os.environ["EMSMPC_CACHE_DIR"]
@@ -90,7 +89,7 @@ def build_phase(name: str, N: int | None, cold_compile: bool) -> tuple[dict, Rti
     ctrl = RtiController(problem, deadline_s=RELAXED_S)
     out["rti_cached_s"] = time.perf_counter() - t0
     out["transcription_s"] = ctrl.transcription.build_time_s
-    out["compile_status"] = ctrl._stage_lin.status
+    out["compile_status"] = ctrl.qp_problem.linearisation_status
     t0 = time.perf_counter()
     RtiController(problem, deadline_s=RELAXED_S, linearisation="horizon")
     out["rti_horizon_sx_s"] = time.perf_counter() - t0
@@ -130,9 +129,10 @@ def horizon_phase(ctrl: RtiController, reps: int) -> dict:
     """The linearisation of the whole horizon, each variant, with Python conversions."""
     tr = ctrl.transcription
     w, P = ctrl._w.copy(), tr_P(ctrl)
-    mx = ctrl._lin  # MX whole horizon (the compiled controller keeps it for its checks)
+    qp = ctrl.qp_problem
+    mx = qp._lin  # MX whole horizon (the compiled route keeps it for its checks)
     sx = mx.expand()
-    cond = ctrl._condenser
+    cond = qp._condenser
 
     def whole(F):
         def run():
@@ -150,70 +150,58 @@ def horizon_phase(ctrl: RtiController, reps: int) -> dict:
         lin = StageLinearisation(tr, mode)
         out[f"stages_{mode}"] = timed(lambda lin=lin: lin(w, P), reps)
         out[f"stages_{mode}_status"] = lin.status
-    blocks = ctrl._stage_lin(w, P)
+    blocks = qp._stage_lin(w, P)
     out["condense_from_stages"] = timed(lambda: cond.condense_stages(w, P, *blocks), reps)
     out["gradient_affine"] = timed(
-        lambda: ctrl._grad_H @ w + ctrl._grad_G @ P + ctrl._grad_c, reps)
+        lambda: qp._grad_H @ w + qp._grad_G @ P + qp._grad_c, reps)
     out["reference_window_table"] = timed(lambda: ctrl.reference_window(1.0), reps)
     table, ctrl._ref_table = ctrl._ref_table, None
     out["reference_window_direct"] = timed(lambda: ctrl.reference_window(1.0), reps)
     ctrl._ref_table = table
     out["n_w"], out["n_g"], out["jacobian_nnz"] = tr.n_w, int(tr.lbg.size), int(Jv.size)
-    out["qp_variables"], out["qp_rows"] = int(ctrl._n_v), int(ctrl._n_g)
+    out["qp_variables"], out["qp_rows"] = qp.n_v, qp.n_g
     return out
 
 
 class _Recorder:
-    """Wraps the controller's OSQP object and keeps every QP it is given."""
+    """Stands in for the QP's backend: keeps every QP it is given, then solves it."""
 
-    def __init__(self, inner: osqp.OSQP, qps: list) -> None:
+    def __init__(self, inner, qps: list) -> None:
         self.inner, self.qps = inner, qps
 
-    def update(self, q, l, u, Ax) -> None:
-        self.qps.append((q.copy(), l.copy(), u.copy(), Ax.copy()))
-        self.inner.update(q=q, l=l, u=u, Ax=Ax)
+    def reset(self) -> None:
+        self.inner.reset()
 
-    def solve(self, **kw):
-        return self.inner.solve(**kw)
+    def solve(self, q, J_values, lo, hi):
+        self.qps.append((q.copy(), J_values.copy(), lo.copy(), hi.copy()))
+        return self.inner.solve(q, J_values, lo, hi)
 
 
 def record_qps(problem, duration: float, **kw) -> tuple[list, RtiController]:
     """The QPs an RTI-OSQP closed loop solves over ``duration`` s (reference loop)."""
     ctrl = RtiController(problem, deadline_s=RELAXED_S, **kw)
     qps: list = []
-    setup = ctrl._setup_osqp
-
-    def recording_setup(q, lo, hi):
-        setup(q, lo, hi)
-        ctrl._osqp = _Recorder(ctrl._osqp, qps)
-
-    ctrl._setup_osqp = recording_setup
+    ctrl.qp_problem.backend = _Recorder(ctrl.qp_problem.backend, qps)
     ctrl.reset(problem.x0)
     closed_loop(problem, ctrl, duration=duration, seed=0)
     return qps, ctrl
 
 
 def replay(ctrl: RtiController, qps: list, settings: dict, mode: str) -> dict:
-    """OSQP on the recorded QPs: "warm" (one object, update per QP, its previous
+    """OSQP on the recorded QPs: "warm" (one backend, update per QP, its previous
     solution as the start), "cold" (a new set-up per QP)."""
-    P = sp.triu(ctrl._H, format="csc")
-    A = ctrl._A.copy()
-    s = {**ctrl._settings, **settings}
+    structure = ctrl.qp_problem.structure
+    s = {**OSQP_SETTINGS, **settings}
     times, iters, ok = [], [], 0
-    solver = None
-    for q, lo, hi, Ax in qps:
+    backend = None
+    for q, J_values, lo, hi in qps:
         t0 = time.perf_counter()
-        if mode == "cold" or solver is None:
-            A.data[:] = Ax
-            solver = osqp.OSQP()
-            solver.setup(P, q, A, lo, hi, **s)
-        else:
-            solver.update(q=q, l=lo, u=hi, Ax=Ax)
-        r = solver.solve(raise_error=False)
+        if mode == "cold" or backend is None:
+            backend = OsqpBackend(structure, s)
+        sol = backend.solve(q, J_values, lo, hi)
         times.append(time.perf_counter() - t0)
-        iters.append(int(r.info.iter))
-        ok += r.info.status_val in (osqp.SolverStatus.OSQP_SOLVED,
-                                    osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+        iters.append(sol.iterations)
+        ok += sol.status in ("solved", "solved inaccurate")
     return {**quantiles_ms(times[1:]), "iterations_median": float(np.median(iters[1:])),
             "iterations_p90": float(np.percentile(iters[1:], 90)), "solved": ok,
             "qps": len(qps)}
@@ -227,12 +215,12 @@ def qp_phase(name: str, N: int | None, duration: float) -> dict:
         "condensed_warm_check5": replay(ctrl, qps, {}, "warm"),
         "condensed_warm_check25": replay(ctrl, qps, {"check_termination": 25}, "warm"),
         "condensed_cold": replay(ctrl, qps, {}, "cold"),
-        "qp_variables": int(ctrl._n_v), "qp_rows": int(ctrl._n_g),
+        "qp_variables": ctrl.qp_problem.n_v, "qp_rows": ctrl.qp_problem.n_g,
     }
     if ctrl.transcription.xc_idx is not None:
         full_qps, full = record_qps(problem, min(duration, 1.0), condense=False)
         out["full_warm_check5"] = replay(full, full_qps, {}, "warm")
-        out["full_qp_variables"] = int(full._n_v)
+        out["full_qp_variables"] = full.qp_problem.n_v
     return out
 
 
@@ -254,7 +242,7 @@ def loop_phase(name: str, N: int | None, duration: float, **kw) -> dict:
 
 def offline_phase(name: str, quick: bool) -> dict:
     problem = problems.PROBLEMS[name]()
-    duration = 0.2 if quick else None  # one reference period
+    duration = 0.2 if quick else problem.reference.period  # one reference period
     t0 = time.perf_counter()
     opt = OfflineOptimizer(problem, duration=duration)
     build = time.perf_counter() - t0

@@ -4,7 +4,7 @@ Question: how does the real-time iteration's cost per sample grow with the horiz
 with the number of free joints, and where does it cross the 20 ms sample period?
 
 Every case runs ``RtiController(problem, deadline_s=10.0)`` (OSQP, the default
-transcription) in the closed loop of reference-problems.md exactly as
+transcription) in the closed loop of docs/problems.md exactly as
 ``benchmarks/mpc_step.py`` does (``closed_loop``: plant 20 % weaker, piecewise
 recruitment, nominal noise, seed 0); the relaxed deadline makes every sample planned, so
 the distribution is the solver's, not the fallbacks'. Series:

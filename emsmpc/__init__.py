@@ -1,11 +1,78 @@
 """emsmpc: optimal control and MPC of electrical muscle stimulation for the lower limb.
 
-Data flows one way: ``models`` -> ``ocp`` -> ``controllers`` -> ``sim`` ->
-``io`` / CLI / benchmarks. See the README and docs in each subpackage.
+The main tasks without deep imports::
+
+    import emsmpc as em
+    leg = em.LowerLimb(em.Subject(mass=75.0, height=1.75))      # the rigid 5-DoF leg
+    problem = em.problems.k1()                                   # or l5(), chain(...)
+    solution = em.optimize(problem)                              # offline
+    ctrl = em.RtiController(problem)                             # the MPC loop
+    trace = em.closed_loop(problem, ctrl)                        # against the test plant
+
+Data flows one way: ``models`` -> ``ocp`` -> ``controllers`` -> ``sim`` -> ``io`` / CLI /
+benchmarks; each subpackage's ``__init__`` lists its public names.
 """
 
-from emsmpc.errors import ConfigError, EmsmpcError, ModelError, SubjectError
+from emsmpc.controllers import (
+    Command,
+    DisturbanceEKF,
+    FallbackReason,
+    Measurement,
+    NmpcController,
+    RtiController,
+    SafetyLimits,
+    Status,
+)
+from emsmpc.errors import (
+    ConfigError,
+    EmsmpcError,
+    ModelError,
+    PlantError,
+    SubjectError,
+)
+from emsmpc.io import load_reference, load_subject
+from emsmpc.models import DeviceProfile, LegModel, LowerLimb, Subject
+from emsmpc.ocp import (
+    OfflineOptimizer,
+    Problem,
+    Solution,
+    check_reachability,
+    optimize,
+    problems,
+)
+from emsmpc.sim import ClosedLoopSettings, ClosedLoopTrace, Plant, closed_loop
 
 __version__ = "0.1.0"
 
-__all__ = ["ConfigError", "EmsmpcError", "ModelError", "SubjectError", "__version__"]
+__all__ = [
+    "ClosedLoopSettings",
+    "ClosedLoopTrace",
+    "Command",
+    "ConfigError",
+    "DeviceProfile",
+    "DisturbanceEKF",
+    "EmsmpcError",
+    "FallbackReason",
+    "LegModel",
+    "LowerLimb",
+    "Measurement",
+    "ModelError",
+    "NmpcController",
+    "OfflineOptimizer",
+    "Plant",
+    "PlantError",
+    "Problem",
+    "RtiController",
+    "SafetyLimits",
+    "Solution",
+    "Status",
+    "Subject",
+    "SubjectError",
+    "__version__",
+    "check_reachability",
+    "closed_loop",
+    "load_reference",
+    "load_subject",
+    "optimize",
+    "problems",
+]

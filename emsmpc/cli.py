@@ -56,10 +56,9 @@ def _model(args: argparse.Namespace) -> int:
                 )
     print(model_report(leg, q))
     if args.urdf:
-        path = Path(args.urdf)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        leg.to_urdf(path)
-        print(f"URDF written to {path}")
+        from emsmpc.io.urdf_files import write_urdf
+
+        print(f"URDF written to {write_urdf(leg, args.urdf)}")
     return 0
 
 
@@ -160,7 +159,7 @@ def _optimize(args: argparse.Namespace) -> int:
         duration = defaults.duration
         if defaults.note:
             notes.append(f"note: {defaults.note.replace('(duration=', '(--duration ')}")
-    N = horizon_for(problem, duration)  # ConfigError for a bad --duration
+    N = horizon_for(problem, duration, "--duration")  # ConfigError for a bad one
     horizon = N * problem.dt
     if abs(horizon - duration) > 1e-9:
         notes.append(f"note: --duration {duration:g} s rounded to {N} samples = {horizon:g} s")

@@ -97,7 +97,9 @@ class EstimateResult:
         innovation: (2 nq,) y - y_predicted [rad, rad/s]; NaN when not corrected.
         covariance_diag: (nx + nq,) the diagonal of the posterior covariance of [x; d].
         corrected: whether the measurement was used.
-        reason: why it was not ("invalid_measurement", "rejected", ...), else None.
+        reason: why it was not: "predict_only" (asked so), "invalid_measurement"
+            (not finite or the wrong shape), "singular_innovation" or
+            "correction_failed" (numerical trouble); None when corrected.
         nis: normalised innovation squared y' S^-1 y (chi^2 with 2 nq dof if the
             filter is consistent); NaN when not corrected.
         t: s, the measurement's time stamp (NaN without a measurement).

@@ -1,19 +1,22 @@
 """The safety layer: the one limiter between any controller and the stimulator.
 
 The stimulation that leaves the toolbox drives current into a person, so every
-command goes through :class:`SafetyLayer` (design.md, "Safety principles"). A typical
-step of a controller::
+command goes through :class:`SafetyLayer`: one limiter on every path to the stimulator.
+A typical step of a controller::
 
     reason = safety.check_measurement(meas, t_now)
     if reason is not None:                         # NaN, inf, implausible, stale
         u = safety.ramp_down(u_prev)
         return safety.command(u, Status.FALLBACK_RAMP, reason)
-    u, limited = safety.limit(u_request, u_prev)   # bounds, rate, device units, electrodes
-    u, stopped = safety.rom_guard(meas.q, u)       # groups pushing a joint out of its RoM
+    u, stopped = safety.rom_guard(meas.q, u_request)  # groups pushing a joint out of its RoM
+    u, limited = safety.limit(u, u_prev)           # bounds, rate, device units, electrodes
     status = Status.STOPPED if stopped.any() else Status.OK
     return safety.command(u, status, limited=limited | stopped)
 
-Decisions (each is tested in tests/test_safety.py)
+The RoM guard comes first so that whatever it leaves, the limiter has the last word
+(the order :class:`~emsmpc.controllers.receding.RecedingHorizonController` uses).
+
+Decisions (each is tested in tests/controllers/test_safety.py)
 --------------------------------------------------
 Limiter (:meth:`SafetyLayer.limit`), applied in this order per channel:
 

@@ -143,6 +143,17 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
         lines.append(f"fallbacks: none (0 of {steps} samples)")
     statuses = ", ".join(f"{k} {v}" for k, v in sorted(m["statuses"].items()))
     lines.append(f"statuses: {statuses}")
+    info = m.get("controller_info", {})
+    if "linearisation_status" in info:
+        status = info["linearisation_status"]
+        how = {"compiled": "generated C, compiled for this run",
+               "cached": "generated C, from the cache"}.get(
+            status, f"CasADi's virtual machine ({status}): slower than generated C")
+        lines.append(f"linearisation: {how}")
+    if m.get("verdict", "ok") != "ok":
+        banner = "FAILED RUN: " + "; ".join(
+            r for r in m["verdict_reasons"] if not r.startswith("note:"))
+        lines = [banner, *lines, banner]
     return "\n".join(lines)
 
 

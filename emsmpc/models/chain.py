@@ -11,7 +11,7 @@ offset) sits between {0} and the first DH row. Link i is the body carried by
 frame {i}; its centre of mass and inertia are given in frame {i}.
 
 The chain is inert data: :func:`leg5_chain` fills in the paper's Table 2 with
-the corrections of ``reference-problems.md`` (each documented where it is
+the corrections of ``docs/problems.md`` (each documented where it is
 made), and :mod:`emsmpc.models.kinematics` turns any such chain into CasADi
 expressions, so another joint order needs no code change.
 """
@@ -214,7 +214,7 @@ def _principal_inertia(seg: Segment) -> tuple[tuple[float, float, float], ...]:
 
 DEG = math.pi / 180.0
 
-#: Range of motion (deg) of reference-problems.md / the paper's Table 2.
+#: Range of motion (deg) of docs/problems.md / the paper's Table 2.
 LEG5_ROM_DEG: dict[str, tuple[float, float]] = {
     "hip_rotation": (-50.0, 40.0),
     "hip_abduction": (-20.0, 40.0),

@@ -56,6 +56,7 @@ from emsmpc.models.muscle import (
     recruitment_smooth,
     stimulation_for_recruitment,
 )
+from emsmpc.models.numeric import NumericFunction
 from emsmpc.models.passive import PassiveParameters, passive_torque
 from emsmpc.models.posture import Posture
 from emsmpc.models.recursive import rnea
@@ -336,11 +337,11 @@ class LegModel:
         tau_g = -rnea(chain, gravity, q, ca.SX.zeros(5), ca.SX.zeros(5))[idx]
 
         xdot = ca.cse(ca.vertcat(qd_f, qdd, *adot, *fitdot))
-        self.ode = ca.Function(
+        self.ode = NumericFunction(ca.Function(
             "leg_ode", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"],
             {"default_in": [0.0, 0.0, 0.0]},
-        )
-        self.outputs = ca.Function(
+        ))
+        self.outputs = NumericFunction(ca.Function(
             "leg_outputs",
             [x, u, p],
             [qdd, tau_m[idx], tau_p[idx], tau_s[idx], tau_free, f_s, d_s, q, qd, tau_g],
@@ -348,10 +349,11 @@ class LegModel:
             ["qdd", "tau_muscle", "tau_passive", "tau_seat", "tau_total",
              "seat_force", "seat_depth", "q_full", "qd_full", "tau_gravity"],
             {"default_in": [0.0, 0.0, 0.0]},
-        )
+        ))
         T = self.limb.kinetic_energy(q, qd)
         V = self.limb.potential_energy(q)
-        self.energy = ca.Function("leg_energy", [x], [T, V], ["x"], ["T", "V"])
+        self.energy = NumericFunction(
+            ca.Function("leg_energy", [x], [T, V], ["x"], ["T", "V"]))
 
     def _free_dynamics(self, q: ca.SX, qd: ca.SX, tau_free: ca.SX) -> ca.SX:
         chain, gravity, idx = self.limb.chain, self.limb.gravity, self._free_idx

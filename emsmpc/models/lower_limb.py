@@ -18,7 +18,6 @@ import time
 from collections.abc import Sequence
 from enum import Enum
 from functools import cached_property
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -27,6 +26,7 @@ from emsmpc.errors import ModelError, parse_choice
 from emsmpc.models.chain import KinematicChain, leg5_chain
 from emsmpc.models.kinematics import frame_transforms, point_jacobian, point_position
 from emsmpc.models.lagrange import LagrangianTerms, christoffel_coriolis, lagrangian_terms
+from emsmpc.models.numeric import NumericFunction
 from emsmpc.models.posture import Posture
 from emsmpc.models.recursive import aba, rnea
 from emsmpc.models.subject import Subject
@@ -148,29 +148,28 @@ class LowerLimb:
         tau = ca.SX.sym("tau", n)
         poses = frame_transforms(self.chain, q)
         names = [f"T{i}" for i in range(1, n + 2)]
-        self.forward_kinematics = ca.Function(
-            "forward_kinematics", [q], poses, ["q"], names
-        )
-        self.mass_matrix = ca.Function("mass_matrix", [q], [t.D], ["q"], ["D"])
-        self.gravity_torque = ca.Function("gravity_torque", [q], [t.g], ["q"], ["g"])
-        self.coriolis_torque = ca.Function(
-            "coriolis_torque", [q, qd], [t.Cqd], ["q", "qd"], ["Cqd"]
-        )
+        F = ca.Function
+        self.forward_kinematics = NumericFunction(
+            F("forward_kinematics", [q], poses, ["q"], names))
+        self.mass_matrix = NumericFunction(F("mass_matrix", [q], [t.D], ["q"], ["D"]))
+        self.gravity_torque = NumericFunction(F("gravity_torque", [q], [t.g], ["q"], ["g"]))
+        self.coriolis_torque = NumericFunction(
+            F("coriolis_torque", [q, qd], [t.Cqd], ["q", "qd"], ["Cqd"]))
         if self.bias_method is BiasMethod.RNEA:
             h = rnea(self.chain, self.gravity, q, qd, ca.SX.zeros(n))
             tau_id = rnea(self.chain, self.gravity, q, qd, qdd)
         else:
             h = t.Cqd + t.g
             tau_id = t.D @ qdd + h
-        self.nonlinear_effects = ca.Function(
-            "nonlinear_effects", [q, qd], [h], ["q", "qd"], ["h"]
-        )
-        self.inverse_dynamics = ca.Function(
-            "inverse_dynamics", [q, qd, qdd], [tau_id], ["q", "qd", "qdd"], ["tau"]
-        )
-        self.kinetic_energy = ca.Function("kinetic_energy", [q, qd], [t.T], ["q", "qd"], ["T"])
-        self.potential_energy = ca.Function("potential_energy", [q], [t.V], ["q"], ["V"])
-        self.forward_dynamics = self._forward_dynamics(q, qd, tau, t.D, h)
+        self.nonlinear_effects = NumericFunction(
+            F("nonlinear_effects", [q, qd], [h], ["q", "qd"], ["h"]))
+        self.inverse_dynamics = NumericFunction(
+            F("inverse_dynamics", [q, qd, qdd], [tau_id], ["q", "qd", "qdd"], ["tau"]))
+        self.kinetic_energy = NumericFunction(
+            F("kinetic_energy", [q, qd], [t.T], ["q", "qd"], ["T"]))
+        self.potential_energy = NumericFunction(
+            F("potential_energy", [q], [t.V], ["q"], ["V"]))
+        self.forward_dynamics = NumericFunction(self._forward_dynamics(q, qd, tau, t.D, h))
 
     def _forward_dynamics(
         self, q: ca.SX, qd: ca.SX, tau: ca.SX, D: ca.SX, h: ca.SX
@@ -190,24 +189,26 @@ class LowerLimb:
         return ca.Function("forward_dynamics", [q, qd, tau], [qdd], *names)
 
     @cached_property
-    def coriolis_matrix(self) -> ca.Function:
+    def coriolis_matrix(self) -> NumericFunction:
         """(q, qd) -> C (n, n), N m s/rad, from the Christoffel symbols of D."""
         t = self._terms
         C = christoffel_coriolis(t.D, t.q, t.qd)
-        return ca.Function("coriolis_matrix", [t.q, t.qd], [C], ["q", "qd"], ["C"])
+        return NumericFunction(
+            ca.Function("coriolis_matrix", [t.q, t.qd], [C], ["q", "qd"], ["C"]))
 
     def point_position(
         self, frame: int | str, point: Sequence[float] = (0.0, 0.0, 0.0)
-    ) -> ca.Function:
+    ) -> NumericFunction:
         """q -> (3,) m, position in {0} of ``point`` (m, in frame ``frame``)."""
         k = self.chain.frame_index(frame)
         q = self._terms.q
         p = point_position(frame_transforms(self.chain, q)[k - 1], np.asarray(point, float))
-        return ca.Function(f"position_{self.frame_names[k - 1]}", [q], [p], ["q"], ["p"])
+        return NumericFunction(
+            ca.Function(f"position_{self.frame_names[k - 1]}", [q], [p], ["q"], ["p"]))
 
     def jacobian(
         self, frame: int | str, point: Sequence[float] = (0.0, 0.0, 0.0)
-    ) -> ca.Function:
+    ) -> NumericFunction:
         """q -> (6, n) geometric Jacobian of a point fixed in ``frame``.
 
         ``frame`` is an index 1..n+1 or a name ("toe", "knee", "thigh", a
@@ -217,35 +218,32 @@ class LowerLimb:
         k = self.chain.frame_index(frame)
         return self._jacobian(k, tuple(float(v) for v in point))
 
-    def _jacobian(self, k: int, point: tuple[float, ...]) -> ca.Function:
+    def _jacobian(self, k: int, point: tuple[float, ...]) -> NumericFunction:
         cache = self._jacobian_cache
         if (k, point) not in cache:
             q = self._terms.q
             poses = frame_transforms(self.chain, q)
             pe = point_position(poses[k - 1], np.asarray(point))
             J = point_jacobian(self.chain, poses, k, pe)
-            cache[(k, point)] = ca.Function(
-                f"jacobian_{self.frame_names[k - 1]}", [q], [J], ["q"], ["J"]
-            )
+            cache[(k, point)] = NumericFunction(ca.Function(
+                f"jacobian_{self.frame_names[k - 1]}", [q], [J], ["q"], ["J"]))
         return cache[(k, point)]
 
     def frame_velocity(
         self, frame: int | str, point: Sequence[float] = (0.0, 0.0, 0.0)
-    ) -> ca.Function:
+    ) -> NumericFunction:
         """(q, qd) -> (6,) [linear m/s; angular rad/s] in {0} of a point fixed in ``frame``."""
         J = self.jacobian(frame, point)
         q, qd = self._terms.q, self._terms.qd
-        return ca.Function(
+        return NumericFunction(ca.Function(
             f"velocity_{J.name()[len('jacobian_'):]}", [q, qd], [J(q) @ qd], ["q", "qd"], ["v"]
-        )
+        ))
 
     # -- export --------------------------------------------------------------
 
-    def to_urdf(self, path: str | Path | None = None, name: str = "emsmpc_leg5") -> str:
-        """Write the model as URDF (joint positions equal q); returns the XML text."""
+    def to_urdf(self, name: str = "emsmpc_leg5") -> str:
+        """The model as URDF text (joint positions equal q); write it with
+        :func:`emsmpc.io.write_urdf`."""
         from emsmpc.models.urdf import chain_to_urdf
 
-        xml = chain_to_urdf(self.chain, name=name)
-        if path is not None:
-            Path(path).write_text(xml)
-        return xml
+        return chain_to_urdf(self.chain, name=name)

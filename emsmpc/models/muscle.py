@@ -4,7 +4,9 @@ Every function here returns a CasADi expression of its inputs (SX, MX, DM, or a 
 float / numpy array), with no Python branching on symbolic values: switches are
 ``fmin`` / ``fmax`` or smooth blends, so the same code builds SX Functions for the OCP
 and evaluates numbers for the plant. Parameters are plain floats in
-:class:`MuscleGroupParameters`.
+:class:`MuscleGroupParameters`. Each default names its source and how sure it is: [V]
+read in the source itself, [T] read in a third-party transcription of it, [U] not
+verified (a placeholder or an engineering choice inside a published range).
 
 Groups and signs
 ----------------
@@ -27,7 +29,7 @@ Recruitment, NLP (smooth, monotone, non-zero slope everywhere, exact endpoints):
     k    = recruitment_sharpness / (u_sat - u_thr)
     r(u) = (g(u) - g(0)) / (g(1) - g(0))     ->  r(0) = 0, r(1) = 1 exactly
 
-First-order activation (reference-problems.md, domain-facts section 2.2)::
+First-order activation (docs/problems.md)::
 
     da/dt = (r - a) / tau(r, a),
     tau   = tau_deact + (tau_act - tau_deact) * sigmoid(k_tau (r - a)),  k_tau = 50
@@ -53,8 +55,8 @@ the concentric one, so f_v is C1 with f_v(0) = 1. The cosine argument is capped 
 pi/2 so f_l never rises again past the first zero, and floored at ``fl_floor`` (0.05)
 so it is never negative.
 
-Angle mapping to Anderson (uncertain): Anderson's angles are inferred (domain-facts
-section 5.1, marked [U]) to be hip flexion +, knee flexion + (0 = straight knee) and
+Angle mapping to Anderson (uncertain): Anderson's angles are inferred (not stated in
+the transcriptions, so unverified) to be hip flexion +, knee flexion + (0 = straight knee) and
 ankle dorsiflexion + (0 = foot perpendicular to the shank), each 0 at anatomical
 neutral. These coincide with our q for hip_flexion, knee_flexion and
 ankle_dorsiflexion, so theta = q with no offset or sign flip. The c3 values are
@@ -312,9 +314,9 @@ def default_muscle_parameters(
     finite numbers > 0.
 
     Shared by every group: fes_fraction 0.45 (Riener & Fuhr-style transcription
-    nag92/LegMuscleModel, domain-facts 5.3 [T/U]); u_thr 20/130, u_sat 60/130 (cocofest
+    nag92/LegMuscleModel [T/U]); u_thr 20/130, u_sat 60/130 (cocofest
     Veltink 20/60 mA on the RehaStim2 0-130 mA scale [T]); tau_act 0.10 s, tau_deact
-    0.15 s (engineering default inside the FES range 0.03-0.26 s, domain-facts 2.2 [U]);
+    0.15 s (engineering default inside the FES range 0.03-0.26 s [U]);
     T_fat 30 s, T_rec 50 s, fit_min 0.2 (cocofest Riener/Veltink defaults [T]).
     """
     body_mass = positive(body_mass, "body_mass", "kg", error=SubjectError)
@@ -322,14 +324,14 @@ def default_muscle_parameters(
     scale = (body_mass * height) / (75.0 * 1.75)  # 1.0 exactly for the reference subject
     P = MuscleGroupParameters
     groups = [
-        # Hip rotation: no retrievable source (domain-facts 5.2), 40 N m placeholder [U].
+        # Hip rotation: no retrievable source, 40 N m placeholder [U].
         P("hip_internal_rotators", T_max_able=40.0 * scale),
         P("hip_external_rotators", T_max_able=40.0 * scale),
-        # Hip ab/adduction: no retrievable source (domain-facts 5.2), 100 N m placeholder [U].
+        # Hip ab/adduction: no retrievable source, 100 N m placeholder [U].
         P("hip_abductors", T_max_able=100.0 * scale),
         P("hip_adductors", T_max_able=100.0 * scale),
         # Sagittal groups: Anderson et al. 2007 Table 3, young males, T_max = c1 * 1.75 m *
-        # 75 kg * g (domain-facts 5.1, RBDL Millard2016TorqueMuscle transcription [T]).
+        # 75 kg * g (RBDL Millard2016TorqueMuscle transcription [T]).
         P("hip_flexors", T_max_able=146.0 * scale, c2=0.738, c3=-0.214, c4=2.095, c5=4.267),
         P("hip_extensors", T_max_able=207.0 * scale, c2=0.958, c3=0.932, c4=1.578, c5=3.190),
         P("knee_flexors", T_max_able=112.0 * scale, c2=0.869, c3=0.522, c4=2.008, c5=5.233),
@@ -475,7 +477,7 @@ STIMULATION_MODES = ("current", "pulse_width")
 class DeviceProfile:
     """A stimulator's limits and how u in [0, 1] maps to its units.
 
-    Defaults: Hasomed RehaStim2 as pyScienceMode implements it (domain-facts 3.2 [T]):
+    Defaults: Hasomed RehaStim2 as pyScienceMode implements it [T]:
     0-130 mA, 0-500 us, at most 50 Hz; 30 Hz and 300 us are cocofest's clinical
     cycling settings [T].
 

@@ -1,7 +1,7 @@
 """The compliant seat under the thigh: smooth, unilateral, frictionless point contacts.
 
 Seated on a therapy table the seat carries the thigh; the hip flexors cannot hold it
-horizontal on their own (reference-problems.md). The thigh is a cylinder of radius r
+horizontal on their own (docs/problems.md). The thigh is a cylinder of radius r
 about its long axis; contact is at the bottom of its cross-sections at fractions f of
 its length. In the thigh frame {3} of the leg5 chain, x3 runs along the thigh, so the
 axis point of a cross-section is (f * l1, 0, 0), and the lowest point of a level
@@ -22,7 +22,7 @@ The seat is a horizontal plane: its normal ``n`` is the unit vector against grav
     torque      tau  = J_p(q)' n F               N m (per point, summed)
 
 with sp(x) = log(1 + e^x), sig(x) = 1 / (1 + e^-x) and the defaults of
-reference-problems.md: k = 5e4 N/m, c = 300 N s/m, w = 1 mm. The outer max is ours:
+docs/problems.md: k = 5e4 N/m, c = 300 N s/m, w = 1 mm. The outer max is ours:
 the formula's damping term of a point leaving the seat fast would pull (c ddot < 0
 larger than the elastic part), and a seat only pushes. The kink sits where the
 contact lets go, not in the resting contact, and keeps the contact dissipative: the
@@ -60,7 +60,7 @@ class SeatParameters:
     """The seat contact, SI units (see the module docstring).
 
     Attributes:
-        stiffness: N/m, > 0, k (reference-problems.md: 5e4).
+        stiffness: N/m, > 0, k (docs/problems.md: 5e4).
         damping: N s/m, >= 0, c (300).
         smoothing: m, > 0, w, width of the softplus / sigmoid (1e-3).
         point_fractions: positions of the contact points along the thigh, each in

@@ -82,7 +82,7 @@ def tracking_cost(
     S: object = 10.0,
     terminal_factor: float = 10.0,
 ) -> TrackingCost:
-    """The tracking cost of reference-problems.md by default; each weight float/(n,)/(n, n)."""
+    """The tracking cost of docs/problems.md by default; each weight float/(n,)/(n, n)."""
     if not (np.isfinite(terminal_factor) and terminal_factor >= 0):
         raise ConfigError(f"terminal_factor must be a finite number >= 0, got {terminal_factor!r}")
     return TrackingCost(

@@ -87,13 +87,13 @@ def offline_defaults(problem: Problem) -> OfflineDefaults:
 MAX_OFFLINE_DURATION_S = 300.0
 
 
-def horizon_for(problem: Problem, duration: float | None) -> int:
+def horizon_for(problem: Problem, duration: float | None, field: str = "duration") -> int:
     """Intervals covering ``duration`` s (default: one reference period, else 5 s), by
     the rule of :func:`~emsmpc.ocp.problems.samples_for` (at least one sample, rounded to
-    whole samples, at most :data:`MAX_OFFLINE_DURATION_S`)."""
+    whole samples, at most :data:`MAX_OFFLINE_DURATION_S`); errors name ``field``."""
     if duration is None:
         duration = float(getattr(problem.reference, "period", 5.0))
-    return samples_for(duration, problem.dt, "duration", MAX_OFFLINE_DURATION_S)
+    return samples_for(duration, problem.dt, field, MAX_OFFLINE_DURATION_S)
 
 
 class OfflineOptimizer:

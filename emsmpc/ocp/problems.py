@@ -1,4 +1,4 @@
-"""The reference problems K1 and L5 (reference-problems.md), written once, as factories.
+"""The reference problems K1 and L5 (docs/problems.md), written once, as factories.
 
     from emsmpc.ocp import problems
     k1 = problems.k1()              # seated knee extension, knee only (nx 4, nu 2)
@@ -8,7 +8,7 @@
 Each returns an inert :class:`Problem`: the model (whose ``ode`` is the leg ODE with
 the nominal parameters as default ``p``), the start state, the exercise reference,
 bounds and the controller settings. Every number of the reference problems (docs/
-reference-problems.md) lives in the defaults below or in the factory's keywords, and any
+docs/problems.md) lives in the defaults below or in the factory's keywords, and any
 of them can be overridden by keyword; the closed-loop test around a problem (plant
 mismatch, sensor noise, duration) is :mod:`emsmpc.sim.scenario`'s.
 """
@@ -32,7 +32,7 @@ from emsmpc.ocp.references import Reference, via_pose_reference_deg
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """Sampling, horizon and the stage cost of reference-problems.md.
+    """Sampling, horizon and the stage cost of docs/problems.md.
 
     Stage cost (q in rad): (q - q_ref)' Wq (q - q_ref) + (qd - qd_ref)' Wv (qd - qd_ref)
     + u' R u + du' S du; terminal cost = terminal_factor x the stage state cost.
@@ -180,7 +180,7 @@ def k1(
     Hip and ankle locked at the seated pose; the knee goes from ``knee_start_deg`` to
     ``knee_target_deg`` along a minimum-jerk move of ``move_s``, holds ``hold_s`` and
     returns in ``move_s``, repeated (period 5 s by default). Why 30 deg and not 10:
-    reference-problems.md (the stretched hamstrings' passive moment).
+    docs/problems.md (the stretched hamstrings' passive moment).
     ``reference``: another exercise for the knee (e.g. loaded from a file) instead.
     ``settings``: any field of :class:`ControllerSettings`.
     """
@@ -229,7 +229,7 @@ def l5(
     **settings: Any,
 ) -> Problem:
     """L5: all five joints free, all ten groups stimulated, seated with the thigh on the
-    seat; the via-poses of reference-problems.md (period 11.5 s), repeated.
+    seat; the via-poses of docs/problems.md (period 11.5 s), repeated.
     ``reference``: another exercise for the five joints (e.g. loaded from a file) instead.
     ``settings``: any field of :class:`ControllerSettings`.
     """

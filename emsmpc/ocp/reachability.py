@@ -35,7 +35,7 @@ A need below :data:`NEED_TOLERANCE` counts as none (margin 1).
 
 The seat as a support
 ---------------------
-reference-problems.md: seated, "the seat carries the thigh: hip flexors cannot hold a
+docs/problems.md: seated, "the seat carries the thigh: hip flexors cannot hold a
 thigh horizontal on their own", and L5's static check is made "with the seat as a
 support". The model's seat is a stiff spring: holding the thigh a fraction of a
 millimetre lower gives it any force it needs, but its force at the exact reference pose

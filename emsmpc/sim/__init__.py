@@ -1,1 +1,30 @@
-"""The bench around a controller: the plant, sensors, and (later) the closed loop."""
+"""The bench around a controller: the closed-loop scenario, the plant, sensors, the loop.
+
+    trace = closed_loop(problem, controller, ClosedLoopSettings(noise="imu"))
+    print(trace.metrics["rmse_deg"], trace.metrics["verdict"])
+"""
+
+from emsmpc.sim.closed_loop import ClosedLoopTrace, closed_loop, metrics
+from emsmpc.sim.plant import Plant, PlantStep
+from emsmpc.sim.scenario import (
+    IMU_NOISE,
+    NOISE_CASES,
+    NOMINAL_NOISE,
+    ClosedLoopSettings,
+    NoiseCase,
+)
+from emsmpc.sim.sensors import JointSensor
+
+__all__ = [
+    "IMU_NOISE",
+    "NOISE_CASES",
+    "NOMINAL_NOISE",
+    "ClosedLoopSettings",
+    "ClosedLoopTrace",
+    "JointSensor",
+    "NoiseCase",
+    "Plant",
+    "PlantStep",
+    "closed_loop",
+    "metrics",
+]

@@ -169,8 +169,8 @@ def test_out_of_rom_message_names_joint_time_and_bound(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--duration", "-1"], "duration must be > 0"),
-        (["--duration", "nan"], "duration must be > 0"),
+        (["--duration", "-1"], "--duration must be a finite number > 0 s, got -1.0"),
+        (["--duration", "nan"], "--duration must be a finite number > 0 s, got nan"),
     ],
 )
 def test_optimize_bad_duration_exits_2(argv, message, tmp_path, capsys):

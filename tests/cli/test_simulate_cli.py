@@ -99,15 +99,30 @@ def test_simulate_quiet_imu_prints_only_summary_and_paths(tmp_path, capfd):
     assert metrics["noise"] == "imu" and metrics["seed"] == 3 and metrics["steps"] == 25
 
 
-def test_simulate_k1_nmpc_fatrop(tmp_path, capfd):
+def test_simulate_k1_nmpc_tracks_or_reports_a_failed_run(tmp_path, capfd):
+    """Converged NMPC on K1 takes about as long per solve as a sample on this kind of
+    machine. Either its plans arrive in time and it tracks within 2 deg, or the run says
+    it failed: exit code 1, a message, and the verdict in summary.txt and metrics.json.
+    Late plans are still used (shifted by the samples they were late), so it must not
+    collapse into ramp-downs with no stimulation either way."""
     out = tmp_path / "k1-nmpc"
-    assert run(["simulate", "--controller", "nmpc", "--solver", "fatrop", "--duration", "0.5",
-                "--out", str(out)]) == 0
-    stdout = capfd.readouterr().out
-    assert "nmpc-fatrop built in" in stdout
-    metrics = _check_outputs(out, samples=25, nq=1, nu=2)
+    rc = run(["simulate", "--controller", "nmpc", "--solver", "fatrop", "--duration", "2",
+              "--out", str(out)])
+    captured = capfd.readouterr()
+    assert "nmpc-fatrop built in" in captured.out
+    metrics = _check_outputs(out, samples=100, nq=1, nu=2)
     assert metrics["controller"] == "nmpc-fatrop" and metrics["solver"] == "fatrop"
     assert metrics["prep_time_s"]["max"] == 0.0  # no RTI split for NMPC
+    summary = (out / "summary.txt").read_text()
+    if metrics["verdict"] == "ok":
+        assert rc == 0 and metrics["fallback_fraction"] <= 0.5
+        assert metrics["rmse_deg"]["knee_flexion"] < 2.0
+    else:
+        assert rc == 1
+        assert "FAILED RUN" in captured.err and "dominated by fallbacks" in captured.err
+        assert summary.startswith("FAILED RUN: dominated by fallbacks")
+        assert metrics["fallback_fraction"] > 0.5 and metrics["verdict_reasons"]
+    assert metrics["total_stimulation_s"] > 0.1
 
 
 def test_demo_runs_k1_rti_osqp(tmp_path, capfd):

@@ -19,7 +19,7 @@ import pytest
 
 from emsmpc.cli import main
 from emsmpc.io.opensim import load_reference
-from emsmpc.models import Subject
+from emsmpc.io.subject_files import load_subject
 from emsmpc.ocp.problems import PROBLEMS, Problem
 from emsmpc.ocp.reachability import check_reachability
 
@@ -129,7 +129,7 @@ def _free_joints(problem: str) -> tuple[str, ...]:
 
 def _problem(problem: str, exercise: str | None, subject: str | None) -> Problem:
     """The problem with the example files, loaded as ``emsmpc check`` loads them."""
-    subj = Subject.from_toml(EXAMPLES / subject) if subject else None
+    subj = load_subject(EXAMPLES / subject) if subject else None
     if exercise is None:
         return PROBLEMS[problem](subj)
     reference = load_reference(EXAMPLES / exercise, _free_joints(problem))

@@ -18,7 +18,7 @@ from emsmpc.models.anthropometry import (
 REL = 2e-3
 
 # Worked values for the reference subject (75 kg, 1.75 m, male), computed by hand from
-# de Leva's Table 4 (domain-facts.md section 1.1): m kg, length m (joint to joint),
+# de Leva's Table 4: m kg, length m (joint to joint),
 # COM m from the proximal joint, (I_long, I_sag, I_trans) kg m^2. Written as printed, so
 # a value with few digits is compared to within half a unit of its last digit.
 REFERENCE = {

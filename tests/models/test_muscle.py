@@ -98,7 +98,7 @@ def test_default_torques_are_anderson_and_placeholders():
         assert p.fes_fraction == 0.45
         assert (p.tau_act, p.tau_deact) == (0.10, 0.15)
         assert p.u_thr == pytest.approx(20 / 130) and p.u_sat == pytest.approx(60 / 130)
-    # omega_max from Anderson's c4, c5 (domain-facts table: 6.5, 8.9, 20.0, 26.6, 11.8, 17.3)
+    # omega_max from Anderson's c4, c5 (Anderson 2007 Table 3 via the RBDL transcription)
     expected = {"hip_extensors": 6.5, "hip_flexors": 8.9, "knee_extensors": 20.0,
                 "knee_flexors": 26.6, "ankle_plantarflexors": 11.8, "ankle_dorsiflexors": 17.3}
     for name, w in expected.items():

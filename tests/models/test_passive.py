@@ -42,7 +42,7 @@ def close(value: float, expected: float) -> bool:
     return abs(value - expected) <= max(0.15, 0.02 * abs(expected))
 
 
-# -- published sanity values (domain-facts.md 6.1), converted to our signs ----------
+# -- published sanity values, converted to our signs ----------
 
 
 def test_hip_sanity_values() -> None:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from helpers import as_array, random_states
 
+from emsmpc.io.urdf_files import write_urdf
 from emsmpc.models import LowerLimb, Subject
 
 pin = pytest.importorskip("pinocchio", reason="the dev extra installs pin (Pinocchio)")
@@ -31,7 +32,7 @@ def pair(request, tmp_path_factory):
     subject = Subject(mass=68.0, height=1.68, sex="female")
     leg = LowerLimb(subject, posture=request.param)
     path = tmp_path_factory.mktemp("urdf") / "leg.urdf"
-    leg.to_urdf(path)
+    write_urdf(leg, path)
     model = pin.buildModelFromUrdf(str(path))
     model.gravity.linear = leg.gravity
     return leg, model

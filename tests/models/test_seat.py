@@ -109,7 +109,7 @@ def test_unstimulated_thigh_rests_on_the_seat_near_the_nominal_pose():
 
 
 def test_without_the_seat_no_stimulation_holds_the_thigh_horizontal():
-    """reference-problems.md: the hip flexors alone cannot hold the thigh at 90 deg."""
+    """docs/problems.md: the hip flexors alone cannot hold the thigh at 90 deg."""
     m = LegModel(seat=False, stimulated=["hip_flexors"])
     x = m.state(a=[1.0])  # full activation, at rest
     qdd_hip = _arr(m.ode(x=x, u=[1.0])["xdot"])[m.nq + 2]

@@ -1,4 +1,4 @@
-"""Anatomical meaning of each joint sign and of frame {0} (reference-problems.md)."""
+"""Anatomical meaning of each joint sign and of frame {0} (docs/problems.md)."""
 
 from __future__ import annotations
 
@@ -88,7 +88,7 @@ def test_seated_and_standing_gravity_point_down_the_trunk(leg_any_posture):
 
 
 def test_rotation_and_abduction_together_tilt_the_thigh_into_the_seat(leg):
-    """reference-problems.md: -10 deg rotation with 20 deg abduction lowers the thigh ~20 mm."""
+    """docs/problems.md: -10 deg rotation with 20 deg abduction lowers the thigh ~20 mm."""
     q = np.radians([-10.0, 20.0, 90.0, 90.0, 0.0])
     l1 = leg.segments["thigh"].length
     point = (0.8 * l1, 0.0, 0.0)  # the distal seat contact point on the thigh axis

@@ -11,14 +11,10 @@ import pytest
 from emsmpc.errors import ConfigError
 from emsmpc.ocp import problems
 from emsmpc.ocp.costs import tracking_cost, weight_matrix
+from emsmpc.ocp.integrators import collocation_matrices, rk4
 from emsmpc.ocp.offline import OfflineOptimizer
 from emsmpc.ocp.solvers import FatropOptions, IpoptOptions, NlpSolver, SqpOptions
-from emsmpc.ocp.transcription import (
-    TranscriptionOptions,
-    collocation_matrices,
-    rk4,
-    transcribe,
-)
+from emsmpc.ocp.transcription import TranscriptionOptions, transcribe
 
 MS = TranscriptionOptions(scheme="ms")
 COLLOCATION = TranscriptionOptions(scheme="collocation")

@@ -1,4 +1,4 @@
-"""The reference problems K1 and L5 against the numbers of reference-problems.md."""
+"""The reference problems K1 and L5 against the numbers of docs/problems.md."""
 
 from __future__ import annotations
 
@@ -12,14 +12,12 @@ from emsmpc.models.muscle import MUSCLE_GROUP_NAMES
 from emsmpc.models.subject import JOINT_NAMES, Subject
 from emsmpc.ocp import problems
 from emsmpc.ocp.problems import (
-    IMU_NOISE,
-    NOMINAL_NOISE,
-    ClosedLoopSettings,
     ControllerSettings,
     Problem,
 )
+from emsmpc.ocp.reachability import DEFAULT_STRENGTH_SCALE
 
-#: Ranges of motion (deg) of the model table of reference-problems.md.
+#: Ranges of motion (deg) of the model table of docs/problems.md.
 ROM_DEG = {
     "hip_rotation": (-50.0, 40.0),
     "hip_abduction": (-20.0, 40.0),
@@ -28,7 +26,7 @@ ROM_DEG = {
     "ankle_dorsiflexion": (-40.0, 20.0),
 }
 SEATED_DEG = (0.0, 0.0, 90.0, 90.0, 0.0)
-#: L5 via-poses of reference-problems.md: (time s, pose deg).
+#: L5 via-poses of docs/problems.md: (time s, pose deg).
 L5_VIA_POSES = (
     (0.0, SEATED_DEG),
     (2.0, (-15.0, 0.0, 90.0, 90.0, 0.0)),
@@ -38,7 +36,7 @@ L5_VIA_POSES = (
     (8.5, (0.0, 20.0, 90.0, 30.0, -20.0)),
     (11.5, SEATED_DEG),
 )
-TOL_NM = 1.5  # N m, on the figures that reference-problems.md rounds to whole N m
+TOL_NM = 1.5  # N m, on the figures that docs/problems.md rounds to whole N m
 
 
 @pytest.fixture(scope="module", params=["K1", "L5"])
@@ -97,24 +95,8 @@ def test_default_settings_are_the_documented_ones(problem):
     assert problem.N * problem.dt == pytest.approx(0.5)
 
 
-def test_default_closed_loop_is_the_documented_one(problem):
-    c = problem.closed_loop
-    assert c.duration == 20.0
-    assert c.plant_output_dt == pytest.approx(1e-3)  # 1 kHz
-    assert c.plant_strength_scale == pytest.approx(0.8)  # every T_max 20 % lower
-    assert c.plant_fatigue is True
-    assert c.noise is NOMINAL_NOISE
-    assert (c.noise.q_noise_deg, c.noise.qd_noise_deg_s) == (0.5, 5.0)
-    assert (c.noise.bias_max_deg, c.noise.delay_s) == (0.0, 0.0)
 
 
-def test_imu_noise_case():
-    assert IMU_NOISE.q_noise_deg == 3.0
-    assert IMU_NOISE.bias_max_deg == 3.0
-    assert IMU_NOISE.delay_s == pytest.approx(0.025)
-    loop = ClosedLoopSettings(noise="imu")
-    assert loop.noise is IMU_NOISE
-    assert problems.k1(noise="imu").closed_loop.noise is IMU_NOISE
 
 
 # -- K1 -------------------------------------------------------------------------------------
@@ -179,7 +161,7 @@ def _knee_statics(m, knee_deg: float) -> tuple[float, float, float]:
 
 
 def test_k1_static_check_at_10_deg_is_infeasible(k1):
-    """reference-problems.md: 11 N m of gravity plus 27 N m passive against 34 N m of
+    """docs/problems.md: 11 N m of gravity plus 27 N m passive against 34 N m of
     quadriceps capacity."""
     g, passive, capacity = _knee_statics(k1.model, 10.0)
     # Both pull the knee towards flexion (g = dV/dq < 0, passive > 0): they add up.
@@ -192,7 +174,7 @@ def test_k1_static_check_at_10_deg_is_infeasible(k1):
 
 
 def test_k1_static_check_at_30_deg_is_feasible(k1):
-    """reference-problems.md: 20 N m needed against 68."""
+    """docs/problems.md: 20 N m needed against 68."""
     g, passive, capacity = _knee_statics(k1.model, 30.0)
     needed = passive - g
     assert needed == pytest.approx(20.0, abs=TOL_NM)
@@ -206,7 +188,7 @@ def test_k1_weaker_plant_capacity(k1, knee_deg, plant_capacity):
     q = math.radians(knee_deg)
     a = np.zeros(m.n_stim)
     a[m.stimulated.index("knee_extensors")] = 1.0
-    p = m.parameters(strength_scale=k1.closed_loop.plant_strength_scale)
+    p = m.parameters(strength_scale=DEFAULT_STRENGTH_SCALE)
     weak = abs(float(m.outputs(x=m.state([q], a=a), u=np.zeros(m.nu), p=p)["tau_muscle"]))
     _, _, nominal = _knee_statics(m, knee_deg)
     assert weak == pytest.approx(0.8 * nominal, rel=1e-12)
@@ -229,7 +211,7 @@ def test_l5_sizes_controls_and_start(l5):
 
 
 def test_l5_reference_joint_order_and_period(l5):
-    # (rotation, abduction, flexion, knee, ankle), as in reference-problems.md
+    # (rotation, abduction, flexion, knee, ankle), as in docs/problems.md
     assert l5.reference.joint_names == (
         "hip_rotation", "hip_abduction", "hip_flexion", "knee_flexion", "ankle_dorsiflexion"
     )
@@ -309,10 +291,8 @@ def test_l5_thigh_never_goes_into_the_seat_along_the_reference(l5):
 def test_overrides_by_keyword(k1):
     assert problems.k1(N=50).N == 50
     assert problems.l5(dt=0.01).dt == 0.01
-    p = problems.k1(Wq=5.0, duration=10.0, plant_strength_scale=0.9)
-    assert (p.settings.Wq, p.closed_loop.duration, p.closed_loop.plant_strength_scale) == (
-        5.0, 10.0, 0.9
-    )
+    p = problems.k1(Wq=5.0, N=40)
+    assert (p.settings.Wq, p.settings.N) == (5.0, 40)
     assert p.settings.Wv == k1.settings.Wv  # the rest stays at the defaults
     assert problems.PROBLEMS == {"K1": problems.k1, "L5": problems.l5}
 
@@ -329,9 +309,9 @@ def test_unknown_keyword_lists_the_allowed_settings():
         problems.k1(horizon=30)
     msg = str(err.value)
     assert "horizon" in msg
-    for name in ("dt", "N", "Wq", "Wv", "R", "S", "terminal_factor", "duration",
-                 "plant_output_dt", "plant_strength_scale", "noise"):
+    for name in ("dt", "N", "Wq", "Wv", "R", "S", "terminal_factor"):
         assert repr(name) in msg
+    assert "ClosedLoopSettings" in msg  # where the closed-loop settings went
     with pytest.raises(ConfigError, match="unknown"):
         problems.l5(bogus=1)
 
@@ -354,17 +334,14 @@ def test_knee_target_outside_the_rom_is_rejected():
     ("kwargs", "field"),
     [({"N": 0}, "N"), ({"N": 2.5}, "N"), ({"N": True}, "N"), ({"dt": -1.0}, "dt"),
      ({"dt": 0.0}, "dt"), ({"dt": math.nan}, "dt"), ({"Wq": -1.0}, "Wq"),
-     ({"S": math.inf}, "S"), ({"terminal_factor": -0.5}, "terminal_factor"),
-     ({"noise": "bogus"}, "noise"), ({"duration": 0.0}, "duration"),
-     ({"plant_strength_scale": -0.8}, "plant_strength_scale")],
+     ({"S": math.inf}, "S"), ({"terminal_factor": -0.5}, "terminal_factor")],
 )
 def test_invalid_settings_raise_config_error(kwargs, field):
     with pytest.raises(ConfigError, match=rf"\b{field}\b"):
         problems.k1(**kwargs)
 
 
-@pytest.mark.parametrize(("kwargs", "field"), [({"dt": -1.0}, "dt"), ({"N": 0}, "N"),
-                                               ({"noise": "bogus"}, "noise")])
+@pytest.mark.parametrize(("kwargs", "field"), [({"dt": -1.0}, "dt"), ({"N": 0}, "N")])
 def test_invalid_l5_settings_raise_config_error(kwargs, field):
     with pytest.raises(ConfigError, match=rf"\b{field}\b"):
         problems.l5(**kwargs)
@@ -373,14 +350,9 @@ def test_invalid_l5_settings_raise_config_error(kwargs, field):
 def test_settings_classes_validate_directly():
     with pytest.raises(ConfigError, match="N must be an integer >= 1, got 0"):
         ControllerSettings(N=0)
-    with pytest.raises(ConfigError, match=r"noise must be one of \['nominal', 'imu'\]"):
-        ClosedLoopSettings(noise="bogus")
     assert ControllerSettings(Wv=0.0).Wv == 0.0  # zero weights are allowed
 
 
-def test_non_noise_case_object_is_rejected():
-    with pytest.raises(ConfigError, match="noise"):
-        ClosedLoopSettings(noise=42)
 
 
 # -- electrodes -----------------------------------------------------------------------------

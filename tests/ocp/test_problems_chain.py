@@ -90,7 +90,7 @@ def test_five_joint_chain_is_l5(chains, l5):
     np.testing.assert_array_equal(c5.x0, l5.x0)
     np.testing.assert_array_equal(c5.q_min, l5.q_min)
     np.testing.assert_array_equal(c5.q_max, l5.q_max)
-    assert c5.settings == l5.settings and c5.closed_loop == l5.closed_loop
+    assert c5.settings == l5.settings
 
 
 def test_knee_chain_has_k1s_ode_but_the_l5_timeline(chains, k1):
@@ -134,8 +134,8 @@ def test_joint_order_is_chain_order_whatever_the_input():
 
 
 def test_settings_pass_through_and_unknown_ones_are_refused():
-    pr = problems.chain(SCALING_CHAIN[1], N=10, duration=3.0)
-    assert pr.N == 10 and pr.closed_loop.duration == 3.0
+    pr = problems.chain(SCALING_CHAIN[1], N=10, S=3.0)
+    assert pr.N == 10 and pr.settings.S == 3.0
     with pytest.raises(ConfigError, match=r"unknown problem setting.*horizon.*allowed"):
         problems.chain(SCALING_CHAIN[1], horizon=10)
 

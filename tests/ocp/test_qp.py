@@ -12,30 +12,32 @@ import numpy as np
 import pytest
 
 from emsmpc import codegen
-from emsmpc.controllers.linearisation import StageLinearisation
+from emsmpc.controllers.receding import planning_problem
 from emsmpc.controllers.rti import RtiController
 from emsmpc.errors import ConfigError
 from emsmpc.ocp import problems
+from emsmpc.ocp.qp import Linearisation, RtiQp, StageLinearisation
+from emsmpc.ocp.transcription import controller_transcription, transcribe
 
 RELAXED = 10.0
 
 
-def _qp_data_both_routes(pb):
-    """The condensed QP data (g, J values, gradient, M) at a perturbed iterate, from the
-    whole-horizon Jacobian and from the compiled stage blocks."""
-    horizon = RtiController(pb, deadline_s=RELAXED, linearisation="horizon")
-    stages = RtiController(pb, deadline_s=RELAXED)
-    tr = horizon.transcription
-    rng = np.random.default_rng(3)
-    w = np.clip(horizon._w + 0.05 * rng.normal(size=tr.n_w), tr.lbw, tr.ubw)
-    P = tr.parameters(pb.x0 + 0.01, *horizon.reference_window(0.3),
-                      np.full(pb.model.nu, 0.1), pb.model.p_nominal)
-    g, J, grad = horizon._lin(w, P)
-    a = horizon._condenser.condense(np.asarray(g).ravel(), np.asarray(J.nonzeros()))
-    qa = np.asarray(grad).ravel()[horizon._kept]
-    b = stages._condenser.condense_stages(w, P, *stages._stage_lin(w, P))
-    qb = stages._grad_H @ w + stages._grad_G @ P + stages._grad_c
-    return a, qa, b, qb, stages
+def _transcription(pb):
+    """The planning transcription a receding-horizon controller builds for ``pb``."""
+    plan = planning_problem(pb)
+    return transcribe(plan, pb.N, controller_transcription(plan))
+
+
+def _point(tr, pb, seed: int = 3):
+    """A linearisation point off the reference and parameters of a later sample."""
+    rng = np.random.default_rng(seed)
+    t = 0.3 + pb.dt * np.arange(pb.N + 1)
+    q_ref, qd_ref, _ = pb.reference(t)
+    w0 = tr.reference_guess(pb.x0, q_ref, qd_ref, np.full(pb.model.nu, 0.2))
+    w = np.clip(w0 + 0.05 * rng.normal(size=tr.n_w), tr.lbw, tr.ubw)
+    P = tr.parameters(pb.x0 + 0.01, q_ref, qd_ref, np.full(pb.model.nu, 0.1),
+                      pb.model.p_nominal)
+    return w, P
 
 
 @pytest.mark.parametrize("name", ["K1", "L5"])
@@ -43,8 +45,14 @@ def test_stage_blocks_give_the_whole_horizon_qp(name):
     """Same g, condensed J, cost gradient and collocation map M to 1e-10 (measured ~1e-13):
     multiple shooting (K1) and collocation with eliminated states (L5)."""
     pb = problems.k1(N=5) if name == "K1" else problems.l5(N=4)
-    (ga, Ja, Ma), qa, (gb, Jb, Mb), qb, ctrl = _qp_data_both_routes(pb)
-    assert ctrl._stage_lin is not None and ctrl.linearisation == "compiled"
+    tr = _transcription(pb)
+    horizon = RtiQp(tr, linearisation="horizon")
+    stages = RtiQp(tr)
+    assert stages.linearisation is Linearisation.COMPILED
+    assert horizon.linearisation is Linearisation.HORIZON
+    w, P = _point(tr, pb)
+    ga, Ja, qa, Ma = horizon.linearise(w, P)
+    gb, Jb, qb, Mb = stages.linearise(w, P)
     np.testing.assert_allclose(gb, ga, rtol=0, atol=1e-10)
     np.testing.assert_allclose(Jb, Ja, rtol=0, atol=1e-10)
     np.testing.assert_allclose(qb, qa, rtol=0, atol=1e-10)
@@ -52,11 +60,26 @@ def test_stage_blocks_give_the_whole_horizon_qp(name):
     assert np.abs(Ja).max() > 0.1 and np.abs(ga).max() > 1e-3  # not a trivial point
     if name == "L5":
         assert Ma.shape[1] == 2 * pb.model.nx  # Radau degree 2: eliminated states
+    # ... and so the same step, whichever route linearised it.
+    a, b = horizon.step(w, P), stages.step(w, P)
+    assert a.success and b.success
+    np.testing.assert_allclose(b.dw, a.dw, rtol=0, atol=1e-6)
+
+
+def test_a_non_finite_linearisation_is_a_failed_step_that_says_so():
+    pb = problems.k1(N=5)
+    tr = _transcription(pb)
+    qp = RtiQp(tr)
+    w, P = _point(tr, pb)
+    w[tr.x_idx[0, 2]] = np.nan
+    step = qp.step(w, P)
+    assert not step.success and not step.finite and step.status == "linearisation not finite"
+    assert np.all(step.dw == 0.0)
 
 
 def test_compiled_and_vm_stage_linearisations_agree():
     pb = problems.l5(N=3)
-    tr = RtiController(pb, deadline_s=RELAXED).transcription
+    tr = _transcription(pb)
     c, v = StageLinearisation(tr, "compiled"), StageLinearisation(tr, "vm")
     assert v.status == "vm"
     rng = np.random.default_rng(0)
@@ -113,16 +136,22 @@ def test_rti_runs_in_the_vm_when_compiling_is_off(monkeypatch):
     monkeypatch.setenv("EMSMPC_NO_COMPILE", "1")
     pb = problems.k1(N=5)
     ctrl = RtiController(pb, deadline_s=RELAXED)
-    assert ctrl._stage_lin.status == "EMSMPC_NO_COMPILE set"
+    assert ctrl.qp_problem.linearisation_status == "EMSMPC_NO_COMPILE set"
+    assert ctrl.info["linearisation_status"] == "EMSMPC_NO_COMPILE set"
     x = pb.x0.copy()
     x[0] -= np.radians(2.0)
     plan = ctrl._plan(0.0, x, pb.model.p_nominal, np.zeros(pb.model.nu))
     assert plan.success and plan.u[0].max() > 0.05
 
 
-def test_invalid_linearisation_is_refused():
-    with pytest.raises(ConfigError, match="linearisation"):
-        RtiController(problems.k1(N=3), linearisation="jit")
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"linearisation": "jit"}, "linearisation must be one of"),
+    ({"qp": "gurobi"}, "qp must be 'osqp', 'hpipm' or one of"),
+    ({"drive": "current"}, "drive must be one of"),
+])
+def test_closed_options_are_refused_before_anything_is_built(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        RtiController(problems.k1(N=3), **kwargs)
 
 
 @pytest.mark.parametrize("name", ["K1", "L5"])
@@ -146,7 +175,7 @@ def test_cache_dir_is_writable(tmp_path, monkeypatch):
 
 def test_parameters_follow_the_layout_and_name_a_wrong_size():
     pb = problems.k1(N=3)
-    tr = RtiController(pb, deadline_s=RELAXED).transcription
+    tr = _transcription(pb)
     q, qd = np.full((4, 1), 0.5), np.full((4, 1), -0.2)
     P = tr.parameters(pb.x0, q, qd, np.array([0.1, 0.2]), pb.model.p_nominal)
     lay = tr.p_layout
@@ -169,5 +198,5 @@ def test_a_problem_name_that_is_no_identifier_still_builds():
     assert codegen.function_name("3d") == "f_3d"
     pb = dataclasses.replace(problems.k1(N=3), name="my knee / test 2")
     ctrl = RtiController(pb, deadline_s=RELAXED)
-    assert ctrl._stage_lin.function.name().startswith("rti_stage_lin_my_knee_test_2")
+    assert ctrl.qp_problem._stage_lin.function.name().startswith("rti_stage_lin_my_knee_test_2")
     assert ctrl._init_solver is not None

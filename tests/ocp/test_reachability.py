@@ -1,6 +1,6 @@
-"""The static reachability check, against reference-problems.md and independent oracles.
+"""The static reachability check, against docs/problems.md and independent oracles.
 
-Numbers of reference-problems.md: K1 at 30 deg needs about 20 N m against 68 (plant 54);
+Numbers of docs/problems.md: K1 at 30 deg needs about 20 N m against 68 (plant 54);
 at 10 deg 11 N m of gravity plus 27 N m of passive moment against 34 (plant 27): not
 reachable. L5: reachable with the seat as a support; dorsiflexion with the knee near
 straight is not (the stretched calf's passive moment, about 15 N m at 15 deg, exceeds
@@ -91,7 +91,7 @@ def test_k1_to_10_deg_is_unreachable_in_the_plant(k1_10_report):
     assert knee.capacity == pytest.approx(27.0, abs=2.0)
     assert knee.capacity_nominal == pytest.approx(34.0, abs=2.0)
     assert knee.worst_margin < 0 and knee.worst_margin_nominal < 0
-    # The split of reference-problems.md: 11 N m of gravity plus 27 N m of passive moment.
+    # The split of docs/problems.md: 11 N m of gravity plus 27 N m of passive moment.
     s, hold = r.series, _hold(r, 2.0, 3.0)
     gravity = -s.tau_dynamics[hold, 0]  # the shank's weight pulls toward flexion (+)
     passive = s.tau_passive[hold, 0]  # the stretched hamstrings pull toward flexion (+)
@@ -162,7 +162,7 @@ def test_l5_is_reachable_with_the_seat_as_a_support(l5_report):
     assert r.joint("hip_flexion").worst_margin == pytest.approx(1.0)  # the seat carries it
     assert np.all(r.series.seat_force > 0)
     margins = {j.joint: j.worst_margin for j in r.joints}
-    # reference-problems.md says every joint keeps >= 60 % in the plant. Measured:
+    # docs/problems.md says every joint keeps >= 60 % in the plant. Measured:
     # every joint does except hip rotation, 47 % (58 % at nominal strength), see below.
     for joint, m in margins.items():
         if joint != "hip_rotation":
@@ -208,7 +208,7 @@ def test_dorsiflexion_with_the_knee_near_straight_is_unreachable_at_the_ankle():
 
 
 def test_dorsiflexion_15_deg_at_the_l5_knee_angle_needs_about_15_n_m():
-    """reference-problems.md's 'about 15 N m at 15 deg' is the passive calf at knee 30."""
+    """docs/problems.md's 'about 15 N m at 15 deg' is the passive calf at knee 30."""
     moves = (((0, 0, 90, 30, 15), 3.0, 1.0), ((0, 0, 90, 90, 0), 3.0, 0.0))
     ankle = check_reachability(problems.l5(moves_deg=moves)).joint("ankle_dorsiflexion")
     assert ankle.tau_required == pytest.approx(15.0, abs=1.0)
@@ -356,10 +356,14 @@ def test_cli_check_unreachable_exits_1(tmp_path, capsys):
     assert json.loads((out / "reachability.json").read_text())["reachable"] is False
 
 
-def test_cli_check_default_out_dir(tmp_path, monkeypatch, capsys):
+def test_cli_check_default_out_dir_is_per_problem(tmp_path, monkeypatch, capsys):
+    """K1 and L5 checked one after the other keep both reports."""
     monkeypatch.chdir(tmp_path)
     assert main(["check", "--problem", "K1"]) == 0
-    assert (tmp_path / "emsmpc-out" / "check" / "reachability.json").exists()
+    assert main(["check", "--problem", "l5"]) == 0
+    k1 = json.loads((tmp_path / "emsmpc-out" / "check-K1" / "reachability.json").read_text())
+    l5 = json.loads((tmp_path / "emsmpc-out" / "check-L5" / "reachability.json").read_text())
+    assert (k1["problem"], l5["problem"]) == ("K1", "L5")
 
 
 @pytest.mark.parametrize(

@@ -54,20 +54,22 @@ def test_rti_linearisation_matches_finite_differences(k1):
     rng = np.random.default_rng(1)
     w = rti._w + 0.01 * rng.normal(size=tr.n_w)
     P = tr.parameters(k1.x0, *rti.reference_window(0.3), np.full(k1.model.nu, 0.1))
-    _, J, grad = rti._lin(w, P)
+    lin = rti.qp_problem._lin  # the whole-horizon Function the QP's constants come from
+    _, J, grad = lin(w, P)
     J = J.full()
     f = _cost(tr)
     h = 1e-6
     for _ in range(5):
         d = rng.normal(size=tr.n_w)
-        g_p = np.asarray(rti._lin(w + h * d, P)[0]).ravel()
-        g_m = np.asarray(rti._lin(w - h * d, P)[0]).ravel()
+        g_p = np.asarray(lin(w + h * d, P)[0]).ravel()
+        g_m = np.asarray(lin(w - h * d, P)[0]).ravel()
         np.testing.assert_allclose(J @ d, (g_p - g_m) / (2 * h), rtol=1e-5, atol=1e-6)
         fd = (f(w + h * d, P) - f(w - h * d, P)) / (2 * h)
         assert float(np.asarray(grad).ravel() @ d) == pytest.approx(float(fd), rel=1e-5)
         # the cost is quadratic, so the constant Gauss-Newton Hessian is exact
-        dg = np.asarray(rti._lin(w + h * d, P)[2]).ravel() - np.asarray(grad).ravel()
-        np.testing.assert_allclose(rti._H @ d, dg / h, rtol=1e-4, atol=1e-4)
+        dg = np.asarray(lin(w + h * d, P)[2]).ravel() - np.asarray(grad).ravel()
+        H = rti.qp_problem.structure.H  # on the kept variables: all of w for K1 (ms)
+        np.testing.assert_allclose(H @ d, dg / h, rtol=1e-4, atol=1e-4)
 
 
 def _cost(tr):

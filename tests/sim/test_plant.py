@@ -17,8 +17,8 @@ from emsmpc.models.leg import LegModel, Recruitment
 from emsmpc.models.muscle import frequency_factor
 from emsmpc.models.subject import JOINT_NAMES
 from emsmpc.ocp import problems
-from emsmpc.ocp.problems import IMU_NOISE, NOMINAL_NOISE
 from emsmpc.sim.plant import Plant, PlantStep
+from emsmpc.sim.scenario import IMU_NOISE, NOMINAL_NOISE, ClosedLoopSettings
 from emsmpc.sim.sensors import JointSensor, Measurement
 
 FLEX, EXT = 0, 1  # K1 control order: ("knee_flexors", "knee_extensors")
@@ -35,10 +35,8 @@ def k1_model(k1_problem) -> LegModel:
     return k1_problem.model
 
 
-@pytest.fixture(scope="module")
-def k1_coarse() -> problems.Problem:
-    """K1 with a 20 ms plant output grid, for the long fatigue runs."""
-    return problems.k1(plant_output_dt=0.02)
+#: The closed-loop test with a 20 ms plant output grid, for the long fatigue runs.
+COARSE = ClosedLoopSettings(plant_output_dt=0.02)
 
 
 def _arr(v) -> np.ndarray:
@@ -366,10 +364,11 @@ def _riener_closed_form(t, prm, lam: float):
     return fit_inf + (1.0 - fit_inf) * np.exp(-np.asarray(t) / T)
 
 
-def test_plant_fatigue_follows_riener_then_recovers_with_t_rec(k1_coarse):
-    problem = k1_coarse
-    assert problem.closed_loop.plant_fatigue is True
-    plant = Plant.from_problem(problem, noise=NOMINAL_NOISE)
+def test_plant_fatigue_follows_riener_then_recovers_with_t_rec(k1):
+    problem = k1
+    assert COARSE.plant_fatigue is True and not problem.model.fatigue  # the plant's only
+    plant = Plant.from_problem(problem, COARSE, noise=NOMINAL_NOISE)
+    assert plant.output_dt == 0.02
     m = plant.model
     assert m.fatigue and m.nx == 6 and problem.x0.shape == (4,)
     sl = m.slices()
@@ -551,5 +550,5 @@ def test_from_problem_wires_mismatch_noise_and_delay(k1_problem):
     assert plant.sensor.noise is IMU_NOISE
     assert (plant.dt, plant.output_dt) == (k1_problem.dt, 1e-3)
     np.testing.assert_array_equal(plant.x, k1_problem.x0)
-    with pytest.raises(ConfigError, match=r"noise must be one of \['nominal', 'imu'\]"):
+    with pytest.raises(ConfigError, match=r"noise must be a NoiseCase or one of \['nominal'"):
         Plant.from_problem(k1_problem, noise="gps")
