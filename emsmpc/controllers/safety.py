@@ -91,6 +91,7 @@ from typing import Any
 
 import numpy as np
 
+from emsmpc.checks import is_real
 from emsmpc.controllers.base import Command, FallbackReason, Measurement, Status
 from emsmpc.errors import ConfigError
 from emsmpc.models.muscle import DeviceProfile, muscle_group
@@ -103,11 +104,7 @@ RAMP_ZERO_TOL = 1e-9
 
 
 def _is_number(value: object) -> bool:
-    return (
-        not isinstance(value, bool)
-        and isinstance(value, (int, float, np.integer, np.floating))
-        and math.isfinite(float(value))
-    )
+    return is_real(value) and math.isfinite(float(value))
 
 
 @dataclass(frozen=True)

@@ -102,7 +102,7 @@ from typing import Any, NamedTuple
 import casadi as ca
 import numpy as np
 
-from emsmpc.checks import positive
+from emsmpc.checks import is_real, positive
 from emsmpc.errors import ConfigError, SubjectError
 
 Expr = Any  # float, numpy array, ca.SX, ca.MX or ca.DM
@@ -229,9 +229,7 @@ class MuscleGroupParameters:
             val = getattr(self, f.name)
             if f.name == "name" or val is None:
                 continue
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(
-                val
-            ):
+            if not (is_real(val) and math.isfinite(val)):
                 self._fail(f.name, val, "a finite number")
         if (self.c4 is None) != (self.c5 is None):
             self._fail("c4", self.c4, "given together with c5")
@@ -503,7 +501,7 @@ class DeviceProfile:
     def __post_init__(self) -> None:
         for fname in ("max_current_ma", "max_pulse_width_us", "max_frequency_hz"):
             val = getattr(self, fname)
-            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+            if not (is_real(val) and math.isfinite(val) and val > 0):
                 self._fail(fname, val, "a finite number > 0")
         if self.mode not in STIMULATION_MODES:
             self._fail("mode", self.mode, f"one of {list(STIMULATION_MODES)}")

@@ -74,6 +74,7 @@ from dataclasses import dataclass, fields
 import casadi as ca
 import numpy as np
 
+from emsmpc.checks import is_real
 from emsmpc.errors import ConfigError
 
 N_JOINTS = 5
@@ -152,7 +153,7 @@ class PassiveParameters:
             if f.name in ("damping", "elastic"):
                 continue
             val = getattr(self, f.name)
-            if isinstance(val, bool) or not isinstance(val, (int, float)):
+            if not is_real(val):
                 raise ConfigError(
                     f"PassiveParameters.{f.name} must be a finite number, got {val!r}"
                 )

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from emsmpc.checks import is_real
 from emsmpc.errors import ConfigError
 from emsmpc.models.chain import KinematicChain
 from emsmpc.models.kinematics import frame_transforms, point_jacobian, point_position
@@ -106,8 +107,7 @@ class SeatParameters:
         object.__setattr__(self, "point_fractions", tuple(float(v) for v in fr))
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+_is_number = is_real
 
 
 def _softplus(x):

@@ -35,6 +35,7 @@ from enum import Enum
 import casadi as ca
 import numpy as np
 
+from emsmpc.checks import integer, positive
 from emsmpc.errors import ConfigError, parse_choice
 from emsmpc.ocp.costs import TrackingCost, tracking_cost
 from emsmpc.ocp.integrators import collocation_interval, default_substeps, rk4
@@ -97,19 +98,13 @@ class TranscriptionOptions:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scheme", parse_choice(Scheme, self.scheme, "transcription"))
-        if self.substeps is not None and (
-            isinstance(self.substeps, bool) or not isinstance(self.substeps, int)
-            or self.substeps < 1
-        ):
-            raise ConfigError(f"substeps must be an integer >= 1 or None, got {self.substeps!r}")
-        if isinstance(self.degree, bool) or not isinstance(self.degree, int) or not (
-            1 <= self.degree <= 9
-        ):
-            raise ConfigError(f"degree must be an integer in [1, 9], got {self.degree!r}")
+        if self.substeps is not None:
+            integer(self.substeps, "substeps", low=1)
+        integer(self.degree, "degree", low=1, high=9)
         if self.points not in ("radau", "legendre"):
             raise ConfigError(f"points must be 'radau' or 'legendre', got {self.points!r}")
-        if self.qd_max is not None and not (np.isfinite(self.qd_max) and self.qd_max > 0):
-            raise ConfigError(f"qd_max must be > 0 rad/s or None, got {self.qd_max!r}")
+        if self.qd_max is not None:
+            positive(self.qd_max, "qd_max", "rad/s")
 
 
 @dataclass
@@ -288,8 +283,7 @@ def transcribe(
     m = problem.model
     s = problem.settings
     N = s.N if N is None else N
-    if isinstance(N, bool) or not isinstance(N, int) or N < 1:
-        raise ConfigError(f"N must be an integer >= 1, got {N!r}")
+    integer(N, "N", low=1)
     cost = cost or tracking_cost(m.nq, m.nu, s.Wq, s.Wv, s.R, s.S, s.terminal_factor)
     nx, nu, nq = m.nx, m.nu, m.nq
     dt = problem.dt

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from emsmpc.checks import integer
 from emsmpc.controllers.base import Measurement
 from emsmpc.sim.scenario import NoiseCase
 
@@ -30,6 +31,7 @@ class JointSensor:
     """Noisy, biased measurements of (q, qd); reproducible from ``seed``."""
 
     def __init__(self, noise: NoiseCase, nq: int, seed: int = 0) -> None:
+        integer(seed, "seed", low=0)  # numpy's generators take seeds >= 0
         self.noise = noise
         self.nq = nq
         self._rng = np.random.default_rng(seed)

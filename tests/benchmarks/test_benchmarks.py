@@ -16,6 +16,13 @@ pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def test_safety_step_quick(tmp_path):
+    data = run_quick("safety_step", tmp_path)
+    assert set(data["problems"]) == {"K1", "L5"}
+    for r in data["problems"].values():
+        assert r["step_ms"]["n"] == data["reps"] and r["step_ms"]["median"] > 0
+
+
 def test_model_eval_quick(tmp_path):
     data = run_quick("model_eval", tmp_path)
     variants = {(v["solve_method"], v["bias_method"]) for v in data["variants"]}

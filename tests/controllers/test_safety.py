@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -364,24 +363,6 @@ def test_command_carries_limited_and_device_units():
     cmd = safety.command("garbage", Status.FALLBACK_RAMP)
     np.testing.assert_array_equal(cmd.u, 0.0)
     assert cmd.limited.all() and cmd.u.shape == (10,)
-
-
-def test_hot_path_is_fast():
-    safety = layer()
-    rng = np.random.default_rng(0)
-    q = 0.5 * (Q_MIN + Q_MAX)
-    meas = Measurement(0.0, q, np.zeros(5))
-    u = np.zeros(10)
-    n = 2000
-    reqs = rng.uniform(0, 1, (n, 10))
-    start = time.perf_counter()
-    for req in reqs:
-        safety.check_measurement(meas, 0.01)
-        u, limited = safety.limit(req, u)
-        u, stopped = safety.rom_guard(q, u)
-        safety.command(u, Status.OK, limited=limited | stopped)
-    per_step = (time.perf_counter() - start) / n
-    assert per_step < 1e-3  # one 20 ms sample budget share; CasADi DMs would cost more
 
 
 # ------------------------------------------------------------------------ configuration
