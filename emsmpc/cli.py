@@ -320,7 +320,12 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     from emsmpc.io.closed_loop_plots import plot_trace
     from emsmpc.ocp.problems import samples_for
     from emsmpc.sim.closed_loop import closed_loop
-    from emsmpc.sim.scenario import MAX_DURATION_S, ClosedLoopSettings, noise_case
+    from emsmpc.sim.scenario import (
+        MAX_DURATION_S,
+        MAX_DURATION_WHY,
+        ClosedLoopSettings,
+        noise_case,
+    )
 
     case = noise_case(args.noise) if args.noise in ("nominal", "imu") else None
     if case is None:
@@ -330,7 +335,7 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
                           f"got {args.seed!r}")
     problem = _build_problem(args.problem, args.subject, args.exercise,
                              getattr(args, "knee_sign", "auto"))
-    K = samples_for(args.duration, problem.dt, "--duration", MAX_DURATION_S)
+    K = samples_for(args.duration, problem.dt, "--duration", MAX_DURATION_S, MAX_DURATION_WHY)
     duration = K * problem.dt
     # The noise case is the test's: the plant's sensor and delay; the controller's
     # estimator assumes the same sensor noise.
@@ -648,7 +653,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handler = _log_to_stderr()
     try:
-        return args.func(args)
+        rc = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, where it is caught, not at exit
+        return rc
     except EmsmpcError as exc:
         print(f"emsmpc {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -93,7 +93,9 @@ def horizon_for(problem: Problem, duration: float | None, field: str = "duration
     whole samples, at most :data:`MAX_OFFLINE_DURATION_S`); errors name ``field``."""
     if duration is None:
         duration = float(getattr(problem.reference, "period", 5.0))
-    return samples_for(duration, problem.dt, field, MAX_OFFLINE_DURATION_S)
+    return samples_for(duration, problem.dt, field, MAX_OFFLINE_DURATION_S,
+                       " (one NLP over the whole horizon: longer ones need hours of solver "
+                       "time and gigabytes)")
 
 
 class OfflineOptimizer:

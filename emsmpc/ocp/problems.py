@@ -142,17 +142,19 @@ def _assemble(
 
 
 def samples_for(
-    duration: object, dt: float, field: str = "duration", upper: float | None = None
+    duration: object, dt: float, field: str = "duration", upper: float | None = None,
+    why: str = "",
 ) -> int:
     """How many samples of dt (s) a duration (s) spans: the one rule of every command
     and run. ``duration`` must be a finite number of seconds, at least one sample and at
     most ``upper``; it is rounded to the nearest whole number of samples (the caller
-    reports the duration used, samples x dt). ConfigError names ``field`` otherwise."""
+    reports the duration used, samples x dt). ConfigError names ``field`` otherwise, and
+    ``why`` the upper bound is there."""
     d = number(duration, field, "s", low=0.0)
     if d < dt * (1 - 1e-9):
         raise ConfigError(f"{field} must be at least one sample ({dt:g} s), got {duration!r}")
     if upper is not None and d > upper:
-        raise ConfigError(f"{field} must be at most {upper:g} s, got {duration!r}")
+        raise ConfigError(f"{field} must be at most {upper:g} s{why}, got {duration!r}")
     return max(1, round(d / dt))
 
 

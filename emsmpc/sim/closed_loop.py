@@ -109,8 +109,8 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
                        f"({100 * fraction:.0f} %) did not use a fresh solution ({top})")
     lin = trace.controller_info.get("linearisation_status")
     if lin not in (None, "compiled", "cached", "vm", "horizon"):
-        reasons.append(f"note: the linearisation ran in CasADi's VM ({lin}), slower than "
-                       "generated C")
+        reasons.append(f"note: the linearisation ran in CasADi's virtual machine ({lin}), "
+                       "slower than generated C")
     return {
         "verdict": "failed" if any(not r.startswith("note:") for r in reasons) else "ok",
         "verdict_reasons": reasons,

@@ -31,6 +31,9 @@ from emsmpc.ocp.reachability import DEFAULT_STRENGTH_SCALE
 #: Longest closed-loop run the tools accept, s: a run stores its plant trajectory on the
 #: 1 kHz grid (L5: about 0.3 MB per simulated second), so an hour is ~1 GB.
 MAX_DURATION_S = 3600.0
+#: Why, in the words of an error message.
+MAX_DURATION_WHY = (" (a run keeps its plant trajectory on the 1 kHz grid in memory: an hour "
+                    "of L5 is about 1 GB)")
 
 
 @dataclass(frozen=True)
@@ -111,8 +114,7 @@ class ClosedLoopSettings:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "duration", positive(
-            self.duration, "duration", "s", upper=MAX_DURATION_S,
-            note=" (the run keeps its 1 kHz plant trajectory in memory)"))
+            self.duration, "duration", "s", upper=MAX_DURATION_S, note=MAX_DURATION_WHY))
         set_(self, "plant_output_dt", positive(self.plant_output_dt, "plant_output_dt", "s"))
         set_(self, "plant_strength_scale",
              positive(self.plant_strength_scale, "plant_strength_scale"))
@@ -127,6 +129,7 @@ class ClosedLoopSettings:
 __all__ = [
     "IMU_NOISE",
     "MAX_DURATION_S",
+    "MAX_DURATION_WHY",
     "NOISE_CASES",
     "NOMINAL_NOISE",
     "ClosedLoopSettings",

@@ -238,3 +238,60 @@ def test_invalid_descriptions_raise():
         problems.k1().model.variant(knee=1)
     with pytest.raises(ModelError, match="strength_scale must be finite and > 0"):
         problems.k1().model.parameters(strength_scale=-1.0)
+
+
+# -------------------------------------------------------------- recruitment and its inverse
+
+
+def _softplus(x: np.ndarray, k: float) -> np.ndarray:
+    return np.logaddexp(0.0, k * x) / k
+
+
+def _smooth_curve(u: np.ndarray, prm) -> np.ndarray:
+    """The smooth curve of the muscle module's docstring, written out independently:
+    g(u) = sp(u - u_thr) - sp(u - u_sat), k = sharpness / (u_sat - u_thr), normalised
+    so that r(0) = 0 and r(1) = 1."""
+    k = prm.recruitment_sharpness / (prm.u_sat - prm.u_thr)
+
+    def g(x):
+        return _softplus(x - prm.u_thr, k) - _softplus(x - prm.u_sat, k)
+
+    return (g(u) - g(0.0)) / (g(1.0) - g(0.0))
+
+
+def _piecewise_curve(u: np.ndarray, prm) -> np.ndarray:
+    """Veltink's piecewise-linear recruitment: 0 below threshold, 1 above saturation."""
+    return np.clip((u - prm.u_thr) / (prm.u_sat - prm.u_thr), 0.0, 1.0)
+
+
+@pytest.mark.parametrize("recruitment", ["smooth", "piecewise"])
+def test_recruited_and_stimulation_for_are_the_curve_and_its_inverse(k1_model, recruitment):
+    """recruited() is the documented curve; stimulation_for() maps its values back to the
+    intensities (smooth: to 1e-4 in u, the inverse table's accuracy; piecewise: exactly,
+    on the rising part), so planning in r and sending stimulation_for(r) is the same."""
+    m = k1_model.variant(recruitment=recruitment)
+    curve = _smooth_curve if recruitment == "smooth" else _piecewise_curve
+    u = np.linspace(0.0, 1.0, 401)
+    U = np.column_stack([u, u[::-1]])
+    r = m.recruited(U)
+    for k, g in enumerate(m.stimulated):
+        np.testing.assert_allclose(r[:, k], curve(U[:, k], m.muscles[g]), rtol=0, atol=1e-12)
+    back = m.stimulation_for(r)
+    rising = (r > 1e-6) & (r < 1 - 1e-6)
+    assert rising.sum() > 100
+    np.testing.assert_allclose(back[rising], U[rising], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(m.recruited(back), r, rtol=0, atol=1e-5)
+    # An intensity is not its recruitment: below threshold r is ~0 while u is not.
+    thr = m.muscles[m.stimulated[0]].u_thr
+    assert np.abs(back - r).max() > 0.5 * thr
+    if recruitment == "piecewise":
+        np.testing.assert_array_equal(m.stimulation_for(np.zeros((1, 2))), 0.0)  # not u_thr
+
+
+def test_the_direct_variant_is_the_identity_and_bad_values_are_clipped(k1_model):
+    m = k1_model.variant(recruitment="direct")
+    v = np.array([[0.0, 0.3], [0.7, 1.0]])
+    np.testing.assert_array_equal(m.recruited(v), v)
+    np.testing.assert_array_equal(m.stimulation_for(v), v)
+    np.testing.assert_array_equal(k1_model.recruited(np.array([np.nan, 2.0])),
+                                  k1_model.recruited(np.array([0.0, 1.0])))

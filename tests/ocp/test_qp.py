@@ -66,6 +66,22 @@ def test_stage_blocks_give_the_whole_horizon_qp(name):
     np.testing.assert_allclose(b.dw, a.dw, rtol=0, atol=1e-6)
 
 
+def test_condensed_qp_gives_the_full_collocation_qp_step():
+    """Eliminating the collocation states changes the QP's size, not its solution: the
+    same step dw, collocation states included (recovered after the QP)."""
+    pb = problems.l5(N=4)
+    tr = _transcription(pb)
+    tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000, "polishing": True}
+    full = RtiQp(tr, condense=False, osqp_settings=tight)
+    cond = RtiQp(tr, condense=True, osqp_settings=tight)
+    assert cond.n_v < full.n_v and tr.xc_idx is not None
+    w, P = _point(tr, pb)
+    a, b = full.step(w, P), cond.step(w, P)
+    assert a.success and b.success
+    np.testing.assert_allclose(b.dw, a.dw, atol=1e-5)
+    assert np.abs(a.dw[tr.xc_idx]).max() > 1e-3  # the collocation states did move
+
+
 def test_a_non_finite_linearisation_is_a_failed_step_that_says_so():
     pb = problems.k1(N=5)
     tr = _transcription(pb)

@@ -117,21 +117,6 @@ def test_hpipm_is_refused_for_the_condensed_collocation_qp(l5):
         RtiController(problems.l5(N=2), qp="hpipm")
 
 
-@pytest.mark.slow
-def test_condensed_qp_gives_the_full_collocation_qp_step(l5):
-    pb = problems.l5(N=4)
-    full = RtiController(pb, condense=False, deadline_s=RELAXED, osqp_settings=TIGHT_OSQP)
-    cond = RtiController(pb, condense=True, deadline_s=RELAXED, osqp_settings=TIGHT_OSQP)
-    assert cond._n_v < full._n_v
-    x = pb.x0.copy()
-    x[: pb.model.nq] += np.radians(1.0)
-    args = (0.0, x, pb.model.p_nominal, np.zeros(pb.model.nu))
-    a, b = full._plan(*args), cond._plan(*args)
-    assert a.success and b.success
-    np.testing.assert_allclose(b.u, a.u, atol=1e-5)
-    np.testing.assert_allclose(cond._w, full._w, atol=1e-4)  # collocation states too
-
-
 # ---------------------------------------------------------------- closed-loop tracking
 
 
