@@ -6,7 +6,6 @@ import copy
 import dataclasses
 import math
 import pickle
-from pathlib import Path
 
 import pytest
 
@@ -17,23 +16,6 @@ from emsmpc.models.anthropometry import (
     segment_parameters,
 )
 from emsmpc.models.subject import JOINT_NAMES, Subject
-
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "subjects"
-
-VALID = """
-[subject]
-name = "s01"
-body_mass_kg = 75.0
-height_m = 1.75
-sex = "male"
-"""
-
-
-def write(tmp_path: Path, text: str, name: str = "s01.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(text, encoding="utf-8")
-    return path
-
 
 # ---------------------------------------------------------------- construction
 

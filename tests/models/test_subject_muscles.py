@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import pickle
-from pathlib import Path
 
 import pytest
 
@@ -20,16 +19,6 @@ from emsmpc.models.subject import (
     Subject,
 )
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "subjects"
-
-VALID = """
-[subject]
-name = "s01"
-body_mass_kg = 75.0
-height_m = 1.75
-sex = "male"
-"""
-
 REFERENCE_T_MAX = {
     "hip_internal_rotators": 40.0,
     "hip_external_rotators": 40.0,
@@ -42,12 +31,6 @@ REFERENCE_T_MAX = {
     "ankle_dorsiflexors": 42.5,
     "ankle_plantarflexors": 122.0,
 }
-
-
-def write(tmp_path: Path, text: str, name: str = "s01.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(text, encoding="utf-8")
-    return path
 
 
 # ---------------------------------------------------------------- tables
