@@ -5,11 +5,13 @@
 
 ``solution.npz`` holds every array of the Solution under its field name (``t``, ``x``,
 ``u``, ``q``, ``qd``, ``a``, ``fit`` when fatigue is modelled, ``q_ref``, ``qd_ref``,
-``tau_muscle``, ``tau_passive``, ``tau_seat``, ``q_min``, ``q_max``, ``w``, ``lam_g``,
-``lam_w``), the labels ``joint_names``, ``group_names`` and ``x_names`` (the columns of
-x), and ``units``: a JSON string mapping each array name to its unit (rad, rad/s, N m,
-s, 1). Shapes: node arrays (N+1, ...), ``u`` (N, nu), held on [t_k, t_{k+1}).
-Everything is plain numeric or unicode data: ``np.load`` needs no ``allow_pickle``.
+``tau_muscle``, ``tau_passive``, ``tau_seat``, ``tau_gravity`` (gravity's torque -g(q);
+absent when the Solution has none, as in files written before it), ``q_min``,
+``q_max``, ``w``, ``lam_g``, ``lam_w``), the labels ``joint_names``, ``group_names`` and
+``x_names`` (the columns of x), and ``units``: a JSON string mapping each array name to
+its unit (rad, rad/s, N m, s, 1). Shapes: node arrays (N+1, ...), ``u`` (N, nu), held
+on [t_k, t_{k+1}). Everything is plain numeric or unicode data: ``np.load`` needs no
+``allow_pickle``.
 
 ``summary.json`` is :meth:`Solution.summary` plus ``units``, ``description`` (the
 problem's one line) and any extra entries the caller passes (the CLI adds the subject
@@ -32,8 +34,10 @@ from emsmpc.ocp.solution import Solution
 #: The Solution's array fields, in the order written.
 SOLUTION_ARRAYS: tuple[str, ...] = (
     "t", "x", "u", "q", "qd", "a", "fit", "q_ref", "qd_ref", "tau_muscle", "tau_passive",
-    "tau_seat", "q_min", "q_max", "w", "lam_g", "lam_w",
+    "tau_seat", "tau_gravity", "q_min", "q_max", "w", "lam_g", "lam_w",
 )
+#: Arrays left out of the file when they are empty (an old Solution without them).
+_OPTIONAL_ARRAYS: tuple[str, ...] = ("fit", "tau_gravity")
 #: Unit of each array ("1" dimensionless; "mixed" columns have their own units, see x_names).
 SOLUTION_UNITS: dict[str, str] = {
     "t": "s",
@@ -48,6 +52,7 @@ SOLUTION_UNITS: dict[str, str] = {
     "tau_muscle": "N m",
     "tau_passive": "N m",
     "tau_seat": "N m",
+    "tau_gravity": "N m",
     "q_min": "rad",
     "q_max": "rad",
     "w": "mixed: the NLP's decision vector (solver order)",
@@ -74,15 +79,20 @@ def solution_arrays(solution: Solution) -> dict[str, np.ndarray]:
     """Every array of ``solution`` by name, the labels, and ``units`` (a JSON string)."""
     out: dict[str, np.ndarray] = {}
     for name in SOLUTION_ARRAYS:
-        value = getattr(solution, name)
-        if value is not None:
-            out[name] = np.asarray(value, dtype=float)
+        if _present(solution, name):
+            out[name] = np.asarray(getattr(solution, name), dtype=float)
     out["joint_names"] = np.array(solution.joint_names, dtype=str)
     out["group_names"] = np.array(solution.group_names, dtype=str)
     out["x_names"] = np.array(state_names(solution), dtype=str)
     units = {k: SOLUTION_UNITS[k] for k in out}
     out["units"] = np.array(json.dumps(units))
     return out
+
+
+def _present(solution: Solution, name: str) -> bool:
+    """Whether the array ``name`` is written for ``solution`` (optional ones when set)."""
+    value = getattr(solution, name, None)
+    return value is not None and not (name in _OPTIONAL_ARRAYS and np.size(value) == 0)
 
 
 def _strict(value: Any) -> Any:
@@ -111,7 +121,7 @@ def solution_summary(
     d["group_names"] = list(solution.group_names)
     d["units"] = {
         "arrays": {k: v for k, v in SOLUTION_UNITS.items()
-                   if k in SOLUTION_ARRAYS and (k != "fit" or solution.fit is not None)},
+                   if k in SOLUTION_ARRAYS and _present(solution, k)},
         "summary": "in the key names: _deg deg, _s s; cost_terms and objective "
                    "dimensionless (angles in rad inside the cost)",
     }
