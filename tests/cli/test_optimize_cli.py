@@ -95,6 +95,7 @@ def test_optimize_l5_defaults_to_collocation_and_ipopt(tmp_path, capfd):
     assert max(summary["rmse_deg"].values()) < 1.0
 
 
+@pytest.mark.slow
 def test_optimize_quiet_k1_with_exercise_file(tmp_path, capfd):
     out = tmp_path / "ex"
     argv = ["optimize", "--problem", "K1", "--exercise", str(KNEE_CSV), "--duration", "1.0",
@@ -112,6 +113,7 @@ def test_optimize_quiet_k1_with_exercise_file(tmp_path, capfd):
     assert np.degrees(q_ref[-1, 0]) == pytest.approx(84.824219, abs=1e-6)  # t = 1.0 row
 
 
+@pytest.mark.slow
 def test_optimize_failed_solve_exits_1_and_still_writes_files(tmp_path, capfd, monkeypatch):
     from emsmpc.ocp import solvers
 
@@ -246,6 +248,7 @@ def test_summary_of_a_nan_objective_is_strict_json(tmp_path, k1_solution):
     assert d["objective"] is None and d["success"] is False
 
 
+@pytest.mark.slow
 def test_plots_are_pngs(tmp_path, k1_solution):
     pytest.importorskip("matplotlib")
     paths = plot_solution(k1_solution, tmp_path / "p", description="K1: test")
@@ -263,6 +266,7 @@ def test_plots_without_matplotlib_say_how_to_get_it(tmp_path, k1_solution, monke
     assert not (tmp_path / "p").exists()
 
 
+@pytest.mark.slow
 def test_optimize_default_out_dir(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["optimize", "--problem", "k1", "--duration", "0.2", "--quiet"]) == 0

@@ -88,6 +88,7 @@ def test_simulate_k1_rti_writes_trace_metrics_summary_and_plots(tmp_path, capfd)
     assert (out / "summary.txt").read_text().strip() in stdout
 
 
+@pytest.mark.slow
 def test_simulate_quiet_imu_prints_only_summary_and_paths(tmp_path, capfd):
     out = tmp_path / "imu"
     assert run(["simulate", "--noise", "imu", "--seed", "3", "--duration", "0.5", "--quiet",
@@ -99,6 +100,7 @@ def test_simulate_quiet_imu_prints_only_summary_and_paths(tmp_path, capfd):
     assert metrics["noise"] == "imu" and metrics["seed"] == 3 and metrics["steps"] == 25
 
 
+@pytest.mark.slow
 def test_simulate_k1_nmpc_tracks_or_reports_a_failed_run(tmp_path, capfd):
     """Converged NMPC on K1 takes about as long per solve as a sample on this kind of
     machine. Either its plans arrive in time and it tracks within 2 deg, or the run says

@@ -52,6 +52,7 @@ def test_bad_numbers_are_one_line_errors_with_one_rule(argv, message, tmp_path, 
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_a_duration_between_samples_is_rounded_the_same_way_and_said(tmp_path, capsys):
     assert run(["optimize", "--problem", "K1", "--duration", "0.05", "--quiet",
                 "--out", str(tmp_path / "o")]) == 0
@@ -73,6 +74,7 @@ def test_a_closed_pipe_ends_quietly():
 # -------------------------------------------------------------- files on every command
 
 
+@pytest.mark.slow
 def test_simulate_and_demo_take_a_subject_and_an_exercise(tmp_path, capsys):
     exercise = EXAMPLES / "exercises" / "knee_extension.csv"
     subject = EXAMPLES / "subjects" / "example_female.toml"
@@ -119,6 +121,7 @@ def test_the_knee_sign_can_be_forced_and_a_wrong_one_is_refused(tmp_path, capsys
 # -------------------------------------------------------------- how the run ran
 
 
+@pytest.mark.slow
 def test_a_run_in_the_vm_says_so_in_the_summary_and_metrics(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("EMSMPC_NO_COMPILE", "1")
     out = tmp_path / "vm"
@@ -133,6 +136,7 @@ def test_a_run_in_the_vm_says_so_in_the_summary_and_metrics(tmp_path, monkeypatc
     assert "runs in CasADi's virtual machine (EMSMPC_NO_COMPILE set)" in captured.err
 
 
+@pytest.mark.slow
 def test_the_first_compile_is_announced(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("EMSMPC_CACHE_DIR", str(tmp_path / "cache"))
     from emsmpc import codegen

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,9 +21,7 @@ ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
 VECTOR = st.lists(ANY_FLOAT, min_size=10, max_size=10)
 
 
-@settings(max_examples=2000, deadline=None)
-@given(request=VECTOR, previous=VECTOR)
-def test_limiter_output_is_inside_every_bound_for_any_floats(request, previous):
+def _check_bounded(request: list[float], previous: list[float]) -> None:
     u, limited = LAYER.limit(np.array(request), np.array(previous))
     prev = np.array(previous)
     prev_read = np.where(np.isfinite(prev), np.clip(prev, 0.0, None), 0.0)
@@ -34,3 +33,16 @@ def test_limiter_output_is_inside_every_bound_for_any_floats(request, previous):
     assert np.all(current <= 100.0) and np.all(charge <= 25.0 + 1e-9)
     assert np.all(width <= LAYER.device.max_pulse_width_us)
     np.testing.assert_array_equal(limited, ~(u == np.array(request)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(request=VECTOR, previous=VECTOR)
+def test_limiter_output_is_inside_every_bound_for_any_floats(request, previous):
+    _check_bounded(request, previous)
+
+
+@pytest.mark.slow
+@settings(max_examples=5000, deadline=None)
+@given(request=VECTOR, previous=VECTOR)
+def test_limiter_output_is_inside_every_bound_for_many_more_floats(request, previous):
+    _check_bounded(request, previous)

@@ -422,6 +422,7 @@ def test_tau_gravity_is_written_and_read_back(tmp_path, solution):
 # ---------------------------------------------------------------- files
 
 
+@pytest.mark.slow
 def test_plot_trace_and_plot_solution_write_pngs(tmp_path, trace, solution):
     paths = clp.plot_trace(_with_fallbacks(trace), tmp_path / "t")
     paths += spl.plot_solution(solution, tmp_path / "s", description="K1: test")
@@ -430,16 +431,21 @@ def test_plot_trace_and_plot_solution_write_pngs(tmp_path, trace, solution):
         assert p.read_bytes()[:8] == PNG_MAGIC
 
 
-def test_nmpc_fallbacks_are_counted_per_reason_in_the_strip():
-    """NMPC misses the 20 ms deadline on K1 here: the strip counts what metrics counts."""
-    from emsmpc.controllers.nmpc import NmpcController
+@pytest.mark.slow
+def test_late_solves_are_counted_per_reason_in_the_strip():
+    """Every solve late (a deadline no solve meets): the strip's counts per reason, summed
+    over the kinds of fallback (shifted plan, ramp-down), are what metrics counts."""
+    import re
+
+    from emsmpc.controllers.rti import RtiController
 
     p = problems.k1()
-    tr = closed_loop(p, NmpcController(p), duration=0.5)
+    tr = closed_loop(p, RtiController(p, deadline_s=1e-9), duration=0.5)
     fb = tr.metrics["fallbacks"]
-    if not fb:
-        pytest.skip("this machine met the deadline: no fallback to draw")
-    fig = clp.stimulation_figure(tr)
-    text = "\n".join(_legend_texts(fig))
-    for reason, n in fb.items():
-        assert f"{reason.replace('_', ' ')} {n}" in text
+    assert fb.get("deadline_missed", 0) == len(tr.status)  # every sample fell back
+    text = "\n".join(_legend_texts(clp.stimulation_figure(tr)))
+    counted: dict[str, int] = {}
+    for reason, n in re.findall(r"\(([a-z ]+?) (\d+)\)", text):
+        key = reason.replace(" ", "_")
+        counted[key] = counted.get(key, 0) + int(n)
+    assert counted == fb

@@ -162,6 +162,7 @@ def test_two_free_joints_locked_model_matches_full_model():
         np.testing.assert_allclose(tau_id[3:], _arr(out["tau_total"]), rtol=1e-10, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_passive_equilibrium_is_where_the_unstimulated_leg_comes_to_rest(l5_model):
     """Zero stimulation, damping on: from a displaced pose the leg settles at the static
     equilibrium a root finder gives for the same torques (an independent oracle).

@@ -220,6 +220,7 @@ def test_transcriptions_match_a_tight_tolerance_integration(k1, l5, k1_solutions
     assert err < 0.05, err
 
 
+@pytest.mark.slow
 def test_a_file_reference_shorter_than_the_horizon_is_rejected(k1):
     from emsmpc.ocp.references import SampledReference
 
@@ -271,6 +272,7 @@ def test_failed_solve_is_a_solution_with_its_status(k1):
     assert sol.q.shape == (51, 1)
 
 
+@pytest.mark.slow
 def test_sqpmethod_agrees_with_ipopt_on_a_short_k1(k1):
     ip = OfflineOptimizer(k1, 1.0, MS, IpoptOptions()).solve()
     sq = OfflineOptimizer(k1, 1.0, MS, SqpOptions()).solve()

@@ -314,6 +314,7 @@ def test_json_round_trip(tmp_path, k1_report):
     assert len(d["series"]["t_s"]) == k1_report.series.t.size
 
 
+@pytest.mark.slow
 def test_plot_writes_a_png(tmp_path, k1_10_report, l5_report):
     pytest.importorskip("matplotlib")
     for r in (k1_10_report, l5_report):
