@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -43,3 +44,28 @@ def run_quick(script: str, out: Path) -> dict:
     )
     assert res.returncode == 0, res.stderr
     return json.loads((out / f"{script}_quick.json").read_text())
+
+
+#: Whether the optional matplotlib is installed (the plot files are written only then).
+HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
+#: The first bytes of every PNG file.
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def run_cli(argv: list[str]) -> int:
+    """``emsmpc.cli.main``'s exit code, whether it returns it or argparse exits."""
+    from emsmpc.cli import main
+
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def strict_json(path: Path) -> dict:
+    """A JSON file, refusing NaN and Infinity (the files must be strict JSON)."""
+
+    def no_constant(name: str) -> None:
+        raise AssertionError(f"{path.name} holds {name}: not strict JSON")
+
+    return json.loads(path.read_text(), parse_constant=no_constant)

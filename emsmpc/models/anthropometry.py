@@ -44,7 +44,7 @@ in the link frame are therefore::
 
 with L de Leva's segment length. The two readings of "sagittal" that the
 literature allows differ by <= 0.4 % (thigh) to 10 % (foot) in the leg; this
-module uses the one above, and ``tests/test_anthropometry.py`` pins it.
+module uses the one above, and ``tests/models/test_anthropometry.py`` pins it.
 """
 
 from __future__ import annotations

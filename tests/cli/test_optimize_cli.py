@@ -6,13 +6,13 @@ C library's stdout, so the iteration table is read with capfd.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import HAVE_MPL, PNG_MAGIC, strict_json
 
 from emsmpc.cli import main
 from emsmpc.io.solution_files import read_solution_npz, write_solution
@@ -22,15 +22,8 @@ from emsmpc.ocp.offline import OfflineOptimizer
 
 ROOT = Path(__file__).resolve().parents[2]
 KNEE_CSV = ROOT / "examples" / "exercises" / "knee_extension.csv"
-HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def _strict_json(path: Path) -> dict:
-    def no_constant(name: str) -> None:
-        raise AssertionError(f"{path.name} holds {name}: not strict JSON")
-
-    return json.loads(path.read_text(), parse_constant=no_constant)
 
 
 def _check_outputs(out: Path, N: int, nq: int, nu: int, nx: int) -> dict:
@@ -52,7 +45,7 @@ def _check_outputs(out: Path, N: int, nq: int, nu: int, nx: int) -> dict:
     np.testing.assert_allclose(np.diff(arrays["t"]), 0.02)
     assert np.all((arrays["u"] >= -1e-6) & (arrays["u"] <= 1 + 1e-6))
 
-    summary = _strict_json(out / "summary.json")
+    summary = strict_json(out / "summary.json")
     assert isinstance(summary["success"], bool) and summary["status"]
     assert summary["N"] == N
     assert set(summary["rmse_deg"]) == set(arrays["joint_names"].tolist())
@@ -235,16 +228,16 @@ def test_write_solution_round_trip(tmp_path, k1_solution):
         np.testing.assert_array_equal(arrays[name], getattr(k1_solution, name))
     assert tuple(arrays["group_names"]) == k1_solution.group_names
     assert tuple(arrays["x_names"]) == problems.k1().model.x_names
-    d = _strict_json(paths["summary"])
+    d = strict_json(paths["summary"])
     assert d["note"] == "x" and d["description"] == "K1: test"
     assert d["rmse_deg"] == pytest.approx(k1_solution.rmse_deg())
 
 
-def test_summary_of_a_nan_objective_is_strict_json(tmp_path, k1_solution):
+def test_summary_of_a_nan_objective_isstrict_json(tmp_path, k1_solution):
     from dataclasses import replace
 
     bad = replace(k1_solution, objective=float("nan"), success=False, status="exception: x")
-    d = _strict_json(write_solution(bad, tmp_path)["summary"])
+    d = strict_json(write_solution(bad, tmp_path)["summary"])
     assert d["objective"] is None and d["success"] is False
 
 

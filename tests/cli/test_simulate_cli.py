@@ -2,34 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import HAVE_MPL, PNG_MAGIC, run_cli, strict_json
 
-from emsmpc.cli import main
 from emsmpc.io.closed_loop_files import read_trace_npz
 from emsmpc.io.closed_loop_plots import PLOT_NAMES
-
-HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-def run(argv: list[str]) -> int:
-    """main()'s exit code, whether it returns it or argparse exits."""
-    try:
-        return main(argv)
-    except SystemExit as exc:
-        return int(exc.code)
-
-
-def _strict_json(path: Path) -> dict:
-    def no_constant(name: str) -> None:
-        raise AssertionError(f"{path.name} holds {name}: not strict JSON")
-
-    return json.loads(path.read_text(), parse_constant=no_constant)
 
 
 def _check_outputs(out: Path, samples: int, nq: int, nu: int) -> dict:
@@ -49,7 +30,7 @@ def _check_outputs(out: Path, samples: int, nq: int, nu: int) -> dict:
     assert units["q"] == "rad" and units["t"] == "s" and units["u"] == "1"
     assert units["solve_time_s"] == "s"
 
-    metrics = _strict_json(out / "metrics.json")
+    metrics = strict_json(out / "metrics.json")
     assert metrics["steps"] == samples
     assert set(metrics["rmse_deg"]) == set(arrays["joint_names"].tolist())
     assert metrics["units"]["arrays"]["q"] == "rad"
@@ -72,7 +53,7 @@ def test_simulate_k1_rti_writes_trace_metrics_summary_and_plots(tmp_path, capfd)
     out = tmp_path / "k1-rti"
     argv = ["simulate", "--problem", "k1", "--controller", "rti", "--duration", "1",
             "--out", str(out)]
-    assert run(argv) == 0
+    assert run_cli(argv) == 0
     stdout = capfd.readouterr().out
     assert "rti-osqp built in" in stdout
     assert "t =   1.0 / 1 s: solve" in stdout  # the progress line per simulated second
@@ -91,12 +72,12 @@ def test_simulate_k1_rti_writes_trace_metrics_summary_and_plots(tmp_path, capfd)
 @pytest.mark.slow
 def test_simulate_quiet_imu_prints_only_summary_and_paths(tmp_path, capfd):
     out = tmp_path / "imu"
-    assert run(["simulate", "--noise", "imu", "--seed", "3", "--duration", "0.5", "--quiet",
+    assert run_cli(["simulate", "--noise", "imu", "--seed", "3", "--duration", "0.5", "--quiet",
                 "--out", str(out)]) == 0
     stdout = capfd.readouterr().out
     assert "t = " not in stdout and "building" not in stdout
     assert "noise imu, seed 3" in stdout
-    metrics = _strict_json(out / "metrics.json")
+    metrics = strict_json(out / "metrics.json")
     assert metrics["noise"] == "imu" and metrics["seed"] == 3 and metrics["steps"] == 25
 
 
@@ -108,7 +89,7 @@ def test_simulate_k1_nmpc_tracks_or_reports_a_failed_run(tmp_path, capfd):
     Late plans are still used (shifted by the samples they were late), so it must not
     collapse into ramp-downs with no stimulation either way."""
     out = tmp_path / "k1-nmpc"
-    rc = run(["simulate", "--controller", "nmpc", "--solver", "fatrop", "--duration", "2",
+    rc = run_cli(["simulate", "--controller", "nmpc", "--solver", "fatrop", "--duration", "2",
               "--out", str(out)])
     captured = capfd.readouterr()
     assert "nmpc-fatrop built in" in captured.out
@@ -129,7 +110,7 @@ def test_simulate_k1_nmpc_tracks_or_reports_a_failed_run(tmp_path, capfd):
 
 def test_demo_runs_k1_rti_osqp(tmp_path, capfd):
     out = tmp_path / "demo"
-    assert run(["demo", "--duration", "1", "--out", str(out)]) == 0
+    assert run_cli(["demo", "--duration", "1", "--out", str(out)]) == 0
     stdout = capfd.readouterr().out
     first = stdout.splitlines()[0]
     assert first.startswith("emsmpc demo: K1") and "RTI" in first and "OSQP" in first
@@ -152,6 +133,6 @@ def test_demo_runs_k1_rti_osqp(tmp_path, capfd):
     ],
 )
 def test_simulate_bad_input_exits_2_with_a_message(argv, message, tmp_path, capfd):
-    assert run([*argv, "--out", str(tmp_path / "x")]) == 2
+    assert run_cli([*argv, "--out", str(tmp_path / "x")]) == 2
     err = capfd.readouterr().err
     assert message in err

@@ -10,19 +10,13 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import ROOT, run_cli
 
-from emsmpc.cli import main
 from emsmpc.io.opensim import KNEE_SIGN_GAIT2392, detect_knee_sign
 
 EXAMPLES = ROOT / "examples"
 
 
-def run(argv: list[str]) -> int:
-    try:
-        return main(argv)
-    except SystemExit as exc:  # argparse
-        return int(exc.code)
 
 
 def _gait2392_knee(path, knee_deg=(-90.0, -60.0, -40.0, -60.0, -90.0)):
@@ -47,17 +41,17 @@ def _gait2392_knee(path, knee_deg=(-90.0, -60.0, -40.0, -60.0, -90.0)):
     (["demo", "--duration", "-1"], "--duration must be a finite number > 0 s"),
 ])
 def test_bad_numbers_are_one_line_errors_with_one_rule(argv, message, tmp_path, capsys):
-    assert run([*argv, "--out", str(tmp_path)]) == 2
+    assert run_cli([*argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.mark.slow
 def test_a_duration_between_samples_is_rounded_the_same_way_and_said(tmp_path, capsys):
-    assert run(["optimize", "--problem", "K1", "--duration", "0.05", "--quiet",
+    assert run_cli(["optimize", "--problem", "K1", "--duration", "0.05", "--quiet",
                 "--out", str(tmp_path / "o")]) == 0
     assert "--duration 0.05 s rounded to 2 samples = 0.04 s" in capsys.readouterr().out
-    assert run(["simulate", "--duration", "0.05", "--out", str(tmp_path / "s")]) == 0
+    assert run_cli(["simulate", "--duration", "0.05", "--out", str(tmp_path / "s")]) == 0
     assert "--duration 0.05 s rounded to 2 samples = 0.04 s" in capsys.readouterr().out
 
 
@@ -79,13 +73,13 @@ def test_simulate_and_demo_take_a_subject_and_an_exercise(tmp_path, capsys):
     exercise = EXAMPLES / "exercises" / "knee_extension.csv"
     subject = EXAMPLES / "subjects" / "example_female.toml"
     out = tmp_path / "sim"
-    assert run(["simulate", "--exercise", str(exercise), "--subject", str(subject),
+    assert run_cli(["simulate", "--exercise", str(exercise), "--subject", str(subject),
                 "--duration", "1", "--quiet", "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["exercise_file"] == str(exercise)
     assert metrics["subject_file"] == str(subject)
     assert "knee_extension.csv" in metrics["description"]
-    assert run(["demo", "--exercise", str(exercise), "--subject", str(subject),
+    assert run_cli(["demo", "--exercise", str(exercise), "--subject", str(subject),
                 "--duration", "0.4", "--out", str(tmp_path / "demo")]) == 0
     demo = json.loads((tmp_path / "demo" / "metrics.json").read_text())
     assert demo["exercise_file"] == str(exercise) and demo["subject_file"] == str(subject)
@@ -95,7 +89,7 @@ def test_a_gait2392_knee_is_detected_and_says_which_sign_it_used(tmp_path, capsy
     mot = _gait2392_knee(tmp_path / "knee.mot")
     sign, why = detect_knee_sign(mot)
     assert sign == KNEE_SIGN_GAIT2392 and "gait2392" in why
-    assert run(["check", "--problem", "K1", "--exercise", str(mot),
+    assert run_cli(["check", "--problem", "K1", "--exercise", str(mot),
                 "--out", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
     assert "knee sign -1" in out and "gait2392" in out and "--knee-sign overrides" in out
@@ -106,14 +100,14 @@ def test_a_gait2392_knee_is_detected_and_says_which_sign_it_used(tmp_path, capsy
 
 def test_the_knee_sign_can_be_forced_and_a_wrong_one_is_refused(tmp_path, capsys):
     mot = _gait2392_knee(tmp_path / "knee.mot")
-    assert run(["check", "--problem", "K1", "--exercise", str(mot), "--knee-sign", "-1",
+    assert run_cli(["check", "--problem", "K1", "--exercise", str(mot), "--knee-sign", "-1",
                 "--out", str(tmp_path / "c")]) == 0
-    assert run(["check", "--problem", "K1", "--exercise", str(mot), "--knee-sign", "1",
+    assert run_cli(["check", "--problem", "K1", "--exercise", str(mot), "--knee-sign", "1",
                 "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err
     assert "hyperextension" in err and "knee_sign=-1 (gait2392)" in err
     csv = EXAMPLES / "exercises" / "knee_extension.csv"
-    assert run(["check", "--problem", "K1", "--exercise", str(csv), "--knee-sign", "-1",
+    assert run_cli(["check", "--problem", "K1", "--exercise", str(csv), "--knee-sign", "-1",
                 "--out", str(tmp_path / "c")]) == 2
     assert "--knee-sign is for OpenSim .mot/.sto files" in capsys.readouterr().err
 
@@ -125,7 +119,7 @@ def test_the_knee_sign_can_be_forced_and_a_wrong_one_is_refused(tmp_path, capsys
 def test_a_run_in_the_vm_says_so_in_the_summary_and_metrics(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("EMSMPC_NO_COMPILE", "1")
     out = tmp_path / "vm"
-    assert run(["simulate", "--duration", "0.4", "--quiet", "--out", str(out)]) == 0
+    assert run_cli(["simulate", "--duration", "0.4", "--quiet", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     summary = (out / "summary.txt").read_text()
     assert "linearisation: CasADi's virtual machine (EMSMPC_NO_COMPILE set)" in summary
@@ -144,7 +138,7 @@ def test_the_first_compile_is_announced(tmp_path, monkeypatch, capsys):
     if codegen.c_compiler() is None:
         pytest.skip("no C compiler: the VM case is tested above")
     out = tmp_path / "c"
-    assert run(["simulate", "--duration", "0.2", "--quiet", "--out", str(out)]) == 0
+    assert run_cli(["simulate", "--duration", "0.2", "--quiet", "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert "emsmpc: compiling rti_stage_lin_k1 to C" in err and "compiled rti_stage_lin" in err
     summary = (out / "summary.txt").read_text()
