@@ -46,8 +46,8 @@ class InitialGuess(str, Enum):
 
 #: Default budget of an offline NLP, in state-intervals (nx x N): one reference period when
 #: it fits (K1: 4 x 250 = 1000), else the first budget / nx intervals. 2500 gives L5
-#: (nx 20) 125 intervals, 2.5 s: measured 83 s and 1.2 GB with Ipopt on 2 cores (with a
-#: test run beside it; 4.2 s for 1 s alone), where its full 11.5 s period takes many
+#: (nx 20) 125 intervals, 2.5 s: measured 94 s and 1.2 GB with Ipopt on 2 cores (36 s of
+#: it expanding the NLP to SX, 92 iterations), where its full 11.5 s period takes many
 #: minutes.
 DEFAULT_STATE_INTERVALS = 2500
 
