@@ -52,7 +52,7 @@ radians on loading::
     smoothing_m = 0.001           # -> smoothing, > 0
     point_fractions = [0.2, 0.8]  # contact points along the thigh, each in (0, 1]
     thigh_radius_m = 0.07         # -> thigh_radius, >= 0
-    plane_height_m = -0.43        # -> plane_height; absent: placed for equilibrium
+    plane_height_m = -0.07        # -> plane_height, m along x0; absent: placed for equilibrium
 
 The file keys and the internal field names they map to are listed once, in
 :data:`MUSCLE_TOML_KEYS` and :data:`SEAT_TOML_KEYS`; the ranges are those of
