@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emsmpc.checks import integer
 from emsmpc.errors import ConfigError, EmsmpcError, ModelError
 from emsmpc.models import LowerLimb, Posture
 
@@ -323,16 +324,14 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     from emsmpc.sim.scenario import (
         MAX_DURATION_S,
         MAX_DURATION_WHY,
+        NOISE_CASES,
         ClosedLoopSettings,
-        noise_case,
     )
 
-    case = noise_case(args.noise) if args.noise in ("nominal", "imu") else None
-    if case is None:
-        raise ConfigError(f"--noise must be one of ['imu', 'nominal'], got {args.noise!r}")
-    if isinstance(args.seed, bool) or not isinstance(args.seed, int) or args.seed < 0:
-        raise ConfigError(f"--seed must be an integer >= 0 (numpy's generator seeds), "
-                          f"got {args.seed!r}")
+    if args.noise not in NOISE_CASES:
+        raise ConfigError(f"--noise must be one of {list(NOISE_CASES)}, got {args.noise!r}")
+    case = NOISE_CASES[args.noise]
+    integer(args.seed, "--seed", low=0)  # numpy's generators take seeds >= 0
     problem = _build_problem(args.problem, args.subject, args.exercise,
                              getattr(args, "knee_sign", "auto"))
     K = samples_for(args.duration, problem.dt, "--duration", MAX_DURATION_S, MAX_DURATION_WHY)
@@ -379,7 +378,7 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
         print(f"{path} written")
     m = trace.metrics
     if m["verdict"] != "ok":
-        why = "; ".join(r for r in m["verdict_reasons"] if not r.startswith("note:"))
+        why = "; ".join(m["verdict_reasons"])
         print(f"emsmpc {command}: FAILED RUN: {why}. The controller did not run as designed: "
               "its stimulation came from old plans or ramp-downs (see fallbacks above); "
               "exit code 1", file=sys.stderr)

@@ -114,8 +114,7 @@ class RecedingHorizonController:
         self.problem = problem
         self.drive = parse_choice(Drive, drive, "drive")
         m = problem.model
-        if estimator is not None and sensor_std is not None:
-            raise ConfigError("give either estimator or sensor_std, not both")
+        self._check_base_options({"estimator": estimator, "sensor_std": sensor_std})
         q_std, qd_std = (None, None) if sensor_std is None else sensor_std
         self.estimator = estimator or DisturbanceEKF.from_problem(
             problem, q_std=q_std, qd_std=qd_std)

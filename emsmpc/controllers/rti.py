@@ -95,6 +95,7 @@ class RtiController(RecedingHorizonController):
         qp = self.qp_problem
         return {**super().info, "qp": self.qp, "linearisation": qp.linearisation.value,
                 "linearisation_status": qp.linearisation_status,
+                "compile_fell_back": qp.compile_fell_back,
                 "compile_time_s": qp.compile_time_s, "qp_variables": qp.n_v}
 
     def _reset_solver(self) -> None:

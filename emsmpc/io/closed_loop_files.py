@@ -151,8 +151,7 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
             status, f"CasADi's virtual machine ({status}): slower than generated C")
         lines.append(f"linearisation: {how}")
     if m.get("verdict", "ok") != "ok":
-        banner = "FAILED RUN: " + "; ".join(
-            r for r in m["verdict_reasons"] if not r.startswith("note:"))
+        banner = "FAILED RUN: " + "; ".join(m["verdict_reasons"])
         lines = [banner, *lines, banner]
     return "\n".join(lines)
 

@@ -91,8 +91,8 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
     solve-time quantiles (s), fallback counts and fraction, deadline misses, and the
     run's verdict: "failed" when more than :data:`FALLBACK_DOMINATED_FRACTION` of the
     samples fell back (the controller did not run as designed, whatever the tracking),
-    else "ok"; ``verdict_reasons`` says why, and notes a linearisation that ran in
-    CasADi's VM instead of generated C."""
+    else "ok"; ``verdict_reasons`` says why; ``notes`` what is worth knowing but no
+    failure (a linearisation that ran in CasADi's VM instead of generated C)."""
     keep = trace.t >= settle_s
     err = trace.q[keep] - trace.q_ref[keep]
     rmse = np.degrees(np.sqrt(np.mean(err**2, axis=0)))
@@ -102,18 +102,19 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
     steps = len(trace.status)
     n_fallback = sum(fallbacks.values())
     fraction = n_fallback / steps if steps else 0.0
-    reasons = []
+    reasons, notes = [], []
     if fraction > FALLBACK_DOMINATED_FRACTION:
         top = ", ".join(f"{k} {v}" for k, v in fallbacks.most_common())
         reasons.append(f"dominated by fallbacks: {n_fallback} of {steps} samples "
                        f"({100 * fraction:.0f} %) did not use a fresh solution ({top})")
-    lin = trace.controller_info.get("linearisation_status")
-    if lin not in (None, "compiled", "cached", "vm", "horizon"):
-        reasons.append(f"note: the linearisation ran in CasADi's virtual machine ({lin}), "
-                       "slower than generated C")
+    if trace.controller_info.get("compile_fell_back"):
+        lin = trace.controller_info.get("linearisation_status")
+        notes.append(f"the linearisation ran in CasADi's virtual machine ({lin}), slower "
+                     "than generated C")
     return {
-        "verdict": "failed" if any(not r.startswith("note:") for r in reasons) else "ok",
+        "verdict": "failed" if reasons else "ok",
         "verdict_reasons": reasons,
+        "notes": notes,
         "rmse_deg": {j: float(v) for j, v in zip(trace.joint_names, rmse, strict=True)},
         "rmse_deg_overall": float(math.sqrt(np.mean(rmse**2))),
         "peak_error_deg": {j: float(v) for j, v in zip(trace.joint_names, peak, strict=True)},

@@ -124,8 +124,8 @@ class Plant:
         """The closed-loop test plant of a problem: the same description with the
         mismatch of ``settings`` (default :class:`ClosedLoopSettings`: strength x 0.8,
         fatigue states in the plant whether or not the model has them, piecewise
-        recruitment) and
-        its noise case's sensor and delay. Keywords override the settings."""
+        recruitment) and its noise case's sensor and delay. Keywords override the
+        settings."""
         loop = settings or ClosedLoopSettings()
         case = loop.noise if noise is None else noise_case(noise)
         fat = loop.plant_fatigue if fatigue is None else fatigue

@@ -33,7 +33,7 @@ def _gait2392_knee(path, knee_deg=(-90.0, -60.0, -40.0, -60.0, -90.0)):
 @pytest.mark.parametrize(("argv", "message"), [
     (["simulate", "--duration", "1e9"],
      "--duration must be at most 3600 s (a run keeps its plant trajectory"),
-    (["simulate", "--seed", "-1", "--duration", "1"], "--seed must be an integer >= 0"),
+    (["simulate", "--seed", "-1", "--duration", "1"], "--seed must be an integer >= 0, got -1"),
     (["simulate", "--duration", "0.001"], "--duration must be at least one sample (0.02 s)"),
     (["optimize", "--problem", "K1", "--duration", "0.001"],
      "--duration must be at least one sample (0.02 s)"),
@@ -125,7 +125,9 @@ def test_a_run_in_the_vm_says_so_in_the_summary_and_metrics(tmp_path, monkeypatc
     assert "linearisation: CasADi's virtual machine (EMSMPC_NO_COMPILE set)" in summary
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["controller_info"]["linearisation_status"] == "EMSMPC_NO_COMPILE set"
-    assert any("virtual machine" in r for r in metrics["verdict_reasons"])
+    assert metrics["controller_info"]["compile_fell_back"] is True
+    assert any("virtual machine" in n for n in metrics["notes"])
+    assert metrics["verdict_reasons"] == []
     assert metrics["verdict"] == "ok"  # slower, but the run itself is fine
     assert "runs in CasADi's virtual machine (EMSMPC_NO_COMPILE set)" in captured.err
 
@@ -143,3 +145,5 @@ def test_the_first_compile_is_announced(tmp_path, monkeypatch, capsys):
     assert "emsmpc: compiling rti_stage_lin_k1 to C" in err and "compiled rti_stage_lin" in err
     summary = (out / "summary.txt").read_text()
     assert "linearisation: generated C, compiled for this run" in summary
+    info = json.loads((out / "metrics.json").read_text())["controller_info"]
+    assert info["linearisation_status"] == "compiled" and info["compile_fell_back"] is False

@@ -51,6 +51,7 @@ class StageLinearisation:
 
     Attributes:
         status: how the mapped Function runs ("compiled", "cached", or why in the VM).
+        is_compiled: whether it runs as generated C.
         compile_time_s: s in the C compiler at construction (0 when cached).
     """
 
@@ -76,6 +77,7 @@ class StageLinearisation:
         # whatever the horizon.
         c = compiled(stage) if mode is Linearisation.COMPILED else CompiledFunction(stage, "vm")
         self.status, self.compile_time_s = c.status, c.compile_time_s
+        self.is_compiled = c.is_compiled
         self.function = c.function.map(f"{stage.name()}_map{N}", "serial", N, [3], [])
         nv = nx + nu + nz
         self._n_out = nx + nz + J.nnz()

@@ -101,6 +101,8 @@ class RtiQp:
         linearisation_status: how the stage Jacobian runs: "compiled" (built now),
             "cached", the reason it runs in CasADi's VM, or "vm"/"horizon" as asked.
         compile_time_s: s spent in the C compiler while building (0 when cached).
+        compile_fell_back: generated C was asked for but the linearisation runs in
+            CasADi's VM (no compiler, a failed compile, ``EMSMPC_NO_COMPILE``).
         backend: the QP solver object.
     """
 
@@ -143,6 +145,7 @@ class RtiQp:
         self._stage_lin: StageLinearisation | None = None
         self.linearisation_status = self.linearisation.value
         self.compile_time_s = 0.0
+        self.compile_fell_back = False
         if condense:
             cols = np.repeat(np.arange(n_w), np.diff(colind))  # CasADi's nonzeros are CSC
             self._condenser: StageCondenser | None = StageCondenser(
@@ -155,6 +158,8 @@ class RtiQp:
                 self._stage_lin = StageLinearisation(tr, self.linearisation)
                 self.linearisation_status = self._stage_lin.status
                 self.compile_time_s = self._stage_lin.compile_time_s
+                self.compile_fell_back = (self.linearisation is Linearisation.COMPILED
+                                          and not self._stage_lin.is_compiled)
                 self._setup_stage_route(H_full)
         else:
             self._condenser = None
