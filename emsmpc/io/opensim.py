@@ -66,6 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from emsmpc.errors import ConfigError
+from emsmpc.models.opensim_frames import SIDES
 from emsmpc.io.reference_files import (
     ReferenceColumn,
     build_reference,
@@ -114,7 +115,6 @@ KNEE_HYPEREXTENSION_LIMIT_DEG = 20.0
 OPENSIM_SUFFIXES: tuple[str, ...] = (".mot", ".sto")
 #: Suffixes :func:`load_reference` reads.
 REFERENCE_SUFFIXES: tuple[str, ...] = (".csv", *OPENSIM_SUFFIXES)
-SIDES: tuple[str, ...] = ("r", "l")
 
 _ROWS_KEYS = ("nRows", "nr", "datarows")
 _COLUMNS_KEYS = ("nColumns", "nc", "datacolumns")
