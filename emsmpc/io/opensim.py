@@ -66,7 +66,6 @@ from pathlib import Path
 import numpy as np
 
 from emsmpc.errors import ConfigError
-from emsmpc.models.opensim_frames import SIDES
 from emsmpc.io.reference_files import (
     ReferenceColumn,
     build_reference,
@@ -74,6 +73,7 @@ from emsmpc.io.reference_files import (
     describe_file,
     load_csv_reference,
 )
+from emsmpc.models.opensim_frames import SIDES
 from emsmpc.ocp.references import SampledReference
 
 
