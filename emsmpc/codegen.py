@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 #: Flags for the generated C. Measured on L5's mapped stage Jacobian (25 stages):
 #: -O1 0.72 ms per evaluation (7 s of gcc), -O2 0.58 ms (17 s), -O3 -march=native
@@ -149,3 +150,35 @@ def _compiled(f: ca.Function, flags: tuple[str, ...]) -> CompiledFunction:
     elapsed = time.perf_counter() - t0
     log.info("compiled %s in %.1f s", f.name(), elapsed)
     return CompiledFunction(out, "compiled", elapsed, lib)
+
+
+class BufferedFunction:
+    """A Function with dense inputs and outputs called through fixed numpy buffers.
+
+    CasADi converts every numpy argument to a DM and every result back (~30 us per
+    argument measured on the IMU inverse kinematics' six-argument step, five times its
+    compiled evaluation); binding numpy arrays once with ``Function.buffer()`` skips
+    that. ``f(*args)`` copies the arguments in and returns the outputs as (nnz,) views
+    of this object's buffers: the next call overwrites them.
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        for i in range(f.n_in()):
+            if not f.sparsity_in(i).is_dense():
+                raise ValueError(f"{f.name()}: input {f.name_in(i)} is not dense")
+        self.function = f
+        self.inputs = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.outputs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._fb, self._eval = f.buffer()
+        for i, b in enumerate(self.inputs):
+            self._fb.set_arg(i, memoryview(b))
+        for i, b in enumerate(self.outputs):
+            self._fb.set_res(i, memoryview(b))
+
+    def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
+        for buf, a in zip(self.inputs, args, strict=True):
+            buf[:] = np.ravel(a, order="F") if np.ndim(a) > 1 else a
+        self._eval()
+        if self._fb.ret() != 0:
+            raise RuntimeError(f"{self.function.name()} returned {self._fb.ret()}")
+        return self.outputs

@@ -1,4 +1,4 @@
-"""Data flows one way: models -> ocp -> controllers -> sim -> io / cli / benchmarks.
+"""Data flows one way: models -> ocp -> sensing -> controllers -> sim -> io / cli / benchmarks.
 
 Parses every module's imports and fails on one that points up the chain, and checks that
 each kind of code lives in its layer: the closed-loop scenario in sim, the QP of a
@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "emsmpc"
-LAYERS = ["errors", "checks", "codegen", "models", "ocp", "controllers", "sim", "io", "cli"]
+LAYERS = [
+    "errors", "checks", "codegen", "models", "ocp", "sensing", "controllers", "sim", "io", "cli",
+]
 
 
 def layer_of(module: str) -> int | None:
@@ -117,10 +119,19 @@ FILE_READING = {"open", "read_text", "read_bytes", "loadtxt", "genfromtxt", "tom
 
 
 def test_file_readers_live_in_io():
-    """Models, problems, controllers and the simulated bench read and write no files: io
+    """Models, problems, sensing, controllers and the simulated bench read and write no files: io
     does (codegen's compile cache aside, a layer of its own)."""
-    for layer in ("models", "ocp", "controllers", "sim"):
+    for layer in ("models", "ocp", "sensing", "controllers", "sim"):
         for path in _modules_of(layer):
             names = _code_names(path) | set(imports(path))
             found = names & FILE_READING
             assert not found, f"{path.relative_to(PACKAGE)} reads or writes files: {found}"
+
+
+def test_sensing_uses_the_model_never_a_controller():
+    """IMU inverse kinematics works from the model's forward kinematics; the Measurement
+    it produces lives in sensing (controllers re-export it)."""
+    assert _modules_of("sensing"), "the sensing layer is empty"
+    for path in _modules_of("sensing"):
+        for name in imports(path):
+            assert not name.startswith(("emsmpc.controllers", "emsmpc.sim")), (path.name, name)

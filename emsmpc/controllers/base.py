@@ -20,6 +20,8 @@ from typing import Protocol
 
 import numpy as np
 
+from emsmpc.sensing.measurement import Measurement  # re-exported: the controller's input
+
 
 class Status(str, Enum):
     """What a step produced."""
@@ -38,16 +40,6 @@ class FallbackReason(str, Enum):
     INVALID_MEASUREMENT = "invalid_measurement"
     STALE_MEASUREMENT = "stale_measurement"
     ROM_EXCEEDED = "rom_exceeded"
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """What a controller receives: the time stamp t (s) of the reading, q (nq,) rad and
-    qd (nq,) rad/s of the free joints."""
-
-    t: float
-    q: np.ndarray
-    qd: np.ndarray
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ import numpy as np
 from emsmpc.errors import ConfigError, PlantError
 from emsmpc.models.leg import LegModel
 from emsmpc.ocp.problems import Problem
+from emsmpc.sim.imu_sensors import ImuMeasurement
 from emsmpc.sim.scenario import ClosedLoopSettings, NoiseCase, noise_case
 from emsmpc.sim.sensors import JointSensor, Measurement
 
@@ -70,7 +71,7 @@ class Plant:
         dt: float = 0.02,
         output_dt: float = 1e-3,
         delay_s: float = 0.0,
-        sensor: JointSensor | None = None,
+        sensor: JointSensor | ImuMeasurement | None = None,
         rtol: float = 1e-8,
         atol: float = 1e-10,
     ) -> None:
@@ -138,7 +139,8 @@ class Plant:
             dt=problem.dt,
             output_dt=loop.plant_output_dt,
             delay_s=case.delay_s,
-            sensor=JointSensor(case, model.nq, seed),
+            sensor=(ImuMeasurement(model, loop.imu, case, seed) if loop.sensing == "imu"
+                    else JointSensor(case, model.nq, seed)),
         )
         plant.reset(problem.x0)
         return plant
@@ -157,6 +159,9 @@ class Plant:
         self._check_state(x0, "initial state")
         self.x = x0.copy()
         self.t = float(t0)
+        start = getattr(self.sensor, "start", None)
+        if start is not None:  # IMUs calibrate on a static trial at the start pose
+            start(self.q)
         self._pending: deque[np.ndarray] = deque(
             np.zeros(m.nu) for _ in range(self.delay_steps)
         )

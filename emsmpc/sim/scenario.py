@@ -23,9 +23,10 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from emsmpc.checks import non_negative, positive
+from emsmpc.checks import non_negative, number, positive
 from emsmpc.controllers.estimation import NOMINAL_SENSOR_NOISE_DEG
 from emsmpc.errors import ConfigError
+from emsmpc.models.opensim_frames import SEGMENTS
 from emsmpc.ocp.reachability import DEFAULT_STRENGTH_SCALE
 
 #: Longest closed-loop run the tools accept, s: a run stores its plant trajectory on the
@@ -88,6 +89,77 @@ def noise_case(value: NoiseCase | str) -> NoiseCase:
 
 
 @dataclass(frozen=True)
+class MagneticDisturbance:
+    """A heading error on one IMU for a while (a magnetic field near the sensor: a
+    wheelchair frame, a stimulator cable): a raised-cosine bump of ``peak_deg`` about the
+    vertical from ``start_s`` over ``duration_s`` on the IMU of ``segment``."""
+
+    start_s: float
+    duration_s: float
+    peak_deg: float
+    segment: str = "shank"
+
+    def __post_init__(self) -> None:
+        non_negative(self.start_s, "start_s", "s")
+        positive(self.duration_s, "duration_s", "s")
+        number(self.peak_deg, "peak_deg", "deg")
+        if self.segment not in SEGMENTS:
+            raise ConfigError(f"segment must be one of {list(SEGMENTS)}, got {self.segment!r}")
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """The synthetic IMUs of ``sensing="imu"`` (:mod:`emsmpc.sim.imu_sensors`).
+
+    Defaults: 2 deg RMS orientation noise (the static accuracy IMU vendors state for
+    roll and pitch is 0.5-1 deg, heading 1-2 deg; 2 deg covers soft-tissue motion too),
+    gyro noise 0.5 deg/s RMS (MEMS gyros: ~0.01 deg/s/sqrt(Hz) over a 100 Hz band is
+    0.1 deg/s, plus bias instability), a heading drift of up to 3 deg per sensor, and
+    mountings up to 30 deg off the segment axes (the calibration must find them).
+
+    Attributes:
+        orientation_noise_deg: deg, RMS angle of the white orientation error per sample.
+        gyro_noise_deg_s: deg/s, standard deviation of the gyro noise per axis.
+        heading_drift_deg: deg, the largest slow heading drift of a sensor.
+        mounting_spread_deg: deg, the largest angle of a sensor's mounting rotation.
+        magnetic: an optional :class:`MagneticDisturbance` episode.
+        gyro: whether the IK gets the gyro rates (else joint rates come from a filter).
+        sensor_to_opensim: rad, the data's world convention (space-fixed X-Y-Z angles
+            to OpenSim's ground; OpenSense's (-pi/2, 0, 0) for Z-up data).
+        estimator_std: (rad, rad/s), the joint-angle and rate noise the controller's
+            estimator assumes (measured through the IK: ~1 deg and ~1 deg/s for the
+            defaults, ``tests/sim/test_imu_sensors.py``).
+    """
+
+    orientation_noise_deg: float = 2.0
+    gyro_noise_deg_s: float = 0.5
+    heading_drift_deg: float = 3.0
+    mounting_spread_deg: float = 30.0
+    magnetic: MagneticDisturbance | None = None
+    gyro: bool = True
+    sensor_to_opensim: tuple[float, float, float] = (-math.pi / 2, 0.0, 0.0)
+    estimator_std: tuple[float, float] = (math.radians(1.0), math.radians(2.0))
+
+    def __post_init__(self) -> None:
+        for name, unit in (("orientation_noise_deg", "deg"), ("gyro_noise_deg_s", "deg/s"),
+                           ("heading_drift_deg", "deg"), ("mounting_spread_deg", "deg")):
+            object.__setattr__(self, name, non_negative(getattr(self, name), name, unit))
+        if self.magnetic is not None and not isinstance(self.magnetic, MagneticDisturbance):
+            raise ConfigError(f"magnetic must be a MagneticDisturbance or None, got "
+                              f"{self.magnetic!r}")
+        if not isinstance(self.gyro, bool):
+            raise ConfigError(f"gyro must be True or False, got {self.gyro!r}")
+
+
+#: How the closed loop measures the leg: a joint-angle sensor, or IMUs through the IK.
+SENSING_KINDS: tuple[str, ...] = ("joint", "imu")
+
+
+@dataclass(frozen=True)
 class ClosedLoopSettings:
     """The closed-loop test of a problem.
 
@@ -101,7 +173,11 @@ class ClosedLoopSettings:
             the controller's model has them: the mismatch of a fatiguing muscle.
         plant_recruitment: the plant's recruitment curve ("piecewise": Veltink's
             piecewise-linear curve; "smooth": the model's own).
-        noise: the sensor case, a :class:`NoiseCase` or its name ("nominal", "imu").
+        noise: the sensor case, a :class:`NoiseCase` or its name ("nominal", "imu"); with
+            ``sensing="imu"`` only its delay (the plant's) and name are used.
+        sensing: "joint" (the noise case's joint sensor) or "imu" (synthetic IMUs,
+            calibration on a static trial at the start pose, IMU inverse kinematics).
+        imu: the synthetic IMUs of ``sensing="imu"``.
     """
 
     duration: float = 20.0
@@ -110,9 +186,16 @@ class ClosedLoopSettings:
     plant_fatigue: bool = True
     plant_recruitment: str = "piecewise"
     noise: NoiseCase | str = NOMINAL_NOISE
+    sensing: str = "joint"
+    imu: ImuNoise = ImuNoise()
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        if self.sensing not in SENSING_KINDS:
+            raise ConfigError(f"sensing must be one of {list(SENSING_KINDS)}, got "
+                              f"{self.sensing!r}")
+        if not isinstance(self.imu, ImuNoise):
+            raise ConfigError(f"imu must be an ImuNoise, got {self.imu!r}")
         set_(self, "duration", positive(
             self.duration, "duration", "s", upper=MAX_DURATION_S, note=MAX_DURATION_WHY))
         set_(self, "plant_output_dt", positive(self.plant_output_dt, "plant_output_dt", "s"))
@@ -132,7 +215,10 @@ __all__ = [
     "MAX_DURATION_WHY",
     "NOISE_CASES",
     "NOMINAL_NOISE",
+    "SENSING_KINDS",
     "ClosedLoopSettings",
+    "ImuNoise",
+    "MagneticDisturbance",
     "NoiseCase",
     "noise_case",
 ]

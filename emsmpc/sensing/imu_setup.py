@@ -1,0 +1,263 @@
+"""How IMU orientation data relate to the model: OpenSense's conventions and calibration.
+
+An IMU reports its sensor frame S in its own world frame (Z up for most vendors, heading
+from the magnetometer). OpenSense (OpenSim's IMU tools) brings every orientation into
+OpenSim's ground (X anterior, Y up, Z right) in two steps, and places each sensor on
+its body from a static trial; we do the same, with OpenSim's definitions:
+
+1. ``sensor_to_opensim``: space-fixed X-Y-Z Euler angles (rad) of a fixed rotation of
+   the data's world, ``R = Rz(c) Ry(b) Rx(a)`` (OpenSim's ``sensor_to_opensim_rotations``;
+   (-pi/2, 0, 0) turns Z-up data Y-up).
+2. Heading correction: a rotation about ground Y so that one axis (``base_heading_axis``,
+   "x", "-x", ... "-z") of a base IMU (``base_imu``, the pelvis's) points along +X, the
+   model's forward direction, in the calibration trial (OpenSim's IMUPlacer). We take the
+   heading of that axis's horizontal projection; OpenSim takes the angle of the axis
+   itself, which is the same for a horizontal axis and differs only by a rotation the
+   free pelvis absorbs (joint angles are unaffected either way).
+3. Calibration: with the leg in a known pose (seated: hip 90, knee 90, ankle 0 deg, the
+   pelvis upright facing +X), each sensor's fixed rotation to its segment is
+   ``R_segment_sensor = R_ground_segment(pose)^T R_ground_sensor`` (the IMUPlacer's
+   ``R_FB``), from the mean orientation of the static trial (OpenSim uses its first
+   row; the mean over the trial is less noisy).
+
+Left-leg data are mirrored onto our right-leg model in ground (``opensim_frames``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from emsmpc.errors import ConfigError
+from emsmpc.models.lower_limb import LowerLimb
+from emsmpc.models.opensim_frames import (
+    PELVIS_AXES_IN_OPENSIM,
+    SEGMENTS,
+    check_side,
+    imu_label,
+    mirror_rotation,
+    segment_of_label,
+)
+
+#: OpenSense's example value: Z-up sensor data to OpenSim's Y-up ground (rad).
+DEFAULT_SENSOR_TO_OPENSIM: tuple[float, float, float] = (-math.pi / 2, 0.0, 0.0)
+HEADING_AXES: tuple[str, ...] = ("x", "-x", "y", "-y", "z", "-z")
+#: Default base IMU and its forward axis (OpenSense's examples: pelvis_imu, z).
+DEFAULT_BASE_IMU = "pelvis_imu"
+DEFAULT_HEADING_AXIS = "z"
+#: Largest |norm - 1| of a quaternion taken as a unit quaternion (then normalised).
+QUATERNION_NORM_TOLERANCE = 1e-2
+#: Seated calibration pose (hip rotation, abduction, flexion, knee, ankle), deg.
+SEATED_POSE_DEG: tuple[float, ...] = (0.0, 0.0, 90.0, 90.0, 0.0)
+
+
+def sensor_to_opensim_matrix(angles: Sequence[float]) -> np.ndarray:
+    """(3, 3) the rotation of space-fixed X-Y-Z Euler angles (rad), Rz Ry Rx."""
+    a = np.asarray(angles, dtype=float).ravel()
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ConfigError(f"sensor_to_opensim must be 3 finite angles in rad, got {angles!r}")
+    return Rotation.from_euler("xyz", a).as_matrix()  # lowercase: extrinsic (space-fixed)
+
+
+def heading_rotation(R_base: np.ndarray, axis: str) -> tuple[np.ndarray, float]:
+    """(3, 3) rotation about ground Y that points ``axis`` of the base IMU (orientation
+    R_base in ground) along +X, and its angle (rad)."""
+    if axis not in HEADING_AXES:
+        raise ConfigError(f"base_heading_axis must be one of {list(HEADING_AXES)}, got {axis!r}")
+    v = np.asarray(R_base, dtype=float)[:, "xyz".index(axis[-1])] * (-1 if axis[0] == "-" else 1)
+    if math.hypot(v[0], v[2]) < 0.1:
+        raise ConfigError(
+            f"the base IMU's {axis} axis is within {math.degrees(math.asin(0.1)):.0f} deg of "
+            "vertical in the calibration trial: it has no heading; choose its forward axis"
+        )
+    psi = math.atan2(v[2], v[0])
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]), psi
+
+
+def segment_rotations(limb: LowerLimb, segments: Sequence[str], q: np.ndarray) -> np.ndarray:
+    """(m, 3, 3) orientations in OpenSim's ground of the segments' frames at the full
+    pose q (5,) rad, the pelvis upright and facing +X (our frames: pelvis = {0})."""
+    poses = limb.forward_kinematics(np.asarray(q, dtype=float))
+    out = []
+    for seg in segments:
+        k = SEGMENTS[seg][1]
+        M = PELVIS_AXES_IN_OPENSIM
+        out.append(M if k == 0 else M @ poses[k - 1][:3, :3])
+    return np.array(out)
+
+
+def rotations_from_quaternions(quaternions: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices of (..., 4) unit quaternions, scalar first."""
+    qs = np.asarray(quaternions, dtype=float)
+    flat = qs.reshape(-1, 4)
+    return Rotation.from_quat(flat, scalar_first=True).as_matrix().reshape(*qs.shape[:-1], 3, 3)
+
+
+def quaternions_from_rotations(R: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions (w, x, y, z, w >= 0) of (..., 3, 3) rotations."""
+    R = np.asarray(R, dtype=float)
+    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True)
+    return q.reshape(*R.shape[:-2], 4)
+
+
+@dataclass(frozen=True, eq=False)
+class ImuCalibration:
+    """Where each IMU sits on its segment, and how its data's world meets ground.
+
+    Attributes:
+        labels: (m,) IMU labels in data order ("pelvis_imu", "femur_r_imu", ...).
+        segments: (m,) the segment each is on ("pelvis", "thigh", "shank", "foot").
+        side: "r" or "l".
+        sensor_to_opensim: rad, the space-fixed X-Y-Z angles of the data's world.
+        heading_deg: deg, the heading correction found (about ground Y).
+        world: (3, 3) data world -> OpenSim ground (heading @ sensor_to_opensim).
+        segment_sensor: (m, 3, 3) each sensor's orientation in its segment's frame.
+        pose: (5,) rad, the full-leg pose of the static trial.
+        residual_deg: (m,) deg, RMS angle between each sensor's static samples and
+            their mean (how still the trial was).
+        source: where the static trial came from (a file name, "stream").
+    """
+
+    labels: tuple[str, ...]
+    segments: tuple[str, ...]
+    side: str
+    sensor_to_opensim: tuple[float, float, float]
+    heading_deg: float
+    world: np.ndarray
+    segment_sensor: np.ndarray
+    pose: np.ndarray
+    residual_deg: np.ndarray
+    source: str = ""
+
+    def to_ground(self, R: np.ndarray) -> np.ndarray:
+        """(..., m, 3, 3) measured sensor orientations in the data's world -> in ground
+        (heading corrected; a left leg mirrored onto the right)."""
+        G = self.world @ np.asarray(R, dtype=float)
+        return mirror_rotation(G) if self.side == "l" else G
+
+    def segment_orientations(self, R: np.ndarray) -> np.ndarray:
+        """(..., m, 3, 3) the measured orientation in ground of each sensor's segment:
+        R_ground_sensor R_segment_sensor^T."""
+        return self.to_ground(R) @ np.swapaxes(self.segment_sensor, -1, -2)
+
+    def check_labels(self, labels: Sequence[str], what: str) -> None:
+        """ConfigError unless ``labels`` are this calibration's, in its order."""
+        if tuple(labels) != self.labels:
+            raise ConfigError(
+                f"{what} has the IMU columns {list(labels)} but the calibration "
+                f"({self.source or 'static trial'}) has {list(self.labels)}: they must match"
+            )
+
+
+def segments_for(labels: Sequence[str], side: str) -> tuple[str, ...]:
+    """The segment of each IMU label, or ConfigError naming the labels understood."""
+    check_side(side)
+    segs = []
+    for label in labels:
+        seg = segment_of_label(label, side)
+        if seg is None:
+            known = [imu_label(s, side) for s in SEGMENTS]
+            raise ConfigError(
+                f"IMU column {label!r} is on no segment of the {side} leg; columns must be "
+                f"named <body>_imu, one of {known}"
+            )
+        segs.append(seg)
+    if len(set(segs)) != len(segs):
+        raise ConfigError(f"IMU columns {list(labels)} put two IMUs on one segment")
+    return tuple(segs)
+
+
+def calibrate(
+    limb: LowerLimb,
+    labels: Sequence[str],
+    static: np.ndarray,
+    *,
+    pose: Sequence[float] | None = None,
+    side: str = "r",
+    sensor_to_opensim: Sequence[float] = DEFAULT_SENSOR_TO_OPENSIM,
+    base_imu: str | None = DEFAULT_BASE_IMU,
+    base_heading_axis: str | None = DEFAULT_HEADING_AXIS,
+    source: str = "",
+) -> ImuCalibration:
+    """Place the IMUs on their segments from a static trial (module docstring).
+
+    Args:
+        limb: the leg model whose forward kinematics define the segment frames.
+        labels: (m,) IMU labels, ``<body>_imu``.
+        static: (K, m, 3, 3) or (m, 3, 3) sensor orientations in the data's world,
+            the leg held still in ``pose``.
+        pose: (5,) rad, the full-leg pose held; default seated (hip 90, knee 90, ankle 0).
+        side: "r" or "l".
+        sensor_to_opensim: rad, space-fixed X-Y-Z angles (OpenSense's rotation).
+        base_imu, base_heading_axis: the heading correction's IMU and forward axis;
+            None for none (the data's heading is then taken as the model's).
+    """
+    labels = tuple(labels)
+    segments = segments_for(labels, side)
+    R = np.asarray(static, dtype=float)
+    if R.ndim == 3:
+        R = R[None]
+    if R.ndim != 4 or R.shape[1:] != (len(labels), 3, 3):
+        raise ConfigError(f"static trial must be (K, {len(labels)}, 3, 3) rotations, got "
+                          f"shape {R.shape}")
+    if not np.all(np.isfinite(R)):
+        raise ConfigError("static trial has non-finite orientations")
+    pose_q = np.radians(SEATED_POSE_DEG) if pose is None else np.asarray(pose, dtype=float)
+    if pose_q.shape != (5,) or not np.all(np.isfinite(pose_q)):
+        raise ConfigError(f"calibration pose must be 5 finite angles in rad, got {pose!r}")
+    out = np.flatnonzero((pose_q < limb.q_min - 1e-9) | (pose_q > limb.q_max + 1e-9))
+    if out.size:
+        j = int(out[0])
+        raise ConfigError(
+            f"calibration pose {limb.joint_names[j]} = {math.degrees(pose_q[j]):.1f} deg is "
+            f"outside its range of motion [{math.degrees(limb.q_min[j]):.1f}, "
+            f"{math.degrees(limb.q_max[j]):.1f}] deg"
+        )
+    means, residual = [], []
+    for i in range(len(labels)):
+        rot = Rotation.from_matrix(R[:, i])
+        mean = rot.mean()
+        means.append(mean.as_matrix())
+        residual.append(math.degrees(float(np.sqrt(np.mean((mean.inv() * rot).magnitude() ** 2)))))
+    mean_R = np.array(means)
+    s2o = sensor_to_opensim_matrix(sensor_to_opensim)
+    world, psi = s2o, 0.0
+    if base_imu is not None and base_heading_axis is not None:
+        if base_imu not in labels:
+            raise ConfigError(f"base IMU {base_imu!r} is not among the IMU columns {list(labels)}")
+        H, psi = heading_rotation(s2o @ mean_R[labels.index(base_imu)], base_heading_axis)
+        world = H @ s2o
+    ground = world @ mean_R
+    if side == "l":
+        ground = mirror_rotation(ground)
+    R_gb = segment_rotations(limb, segments, pose_q)
+    seg_sensor = np.swapaxes(R_gb, -1, -2) @ ground
+    return ImuCalibration(
+        labels=labels, segments=segments, side=side,
+        sensor_to_opensim=tuple(float(v) for v in np.asarray(sensor_to_opensim, float)),
+        heading_deg=math.degrees(psi), world=world, segment_sensor=seg_sensor,
+        pose=pose_q, residual_deg=np.array(residual), source=source,
+    )
+
+
+__all__ = [
+    "DEFAULT_BASE_IMU",
+    "DEFAULT_HEADING_AXIS",
+    "DEFAULT_SENSOR_TO_OPENSIM",
+    "HEADING_AXES",
+    "QUATERNION_NORM_TOLERANCE",
+    "SEATED_POSE_DEG",
+    "ImuCalibration",
+    "calibrate",
+    "heading_rotation",
+    "quaternions_from_rotations",
+    "rotations_from_quaternions",
+    "segment_rotations",
+    "segments_for",
+    "sensor_to_opensim_matrix",
+]
