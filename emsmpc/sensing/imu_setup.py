@@ -42,6 +42,7 @@ from emsmpc.models.opensim_frames import (
     mirror_rotation,
     segment_of_label,
 )
+from emsmpc.models.posture import Posture
 
 #: OpenSense's example value: Z-up sensor data to OpenSim's Y-up ground (rad).
 DEFAULT_SENSOR_TO_OPENSIM: tuple[float, float, float] = (-math.pi / 2, 0.0, 0.0)
@@ -52,7 +53,7 @@ DEFAULT_HEADING_AXIS = "z"
 #: Largest |norm - 1| of a quaternion taken as a unit quaternion (then normalised).
 QUATERNION_NORM_TOLERANCE = 1e-2
 #: Seated calibration pose (hip rotation, abduction, flexion, knee, ankle), deg.
-SEATED_POSE_DEG: tuple[float, ...] = (0.0, 0.0, 90.0, 90.0, 0.0)
+SEATED_POSE_DEG: tuple[float, ...] = Posture.SEATED.default_q_deg
 
 
 def sensor_to_opensim_matrix(angles: Sequence[float]) -> np.ndarray:

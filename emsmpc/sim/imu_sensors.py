@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from emsmpc.checks import integer
 from emsmpc.models.leg import LegModel
 from emsmpc.models.lower_limb import LowerLimb
-from emsmpc.models.opensim_frames import SEGMENTS, imu_label, mirror_rotation
+from emsmpc.models.opensim_frames import SAGITTAL_MIRROR, SEGMENTS, imu_label
 from emsmpc.models.subject import JOINT_NAMES
 from emsmpc.sensing.imu_setup import (
     calibrate,
@@ -46,6 +46,8 @@ from emsmpc.sensing.measurement import Measurement
 from emsmpc.sim.scenario import ImuNoise, NoiseCase
 from emsmpc.sim.sensors import BIAS_PERIOD_RANGE_S
 
+#: Flips a mirrored sensor frame's x axis so that it is right-handed again.
+LEFT_SENSOR_FLIP = np.diag([-1.0, 1.0, 1.0])
 #: The four IMUs of the seed's plan, OpenSense's lower-body set for one leg.
 DEFAULT_SEGMENTS: tuple[str, ...] = ("pelvis", "thigh", "shank", "foot")
 #: Length of the static calibration trial the closed loop records, s, and its rate, Hz.
@@ -119,7 +121,10 @@ class ImuSensorModel:
         """(m, 3, 3) the sensors' exact orientations in OpenSim's ground at the full
         pose q (5,) rad (a left leg mirrored)."""
         R = segment_rotations(self.limb, self.segments, q) @ self.segment_sensor
-        return mirror_rotation(R) if self.side == "l" else R
+        # A left leg moves as the right leg's mirror image; its sensors are right-handed
+        # frames, so the mirrored frame has one axis flipped back (x: each sensor's z,
+        # the pelvis IMU's forward axis among them, stays the mirror of the right's).
+        return SAGITTAL_MIRROR @ R @ LEFT_SENSOR_FLIP if self.side == "l" else R
 
     def sample(self, t: float, q: np.ndarray, qd: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -140,8 +145,8 @@ class ImuSensorModel:
                     continue  # the pelvis does not move
                 w0 = J(q)[3:] @ qd  # the segment's angular velocity in {0}
                 w_g = segment_rotations(self.limb, ("pelvis",), q)[0] @ w0
-                if self.side == "l":
-                    w_g = -w_g * np.array([1.0, 1.0, -1.0])
+                if self.side == "l":  # the mirror image of an axial vector: -S omega
+                    w_g = -SAGITTAL_MIRROR @ w_g
                 gyro[i] = R_true[i].T @ w_g
             gs = math.radians(self.noise.gyro_noise_deg_s)
             if gs > 0:
