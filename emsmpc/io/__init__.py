@@ -1,10 +1,17 @@
-"""Files in and out: subject files, exercise files (OpenSim .mot/.sto, CSV), results
-(npz, JSON, text), plots (PNG, with the optional matplotlib) and reports.
+"""Files in and out: subject files, exercise files (OpenSim .mot/.sto, CSV), IMU
+orientation files (OpenSim quaternion .sto), motion files (.mot), results (npz, JSON,
+text), plots (PNG, with the optional matplotlib) and reports.
 """
 
 from emsmpc.io.closed_loop_files import read_trace_npz, trace_summary_text, write_trace
 from emsmpc.io.closed_loop_plots import plot_trace
 from emsmpc.io.opensim import detect_knee_sign, load_reference, read_storage
+from emsmpc.io.orientation_files import (
+    OrientationTable,
+    read_orientations,
+    write_motion,
+    write_orientations,
+)
 from emsmpc.io.reachability_report import plot_reachability, reachability_text
 from emsmpc.io.solution_files import read_solution_npz, write_solution
 from emsmpc.io.solution_plots import plot_solution
@@ -12,6 +19,7 @@ from emsmpc.io.subject_files import load_subject, subject_from_mapping
 from emsmpc.io.urdf_files import write_urdf
 
 __all__ = [
+    "OrientationTable",
     "detect_knee_sign",
     "load_reference",
     "load_subject",
@@ -19,11 +27,14 @@ __all__ = [
     "plot_solution",
     "plot_trace",
     "reachability_text",
+    "read_orientations",
     "read_solution_npz",
     "read_storage",
     "read_trace_npz",
     "subject_from_mapping",
     "trace_summary_text",
+    "write_motion",
+    "write_orientations",
     "write_solution",
     "write_trace",
     "write_urdf",

@@ -149,17 +149,44 @@ class StorageTable:
         return self.data[:, self.labels.index(label)]
 
 
-def read_storage(path: str | Path) -> StorageTable:
-    """Read an OpenSim .sto/.mot table (format and unit rules in the module docstring)."""
-    path = Path(path)
+@dataclass(frozen=True)
+class _StorageHeader:
+    """The header of an OpenSim Storage file (shared by :func:`read_storage` and
+    :func:`emsmpc.io.orientation_files.read_orientations`).
+
+    Attributes:
+        lines: every line of the file, without line ends.
+        end: the index in ``lines`` of the ``endheader`` line.
+        name: the table's name (first header line without a value, or ``name=``), or "".
+        header: every ``key=value`` / ``key value`` header line, as text.
+        key_lines: the file line (1-based) of each key in ``header``.
+        in_degrees: the ``inDegrees`` line's answer, None without one.
+        angles_line: the ``Angles are in degrees.``/``radians.`` line's answer, or None.
+        version: the header's ``version`` (0 when absent).
+    """
+
+    lines: list[str]
+    end: int
+    name: str
+    header: dict[str, str]
+    key_lines: dict[str, int]
+    in_degrees: bool | None
+    angles_line: bool | None
+    version: int
+
+
+def _read_storage_header(path: Path, what: str = "reference") -> _StorageHeader:
+    """Read ``path`` and parse its header up to ``endheader`` (rules in the module
+    docstring); ConfigError naming ``what`` the file is if it cannot be read."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(f"reference {describe_file(path)} does not exist") from None
+        raise ConfigError(f"{what} {describe_file(path)} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read reference {describe_file(path)}: {exc}") from None
+        raise ConfigError(f"cannot read {what} {describe_file(path)}: {exc}") from None
     lines = text.splitlines()
     header: dict[str, str] = {}
+    key_lines: dict[str, int] = {}
     name, in_degrees, angles_line, version = "", None, None, 0
     end = None
     first = True
@@ -196,14 +223,44 @@ def read_storage(path: str | Path) -> StorageTable:
             name = line
         if key:
             header[key] = rest
+            key_lines[key] = i + 1
         first = False
     if end is None:
         raise ConfigError(
             f"{describe_file(path)} has no 'endheader' line: not an OpenSim Storage/Motion file"
         )
+    return _StorageHeader(lines, end, name, header, key_lines, in_degrees, angles_line,
+                          version)
+
+
+def _check_header_counts(path: Path, header: dict[str, str], rows: int, columns: int) -> None:
+    """ConfigError if the header's ``nRows``/``nColumns`` (or their old names) disagree
+    with the table's ``rows`` and ``columns`` (time included)."""
+    for keys, count, what in ((_ROWS_KEYS, rows, "rows"), (_COLUMNS_KEYS, columns, "columns")):
+        for key in keys:
+            if key in header:
+                try:
+                    said = int(header[key])
+                except ValueError:
+                    raise ConfigError(
+                        f"{describe_file(path)}: {key} must be an integer, got {header[key]!r}"
+                    ) from None
+                if said != count:
+                    raise ConfigError(
+                        f"{describe_file(path)}: the header says {key}={said} but the table "
+                        f"has {count} {what}"
+                    )
+
+
+def read_storage(path: str | Path) -> StorageTable:
+    """Read an OpenSim .sto/.mot table (format and unit rules in the module docstring)."""
+    path = Path(path)
+    head = _read_storage_header(path)
+    lines, end, header, version = head.lines, head.end, head.header, head.version
+    in_degrees = head.in_degrees
     if in_degrees is None:
-        if angles_line is not None:
-            in_degrees = angles_line
+        if head.angles_line is not None:
+            in_degrees = head.angles_line
         else:
             in_degrees = version < 1 and path.suffix.lower() == ".mot"
     body = [(i + 1, ln.split()) for i, ln in enumerate(lines) if i > end and ln.strip()]
@@ -231,23 +288,9 @@ def read_storage(path: str | Path) -> StorageTable:
                 ) from None
         rows.append(row)
         row_lines.append(line_no)
-    for keys, count, what in ((_ROWS_KEYS, len(rows), "rows"),
-                              (_COLUMNS_KEYS, len(labels), "columns")):
-        for key in keys:
-            if key in header:
-                try:
-                    said = int(header[key])
-                except ValueError:
-                    raise ConfigError(
-                        f"{describe_file(path)}: {key} must be an integer, got {header[key]!r}"
-                    ) from None
-                if said != count:
-                    raise ConfigError(
-                        f"{describe_file(path)}: the header says {key}={said} but the table "
-                        f"has {count} {what}"
-                    )
+    _check_header_counts(path, header, len(rows), len(labels))
     data = np.array(rows, dtype=float).reshape(len(rows), len(labels))
-    return StorageTable(path, name, labels, data, np.array(row_lines, dtype=int),
+    return StorageTable(path, head.name, labels, data, np.array(row_lines, dtype=int),
                         bool(in_degrees), version, header)
 
 
