@@ -8,9 +8,12 @@
                     [--transcription ms|collocation] [--solver ipopt|fatrop|sqp]
                     [--duration S] [--out DIR] [--quiet]
     emsmpc simulate [--problem K1|L5] [--controller rti|nmpc] [--qp osqp|NAME]
-                    [--solver ipopt|fatrop|sqp] [--noise nominal|imu] [--duration S]
-                    [--seed N] [--exercise FILE [--knee-sign ...]] [--subject FILE]
+                    [--solver ipopt|fatrop|sqp] [--noise nominal|imu]
+                    [--sensing joint|imu] [--duration S] [--seed N]
+                    [--exercise FILE [--knee-sign ...]] [--subject FILE]
                     [--out DIR] [--quiet]
+    emsmpc ik --orientations FILE.sto [--calibration FILE.sto] [--side r|l]
+              [--subject FILE] [--pose-deg A,B,C,D,E] [--out DIR]
     emsmpc demo [--out DIR] [--duration S] [--exercise FILE] [--subject FILE]
 
 Exit codes: 0 success; 1 the job ran but did not succeed (solver failed, exercise not
@@ -337,8 +340,11 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     K = samples_for(args.duration, problem.dt, "--duration", MAX_DURATION_S, MAX_DURATION_WHY)
     duration = K * problem.dt
     # The noise case is the test's: the plant's sensor and delay; the controller's
-    # estimator assumes the same sensor noise.
-    settings = ClosedLoopSettings(duration=duration, noise=case)
+    # estimator assumes the same sensor noise (through IMUs: what the IK gives).
+    sensing = getattr(args, "sensing", "joint")
+    settings = ClosedLoopSettings(duration=duration, noise=case, sensing=sensing)
+    sensor_std = (settings.imu.estimator_std if sensing == "imu"
+                  else (case.q_std, case.qd_std))
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -352,10 +358,12 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
         print(f"building the {args.controller} controller ...", flush=True)
     t0 = time.perf_counter()
     controller = _build_controller(problem, args.controller, args.qp, args.solver,
-                                   (case.q_std, case.qd_std))
+                                   sensor_std)
     if not quiet:
+        how = ("IMUs -> calibration -> IMU inverse kinematics" if sensing == "imu"
+               else "joint sensor")
         print(f"{controller.name} built in {time.perf_counter() - t0:.2f} s; running "
-              f"{duration:g} s of closed loop (noise {case.name}, seed {args.seed}) "
+              f"{duration:g} s of closed loop (noise {case.name}, {how}, seed {args.seed}) "
               "...", flush=True)
     trace = closed_loop(problem, controller, settings, seed=args.seed,
                         progress=None if quiet else _progress_printer(problem))
@@ -365,7 +373,7 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     print(trace_summary_text(trace))
     rti = args.controller == "rti"
     extra = {"subject_file": args.subject, "exercise_file": args.exercise,
-             "requested_duration_s": args.duration,
+             "requested_duration_s": args.duration, "sensing": sensing,
              "description": problem.description,
              "qp": (args.qp or SIMULATE_DEFAULTS["qp"]) if rti else None,
              "solver": None if rti else controller.solver.name}
@@ -404,6 +412,54 @@ def _demo(args: argparse.Namespace) -> int:
           f"{d['qp'].upper()}, {d['noise']} sensor noise, {args.duration:g} s on the "
           f"mismatched plant (20 % weaker muscles); files to {args.out}", flush=True)
     return _run_closed_loop(run, Path(args.out), "demo")
+
+
+def _angles_deg(text: str, count: int, option: str) -> np.ndarray:
+    """Comma-separated degrees -> rad, or ConfigError naming the option."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"{option} must be {count} comma-separated angles in deg, got "
+                          f"{text!r}") from None
+    if len(vals) != count or not all(np.isfinite(vals)):
+        raise ConfigError(f"{option} must be {count} comma-separated finite angles in deg, "
+                          f"got {text!r}")
+    return np.radians(vals)
+
+
+def _ik(args: argparse.Namespace) -> int:
+    """``emsmpc ik``: IMU inverse kinematics of an orientation file."""
+    from emsmpc.io.imu_files import ik_from_files, ik_summary_text, write_ik_motion
+    from emsmpc.io.subject_files import load_subject
+
+    limb = LowerLimb(load_subject(args.subject) if args.subject else None)
+    pose = _angles_deg(args.pose_deg, 5, "--pose-deg") if args.pose_deg else None
+    s2o = _angles_deg(args.sensor_to_opensim_deg, 3, "--sensor-to-opensim-deg")
+    heading = None if args.heading_axis == "none" else args.heading_axis
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
+    print(f"emsmpc ik: {args.orientations} ({args.side} leg), calibration "
+          f"{args.calibration or 'its first row'} ...", flush=True)
+    run = ik_from_files(limb, args.orientations, args.calibration, side=args.side, pose=pose,
+                        sensor_to_opensim=s2o, base_imu=args.base_imu,
+                        base_heading_axis=heading, progress=not args.quiet)
+    text = ik_summary_text(run)
+    print(text)
+    paths = [write_ik_motion(out / "ik.mot", run)]
+    (out / "summary.txt").write_text(text + "\n")
+    paths.append(out / "summary.txt")
+    try:
+        from emsmpc.io.ik_plots import plot_ik
+
+        paths.append(plot_ik(run, limb, out / "ik.png"))
+    except ModuleNotFoundError as exc:  # matplotlib is an optional extra
+        print(f"emsmpc ik: warning: plot not written: {exc}", file=sys.stderr)
+    for path in paths:
+        print(f"{path} written")
+    return 0
 
 
 #: What ``emsmpc bench`` runs by default, in this order (638 s measured on 2 cores); the
@@ -583,6 +639,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", default=d["noise"], choices=["nominal", "imu"],
                    help="sensor case: nominal 0.5 deg / 5 deg/s; imu 3 deg, a drifting "
                    "bias up to 3 deg and a 25 ms plant delay (default: %(default)s)")
+    s.add_argument("--sensing", default="joint", choices=["joint", "imu"],
+                   help="how the controller measures the leg: joint, a joint-angle sensor "
+                   "with the noise case's noise; imu, four synthetic IMUs (2 deg noise, "
+                   "heading drift, unknown mountings) calibrated on a static trial and "
+                   "fitted by IMU inverse kinematics (default: %(default)s)")
     s.add_argument("--duration", type=float, default=d["duration"], metavar="S",
                    help="simulated time in s (default: %(default)g)")
     s.add_argument("--seed", type=int, default=0, metavar="N",
@@ -594,6 +655,44 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true",
                    help="print only the summary and the paths, no progress lines")
     s.set_defaults(func=_simulate)
+
+    k = sub.add_parser(
+        "ik",
+        help="IMU inverse kinematics: joint angles from an OpenSense orientation file "
+        "(.sto quaternions), written as an OpenSim .mot and a plot",
+        description="Calibrates the IMUs on a static trial (--calibration, all its rows, "
+        "or the recording's first row) with the leg in --pose-deg (default seated: hip 90, "
+        "knee 90), then fits every frame of --orientations by IMU inverse kinematics on "
+        "the subject's leg. Columns follow OpenSense: pelvis_imu, femur_<side>_imu, "
+        "tibia_<side>_imu, calcn_<side>_imu, each w,x,y,z. Writes ik.mot (OpenSim "
+        "coordinates in degrees: loads in OpenSim and as an --exercise file), "
+        "summary.txt and ik.png to --out.",
+    )
+    k.add_argument("--orientations", required=True, metavar="FILE",
+                   help="the recording: an OpenSim .sto of quaternions (DataType=Quaternion)")
+    k.add_argument("--calibration", metavar="FILE",
+                   help="a static trial .sto with the same IMU columns (default: the "
+                   "recording's first row)")
+    k.add_argument("--side", default="r", choices=["r", "l"],
+                   help="the leg the IMUs are on (default: %(default)s)")
+    k.add_argument("--subject", metavar="FILE",
+                   help="subject TOML file (default: 75 kg, 1.75 m male)")
+    k.add_argument("--pose-deg", metavar="A,B,C,D,E",
+                   help="the static trial's pose: hip rotation, abduction, flexion, knee, "
+                   "ankle in deg (default: 0,0,90,90,0, seated)")
+    k.add_argument("--sensor-to-opensim-deg", default="-90,0,0", metavar="X,Y,Z",
+                   help="OpenSense's sensor_to_opensim_rotations in deg, space-fixed X, Y, "
+                   "Z (default: %(default)s, Z-up sensor data)")
+    k.add_argument("--base-imu", default="pelvis_imu", metavar="LABEL",
+                   help="the heading correction's IMU (default: %(default)s)")
+    k.add_argument("--heading-axis", default="z",
+                   choices=["x", "-x", "y", "-y", "z", "-z", "none"],
+                   help="the base IMU's axis that points forward; none for no heading "
+                   "correction (default: %(default)s)")
+    k.add_argument("--out", metavar="DIR", default="emsmpc-out/ik",
+                   help="directory for the files (default: %(default)s)")
+    k.add_argument("--quiet", action="store_true", help="no progress lines")
+    k.set_defaults(func=_ik)
 
     dm = sub.add_parser(
         "demo",

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+import types
+
 import pytest
 
 from emsmpc.models import LowerLimb, Subject
@@ -29,3 +32,17 @@ def k1() -> problems.Problem:
 def l5() -> problems.Problem:
     """Reference problem L5."""
     return problems.l5()
+
+
+@pytest.fixture(scope="session")
+def oracle() -> types.ModuleType:
+    """``opensim_oracle`` (OpenSim's tools in a child process), or a skip naming why not:
+    opensim is an optional extra (CI installs it with the dev extra)."""
+    if importlib.util.find_spec("opensim") is None:
+        pytest.skip("opensim is not installed (pip install -e '.[opensim]')")
+    import opensim_oracle
+
+    problem = opensim_oracle.opensim_problem()
+    if problem:
+        pytest.skip(problem)
+    return opensim_oracle

@@ -105,8 +105,9 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
     dt = float(trace.t_s[1] - trace.t_s[0]) if trace.t_s.size > 1 else float("nan")
     steps = m.get("steps", len(trace.status))
     lines = [
-        f"{trace.problem} closed loop, controller {trace.controller}, noise {trace.noise}, "
-        f"seed {trace.seed}: {_duration(trace):g} s simulated ({steps} samples of "
+        f"{trace.problem} closed loop, controller {trace.controller}, noise {trace.noise}"
+        f"{', measured through IMUs and IMU inverse kinematics' if trace.sensing == 'imu' else ''}"
+        f", seed {trace.seed}: {_duration(trace):g} s simulated ({steps} samples of "
         f"{1e3 * dt:g} ms) in {trace.wall_time_s:.1f} s wall time",
         "tracking (true plant angle vs reference, deg):",
     ]

@@ -81,8 +81,9 @@ def _title(trace: ClosedLoopTrace, what: str) -> str:
     else:
         rmse = f"RMSE {m['rmse_deg_overall']:.2f} deg overall"
     n_fb = sum(m["fallbacks"].values())
+    sensed = " through IMUs (IMU inverse kinematics)" if trace.sensing == "imu" else ""
     return (f"{what}\n{trace.problem} closed loop, controller {trace.controller}, noise "
-            f"{trace.noise}, seed {trace.seed}: {rmse}, {n_fb} "
+            f"{trace.noise}{sensed}, seed {trace.seed}: {rmse}, {n_fb} "
             f"fallback{'s' if n_fb != 1 else ''}")
 
 
@@ -124,8 +125,10 @@ def angles_figure(trace: ClosedLoopTrace) -> Any:
             _legend(cells[0], [
                 (h_q, "q (plant, true)"),
                 (h_ref, "q_ref (reference)"),
-                (h_meas, f"q measured by the controller\n({tr.noise} noise, "
-                         f"{1e3 * _sample_dt(tr):.0f} ms samples)"),
+                (h_meas, "q measured by the controller\n"
+                         + ("(IMUs + IMU inverse kinematics, " if tr.sensing == "imu"
+                            else f"({tr.noise} noise, ")
+                         + f"{1e3 * _sample_dt(tr):.0f} ms samples)"),
                 _rom_handle(Patch),
             ])
         ref_s = np.interp(tr.t_s, tr.t, ref)

@@ -47,14 +47,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from emsmpc.errors import ConfigError
 from emsmpc.io.opensim import _check_header_counts, _read_storage_header
 from emsmpc.io.reference_files import check_file_times, describe_file
+from emsmpc.sensing.imu_setup import QUATERNION_NORM_TOLERANCE, rotations_from_quaternions
 
-#: Largest accepted |norm - 1| of a quaternion cell; cells within it are normalised.
-QUATERNION_NORM_TOLERANCE = 1e-2
 #: The ``DataType`` of orientation files.
 QUATERNION_DATA_TYPE = "Quaternion"
 #: The OpenSim version our files name (``OpenSimVersion=``).
@@ -92,10 +90,9 @@ class OrientationTable:
         """(K, m, 3, 3) the rotation matrices of the quaternions (each maps vectors from
         the IMU's frame to the frame its orientation is given in)."""
         k, m = self.quaternions.shape[:2]
-        flat = self.quaternions.reshape(k * m, 4)
-        if flat.shape[0] == 0:
+        if k * m == 0:
             return np.zeros((k, m, 3, 3))
-        return Rotation.from_quat(flat, scalar_first=True).as_matrix().reshape(k, m, 3, 3)
+        return rotations_from_quaternions(self.quaternions)
 
     def column(self, label: str) -> np.ndarray:
         """(K, 4) the quaternions (w, x, y, z) of the column ``label``."""

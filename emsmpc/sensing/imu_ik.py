@@ -39,7 +39,12 @@ from emsmpc.codegen import BufferedFunction, compiled
 from emsmpc.errors import ConfigError
 from emsmpc.models.kinematics import frame_transforms, point_jacobian
 from emsmpc.models.lower_limb import LowerLimb
-from emsmpc.models.opensim_frames import PELVIS_AXES_IN_OPENSIM, PELVIS_COORDINATES, SEGMENTS
+from emsmpc.models.opensim_frames import (
+    PELVIS_AXES_IN_OPENSIM,
+    PELVIS_COORDINATES,
+    SAGITTAL_MIRROR,
+    SEGMENTS,
+)
 from emsmpc.models.subject import JOINT_NAMES
 
 #: LM iterations unrolled in one Function call (a warm-started frame converges in one).
@@ -227,14 +232,55 @@ class ImuInverseKinematics:
             ["x", "omega", "w"], ["qd", "omega_pelvis", "residual"],
         )
         self.residual = r_fun
-        self.iterate, self.rates = iterate, rates
+        prepare = self._prepare_function()
+        self.iterate, self.rates, self.prepare = iterate, rates, prepare
         self.compile_status = "not compiled"
         if self.compile:
-            ci, cr = compiled(iterate), compiled(rates)
-            self.iterate, self.rates = ci.function, cr.function
+            ci, cr, cp = compiled(iterate), compiled(rates), compiled(prepare)
+            self.iterate, self.rates, self.prepare = ci.function, cr.function, cp.function
             self.compile_status = ci.status
         self._iterate = BufferedFunction(self.iterate)
         self._rates = BufferedFunction(self.rates)
+        self._prepare = BufferedFunction(self.prepare)
+
+    def _prepare_function(self) -> ca.Function:
+        """(quaternions (4m) w, x, y, z in the data's world, W (3, 3) data world -> ground,
+        R_segment_sensor (9m), gyro (3m) rad/s in the sensor frames, S (3, 3) the mirror
+        (identity for a right leg), s (+1, or -1 for a left leg)) -> (Rhat (9m), the
+        measured segment orientations in ground; omega (3m), the sensors' angular
+        velocities in ground). The per-frame arithmetic of a stream in one C call (numpy
+        and scipy took 0.2 ms of a 0.4 ms frame)."""
+        m = self.m
+        quat, Rbs = ca.SX.sym("quat", 4 * m), ca.SX.sym("Rbs", 9 * m)
+        gyro = ca.SX.sym("gyro", 3 * m)
+        W, S, sgn = ca.SX.sym("W", 3, 3), ca.SX.sym("S", 3, 3), ca.SX.sym("s")
+        rhat, omega = [], []
+        for i in range(m):
+            qi = quat[4 * i: 4 * i + 4]
+            w, x, y, z = ca.vertsplit(qi / ca.norm_2(qi))
+            R = ca.vertcat(
+                ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+                ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+                ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+            )
+            G = S @ W @ R @ S
+            rhat.append(ca.vec(G @ ca.reshape(Rbs[9 * i: 9 * i + 9], 3, 3).T))
+            omega.append(sgn * S @ W @ R @ gyro[3 * i: 3 * i + 3])
+        return ca.Function("imu_ik_prepare", [quat, W, Rbs, gyro, S, sgn],
+                           [ca.vertcat(*rhat), ca.vertcat(*omega)],
+                           ["quat", "W", "Rbs", "gyro", "S", "s"], ["Rhat", "omega"])
+
+    def prepare_frame(self, quaternions: np.ndarray, world: np.ndarray,
+                      segment_sensor: np.ndarray, gyro: np.ndarray | None,
+                      left: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of (Rhat (9m,), omega (m, 3)) of one frame: see :meth:`_prepare_function`;
+        quaternions (m, 4), world (3, 3), segment_sensor (m, 3, 3), gyro (m, 3) or None."""
+        S = SAGITTAL_MIRROR if left else np.eye(3)
+        out = self._prepare(np.ravel(quaternions), world,
+                            np.swapaxes(segment_sensor, -1, -2).ravel(),
+                            np.zeros(3 * self.m) if gyro is None else np.ravel(gyro),
+                            S, -1.0 if left else 1.0)
+        return out[0].copy(), out[1].reshape(self.m, 3).copy()
 
     # -- solving ----------------------------------------------------------------------
 
@@ -245,9 +291,11 @@ class ImuInverseKinematics:
         return np.clip(np.concatenate([np.zeros(3), qf]), self.lo, self.hi)
 
     def solve(self, segment_rotations: np.ndarray, x0: np.ndarray) -> IkResult:
-        """Fit one frame: (m, 3, 3) measured segment orientations in ground, warm start
-        x0 (nx,). Iterates until the step is below ``xtol`` or ``max_iterations``."""
-        Rhat = np.asarray(segment_rotations, dtype=float).transpose(0, 2, 1).reshape(-1)
+        """Fit one frame: (m, 3, 3) measured segment orientations in ground (or their
+        (9m,) column-major stack, :meth:`prepare_frame`'s), warm start x0 (nx,).
+        Iterates until the step is below ``xtol`` or ``max_iterations``."""
+        R = np.asarray(segment_rotations, dtype=float)
+        Rhat = R.ravel() if R.ndim == 1 else R.transpose(0, 2, 1).reshape(-1)
         x, mu, its, converged = np.clip(np.asarray(x0, float), self.lo, self.hi), MU_START, 0, False
         cost = math.inf
         while its < self.max_iterations:

@@ -34,7 +34,6 @@ from emsmpc.sensing.imu_ik import IkResult, ImuInverseKinematics
 from emsmpc.sensing.imu_setup import (
     QUATERNION_NORM_TOLERANCE,
     ImuCalibration,
-    rotations_from_quaternions,
 )
 from emsmpc.sensing.measurement import Measurement
 
@@ -137,19 +136,14 @@ class ImuJointAngles:
                 return self._invalid(t, f"gyro rates must be ({self.m}, 3) finite, got {w!r}")
         elif self.velocity == "gyro":
             return self._invalid(t, "velocity='gyro' but the frame has no gyro rates")
-        R = rotations_from_quaternions(qs / norm[:, None])
-        Rhat = self.calibration.segment_orientations(R)
+        cal = self.calibration
+        Rhat, omega = self.ik.prepare_frame(qs, cal.world, cal.segment_sensor, w,
+                                            left=cal.side == "l")
         res = self.ik.solve(Rhat, self._x)
         self.last = res
         self._x = res.x
         q = res.x[3:].copy()
         if w is not None:
-            # Gyros measure in the sensor frame: omega_ground = R_ground_sensor omega.
-            omega = np.einsum("mij,mj->mi", self.calibration.world @ R, w)
-            if self.calibration.side == "l":
-                # Mirrored onto the right leg: an angular velocity is an axial vector,
-                # so the reflection S maps it to -S omega.
-                omega = -omega * np.array([1.0, 1.0, -1.0])
             qd = self.ik.joint_rates(res.x, omega)
             self.velocity_source = "gyro"
         else:

@@ -62,6 +62,7 @@ class ClosedLoopTrace:
     wall_time_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
     device: DeviceProfile | None = None  # how u maps to mA and us on the stimulator
+    sensing: str = "joint"  # "joint": a joint sensor; "imu": synthetic IMUs and the IK
     controller_info: dict[str, Any] = field(default_factory=dict)  # controller.info
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -211,6 +212,7 @@ def closed_loop(
         solve_time_s=solve, prep_time_s=prep, feedback_time_s=feed,
         status=status, fallback=fallback, wall_time_s=wall, device=problem.model.device,
         controller_info=dict(getattr(controller, "info", {})),
+        sensing=getattr(plant.sensor, "kind", "joint"),
     )
     trace.metrics = metrics(trace)
     return trace

@@ -184,6 +184,8 @@ class ImuMeasurement:
         seed: of the IMUs.
     """
 
+    kind = "imu"
+
     def __init__(self, model: LegModel, imu: ImuNoise, case: NoiseCase, seed: int = 0) -> None:
         self.model = model
         self.noise = case

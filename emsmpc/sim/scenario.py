@@ -131,8 +131,8 @@ class ImuNoise:
         sensor_to_opensim: rad, the data's world convention (space-fixed X-Y-Z angles
             to OpenSim's ground; OpenSense's (-pi/2, 0, 0) for Z-up data).
         estimator_std: (rad, rad/s), the joint-angle and rate noise the controller's
-            estimator assumes: 1.5 deg and 1.5 deg/s, what the IK gives for the defaults
-            (measured: 1.4-1.9 deg and 0.7-1.3 deg/s RMS per joint,
+            estimator assumes: 1.5 deg and 1 deg/s, what the IK gives for the defaults
+            (measured: 1.4-2.8 deg and 0.7-1.3 deg/s RMS per joint,
             ``tests/sim/test_imu_sensors.py``).
     """
 
@@ -143,7 +143,7 @@ class ImuNoise:
     magnetic: MagneticDisturbance | None = None
     gyro: bool = True
     sensor_to_opensim: tuple[float, float, float] = (-math.pi / 2, 0.0, 0.0)
-    estimator_std: tuple[float, float] = (math.radians(1.5), math.radians(1.5))
+    estimator_std: tuple[float, float] = (math.radians(1.5), math.radians(1.0))
 
     def __post_init__(self) -> None:
         for name, unit in (("orientation_noise_deg", "deg"), ("gyro_noise_deg_s", "deg/s"),

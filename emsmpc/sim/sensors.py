@@ -30,6 +30,8 @@ __all__ = ["BIAS_PERIOD_RANGE_S", "JointSensor", "Measurement"]
 class JointSensor:
     """Noisy, biased measurements of (q, qd); reproducible from ``seed``."""
 
+    kind = "joint"
+
     def __init__(self, noise: NoiseCase, nq: int, seed: int = 0) -> None:
         integer(seed, "seed", low=0)  # numpy's generators take seeds >= 0
         self.noise = noise

@@ -123,3 +123,11 @@ def test_bench_command_lists_runs_and_refuses_unknown_scripts(tmp_path, capsys):
     assert "unknown benchmark" in capsys.readouterr().err
     assert main(["bench", "headline", "--quick", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "headline_quick.md").exists()
+
+
+def test_ik_rate_quick(tmp_path):
+    data = run_quick("ik_rate", tmp_path)
+    assert {"L5 solve (compiled)", "L5 frame (compiled)", "K1 frame (VM)"} <= set(data["ours"])
+    for r in data["ours"].values():
+        assert r["ms"]["median"] > 0 and r["ms"]["n"] == data["frames"] - 20
+    assert (tmp_path / "ik_rate_quick.md").read_text().startswith("# IMU inverse kinematics")

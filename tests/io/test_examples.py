@@ -34,6 +34,13 @@ MEANT_FOR: dict[str, tuple[str, ...]] = {
     "subjects/reference_male.toml": ("K1",),
     "subjects/example_female.toml": ("K1",),
 }
+#: IMU recordings (OpenSense orientation files) and what they are for; ``emsmpc ik`` on
+#: them is tested in tests/cli/test_ik_cli.py.
+IMU_FILES: dict[str, str] = {
+    "imu/seated_leg_orientations.sto": "emsmpc ik --orientations",
+    "imu/seated_static.sto": "--calibration examples/imu/seated_static.sto",
+    "imu/make_recording.py": "python examples/imu/make_recording.py",
+}
 #: Files under examples/ that are documentation, not examples.
 DOCUMENTS: tuple[str, ...] = ("README.md",)
 #: The folders of the two kinds of example.
@@ -77,7 +84,8 @@ def _shipped() -> list[str]:
 
 
 def test_every_file_under_examples_is_in_the_table():
-    unlisted = [f for f in _shipped() if f not in MEANT_FOR and f not in DOCUMENTS]
+    unlisted = [f for f in _shipped()
+                if f not in MEANT_FOR and f not in DOCUMENTS and f not in IMU_FILES]
     assert not unlisted, (
         f"examples/ ships {unlisted} without saying which problems they are meant for: add "
         "them to MEANT_FOR in tests/io/test_examples.py (and to examples/README.md)"
@@ -105,6 +113,14 @@ def _command(problem: str, exercise: str | None, subject: str | None) -> str:
     if subject:
         words.append(f"--subject examples/{subject}")
     return " ".join(words)
+
+
+def test_readme_describes_the_imu_files_and_how_to_use_them():
+    text = (EXAMPLES / "README.md").read_text()
+    for name, command in IMU_FILES.items():
+        assert name in set(_shipped()), name
+        assert f"`{name}`" in text, f"examples/README.md does not describe {name}"
+        assert command in text, f"examples/README.md does not show {command!r}"
 
 
 def test_readme_names_every_example_its_problems_and_the_command_to_try_it():

@@ -9,7 +9,6 @@ process cannot work); the OpenSim tests skip when opensim is not installed.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from xml.etree import ElementTree as ET
 
@@ -36,18 +35,6 @@ COORD = {m.joint: (f"{m.coordinate}_r", m.sign) for m in OPENSIM_COORDINATES}
 #: OpenSim body -> our frame index (0 = the pelvis frame {0}).
 BODY_FRAMES = {opensim_body(seg): index for seg, (_, index) in SEGMENTS.items()}
 SENSOR_TO_OPENSIM = (-math.pi / 2, 0.0, 0.0)
-
-
-@pytest.fixture(scope="module")
-def oracle():
-    if importlib.util.find_spec("opensim") is None:
-        pytest.skip("opensim is not installed (pip install -e '.[opensim]')")
-    import opensim_oracle
-
-    problem = opensim_oracle.opensim_problem()
-    if problem:
-        pytest.skip(problem)
-    return opensim_oracle
 
 
 def osim_values(leg: LowerLimb, q: np.ndarray, pelvis=(0.0, 0.0, 0.0)) -> dict[str, float]:
