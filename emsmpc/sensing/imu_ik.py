@@ -37,7 +37,7 @@ import numpy as np
 
 from emsmpc.codegen import BufferedFunction, compiled
 from emsmpc.errors import ConfigError
-from emsmpc.models.kinematics import frame_transforms, point_jacobian
+from emsmpc.models.kinematics import frame_transforms
 from emsmpc.models.lower_limb import LowerLimb
 from emsmpc.models.opensim_frames import (
     PELVIS_AXES_IN_OPENSIM,
@@ -46,6 +46,7 @@ from emsmpc.models.opensim_frames import (
     SEGMENTS,
 )
 from emsmpc.models.subject import JOINT_NAMES
+from emsmpc.sensing.imu_setup import segment_angular_jacobians, segment_frames
 
 #: LM iterations unrolled in one Function call (a warm-started frame converges in one).
 ITERATIONS_PER_CALL = 3
@@ -165,11 +166,7 @@ class ImuInverseKinematics:
         P = _rot("z", x[0]) @ _rot("x", x[1]) @ _rot("y", x[2])
         R_g0 = P @ ca.DM(PELVIS_AXES_IN_OPENSIM)
         poses = frame_transforms(self.limb.chain, self.full_q(x[3:]))
-        rots = []
-        for seg in self.segments:
-            k = SEGMENTS[seg][1]
-            rots.append(R_g0 if k == 0 else R_g0 @ poses[k - 1][:3, :3])
-        return R_g0, rots, poses
+        return R_g0, segment_frames(R_g0, poses, self.segments), poses
 
     def _build(self) -> None:
         nx, m = self.nx, self.m
@@ -215,11 +212,10 @@ class ImuInverseKinematics:
         omega = ca.SX.sym("omega", 3 * m)  # each sensor's angular velocity in ground
         R_g0, _, poses = self._segment_frames(x)
         rows, rhs = [], []
-        for i, seg in enumerate(self.segments):
-            k = SEGMENTS[seg][1]
+        jacobians = segment_angular_jacobians(self.limb.chain, poses, self.segments)
+        for i, Jw in enumerate(jacobians):
             Ai = ca.horzcat(ca.SX.eye(3), ca.SX.zeros(3, self.nf))
-            if k > 0:
-                Jw = point_jacobian(self.limb.chain, poses, k, poses[k - 1][:3, 3])[3:, :]
+            if Jw is not None:
                 Ai = ca.horzcat(ca.SX.eye(3), R_g0 @ Jw[:, self.free_index])
             rows.append(ca.sqrt(w[i]) * Ai)
             rhs.append(ca.sqrt(w[i]) * omega[3 * i: 3 * i + 3])

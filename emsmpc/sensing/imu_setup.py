@@ -28,11 +28,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from emsmpc.errors import ConfigError
+from emsmpc.models.chain import KinematicChain
+from emsmpc.models.kinematics import point_jacobian
 from emsmpc.models.lower_limb import LowerLimb
 from emsmpc.models.opensim_frames import (
     PELVIS_AXES_IN_OPENSIM,
@@ -84,12 +87,29 @@ def segment_rotations(limb: LowerLimb, segments: Sequence[str], q: np.ndarray) -
     """(m, 3, 3) orientations in OpenSim's ground of the segments' frames at the full
     pose q (5,) rad, the pelvis upright and facing +X (our frames: pelvis = {0})."""
     poses = limb.forward_kinematics(np.asarray(q, dtype=float))
+    return np.array(segment_frames(PELVIS_AXES_IN_OPENSIM, poses, segments))
+
+
+def segment_frames(R_ground_0: Any, poses: Sequence[Any], segments: Sequence[str]) -> list[Any]:
+    """Each segment's rotation in ground from the pelvis frame's R_ground_0 and the
+    chain's poses T1..T6 in {0} (numbers or CasADi expressions alike)."""
     out = []
     for seg in segments:
         k = SEGMENTS[seg][1]
-        M = PELVIS_AXES_IN_OPENSIM
-        out.append(M if k == 0 else M @ poses[k - 1][:3, :3])
-    return np.array(out)
+        out.append(R_ground_0 if k == 0 else R_ground_0 @ poses[k - 1][:3, :3])
+    return out
+
+
+def segment_angular_jacobians(chain: KinematicChain, poses: Sequence[Any],
+                              segments: Sequence[str]) -> list[Any | None]:
+    """(3, n) angular rows, in {0}, of each segment frame's geometric Jacobian (None for
+    the pelvis, which the chain does not move)."""
+    out = []
+    for seg in segments:
+        k = SEGMENTS[seg][1]
+        out.append(None if k == 0 else
+                   point_jacobian(chain, list(poses), k, poses[k - 1][:3, 3])[3:, :])
+    return out
 
 
 def rotations_from_quaternions(quaternions: np.ndarray) -> np.ndarray:

@@ -26,19 +26,23 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import casadi as ca
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from emsmpc.checks import integer
+from emsmpc.codegen import BufferedFunction
+from emsmpc.models.kinematics import frame_transforms
 from emsmpc.models.leg import LegModel
 from emsmpc.models.lower_limb import LowerLimb
-from emsmpc.models.opensim_frames import SAGITTAL_MIRROR, SEGMENTS, imu_label
+from emsmpc.models.opensim_frames import PELVIS_AXES_IN_OPENSIM, SAGITTAL_MIRROR, imu_label
 from emsmpc.models.subject import JOINT_NAMES
 from emsmpc.sensing.imu_setup import (
     calibrate,
     quaternions_from_rotations,
     rotations_from_quaternions,
-    segment_rotations,
+    segment_angular_jacobians,
+    segment_frames,
     sensor_to_opensim_matrix,
 )
 from emsmpc.sensing.imu_stream import ImuJointAngles
@@ -103,8 +107,7 @@ class ImuSensorModel:
         self.data_from_ground = (
             _ry(np.array([self.world_yaw]))[0] @ sensor_to_opensim_matrix(
                 self.noise.sensor_to_opensim)).T
-        self._jacobians = [limb.jacobian(SEGMENTS[s][1]) if SEGMENTS[s][1] else None
-                           for s in self.segments]
+        self._kin = self._kinematics_function()
 
     def heading_error(self, t: float) -> np.ndarray:
         """(m,) rad, each sensor's heading error at t: drift plus the magnetic episode."""
@@ -117,49 +120,69 @@ class ImuSensorModel:
                 math.radians(ep.peak_deg) * 0.5 * (1 - math.cos(2 * math.pi * phase)))
         return psi
 
+    def _kinematics_function(self) -> BufferedFunction:
+        """(q (5), qd (5)) -> (R_ground_segment (9m, column-major per sensor), the
+        segments' angular velocities in ground (3m)), exact, right leg; SX, built once
+        (the mountings multiply in numpy: :attr:`segment_sensor` may be changed)."""
+        q, qd = ca.SX.sym("q", 5), ca.SX.sym("qd", 5)
+        chain = self.limb.chain
+        poses = frame_transforms(chain, q)
+        M = ca.DM(PELVIS_AXES_IN_OPENSIM)
+        rots = segment_frames(M, poses, self.segments)
+        jac = segment_angular_jacobians(chain, poses, self.segments)
+        w = [ca.SX.zeros(3) if J is None else M @ J @ qd for J in jac]
+        return BufferedFunction(ca.Function(
+            "imu_truth", [q, qd], [ca.vertcat(*map(ca.vec, rots)), ca.vertcat(*w)]))
+
+    def _truth(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(m, 3, 3) exact sensor orientations and (m, 3) angular velocities in ground."""
+        R, w = self._kin(q, qd)
+        R = R.reshape(self.m, 3, 3).transpose(0, 2, 1) @ self.segment_sensor
+        w = w.reshape(self.m, 3)
+        if self.side == "l":
+            # A left leg moves as the right leg's mirror image; its sensors are
+            # right-handed frames, so the mirrored frame has one axis flipped back (x:
+            # each sensor's z, the pelvis IMU's forward axis among them, stays the mirror
+            # of the right's). An angular velocity is an axial vector: -S omega.
+            return SAGITTAL_MIRROR @ R @ LEFT_SENSOR_FLIP, -w @ SAGITTAL_MIRROR
+        return R.copy(), w.copy()
+
     def true_orientations(self, q: np.ndarray) -> np.ndarray:
         """(m, 3, 3) the sensors' exact orientations in OpenSim's ground at the full
         pose q (5,) rad (a left leg mirrored)."""
-        R = segment_rotations(self.limb, self.segments, q) @ self.segment_sensor
-        # A left leg moves as the right leg's mirror image; its sensors are right-handed
-        # frames, so the mirrored frame has one axis flipped back (x: each sensor's z,
-        # the pelvis IMU's forward axis among them, stays the mirror of the right's).
-        return SAGITTAL_MIRROR @ R @ LEFT_SENSOR_FLIP if self.side == "l" else R
+        return self._truth(np.asarray(q, dtype=float), np.zeros(5))[0]
 
     def sample(self, t: float, q: np.ndarray, qd: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
         """One frame at the full pose q (5,) rad and rates qd (5,) rad/s: quaternions
         (m, 4) in the data's world (w, x, y, z) and gyro rates (m, 3) rad/s."""
-        q = np.asarray(q, dtype=float)
-        R_true = self.true_orientations(q)
-        R = _ry(self.heading_error(t)) @ R_true
-        sigma = math.radians(self.noise.orientation_noise_deg) / math.sqrt(3.0)
-        if sigma > 0:
-            R = R @ Rotation.from_rotvec(self._rng.normal(0.0, sigma, (self.m, 3))).as_matrix()
-        quats = quaternions_from_rotations(self.data_from_ground @ R)
-        gyro = np.zeros((self.m, 3))
-        if qd is not None:
-            qd = np.asarray(qd, dtype=float)
-            for i, J in enumerate(self._jacobians):
-                if J is None:
-                    continue  # the pelvis does not move
-                w0 = J(q)[3:] @ qd  # the segment's angular velocity in {0}
-                w_g = segment_rotations(self.limb, ("pelvis",), q)[0] @ w0
-                if self.side == "l":  # the mirror image of an axial vector: -S omega
-                    w_g = -SAGITTAL_MIRROR @ w_g
-                gyro[i] = R_true[i].T @ w_g
-            gs = math.radians(self.noise.gyro_noise_deg_s)
-            if gs > 0:
-                gyro += self._rng.normal(0.0, gs, gyro.shape)
-        return quats, gyro
+        quats, gyro = self.record(np.array([t]), np.asarray(q, float)[None],
+                                  None if qd is None else np.asarray(qd, float)[None])
+        return quats[0], gyro[0]
 
     def record(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
         """Frames at times t (K,) s of poses q (K, 5) rad and rates qd (K, 5) rad/s:
-        quaternions (K, m, 4) and gyro rates (K, m, 3)."""
-        out = [self.sample(float(tk), q[k], None if qd is None else qd[k])
-               for k, tk in enumerate(np.asarray(t, dtype=float))]
-        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+        quaternions (K, m, 4) and gyro rates (K, m, 3) (zero without qd)."""
+        t = np.asarray(t, dtype=float)
+        K, m = t.size, self.m
+        R_true, w_g = np.zeros((K, m, 3, 3)), np.zeros((K, m, 3))
+        for k in range(K):
+            R_true[k], w_g[k] = self._truth(q[k], np.zeros(5) if qd is None else qd[k])
+        psi = np.array([self.heading_error(tk) for tk in t])
+        R = _ry(psi.ravel()).reshape(K, m, 3, 3) @ R_true
+        sigma = math.radians(self.noise.orientation_noise_deg) / math.sqrt(3.0)
+        if sigma > 0:
+            E = Rotation.from_rotvec(self._rng.normal(0.0, sigma, (K * m, 3))).as_matrix()
+            R = R @ E.reshape(K, m, 3, 3)
+        quats = quaternions_from_rotations(self.data_from_ground @ R)
+        gyro = np.zeros((K, m, 3))
+        if qd is not None:
+            gyro = np.einsum("kmji,kmj->kmi", R_true, w_g)  # R_true^T omega: sensor frame
+            gs = math.radians(self.noise.gyro_noise_deg_s)
+            if gs > 0:
+                gyro += self._rng.normal(0.0, gs, gyro.shape)
+        return quats, gyro
 
     def static_trial(self, pose: np.ndarray, duration_s: float = STATIC_TRIAL_S,
                      rate_hz: float = STATIC_RATE_HZ, t0: float = 0.0
