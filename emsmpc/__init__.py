@@ -8,9 +8,10 @@ The main tasks without deep imports::
     solution = em.optimize(problem)                              # offline
     ctrl = em.RtiController(problem)                             # the MPC loop
     trace = em.closed_loop(problem, ctrl)                        # against the test plant
+    angles = em.ImuJointAngles(leg, calibration)                 # IMUs -> Measurement
 
-Data flows one way: ``models`` -> ``ocp`` -> ``controllers`` -> ``sim`` -> ``io`` / CLI /
-benchmarks; each subpackage's ``__init__`` lists its public names.
+Data flows one way: ``models`` -> ``ocp`` -> ``sensing`` -> ``controllers`` -> ``sim`` ->
+``io`` / CLI / benchmarks; each subpackage's ``__init__`` lists its public names.
 """
 
 from emsmpc.controllers import (
@@ -40,6 +41,7 @@ from emsmpc.ocp import (
     optimize,
     problems,
 )
+from emsmpc.sensing import ImuCalibration, ImuJointAngles, calibrate
 from emsmpc.sim import ClosedLoopSettings, ClosedLoopTrace, Plant, closed_loop
 
 __version__ = "0.1.0"
@@ -53,6 +55,8 @@ __all__ = [
     "DisturbanceEKF",
     "EmsmpcError",
     "FallbackReason",
+    "ImuCalibration",
+    "ImuJointAngles",
     "LegModel",
     "LowerLimb",
     "Measurement",
@@ -69,6 +73,7 @@ __all__ = [
     "Subject",
     "SubjectError",
     "__version__",
+    "calibrate",
     "check_reachability",
     "closed_loop",
     "load_reference",

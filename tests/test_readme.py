@@ -40,6 +40,7 @@ def test_readme_has_the_model_snippet_and_the_user_loop():
     code = _blocks("python")
     assert any("em.LowerLimb" in c and "jacobian" in c for c in code)
     assert any("ctrl.step(" in c and "em.Measurement" in c for c in code)
+    assert any("em.ImuJointAngles" in c and "angles.update(" in c for c in code)
 
 
 @pytest.mark.parametrize("index", range(len(_blocks("python"))))
@@ -49,7 +50,11 @@ def test_readme_python_snippets_run(index, tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     namespace: dict = {}
     exec(compile(_blocks("python")[index], f"README snippet {index}", "exec"), namespace)
-    if "leg" in namespace:  # the model snippet: numpy arrays of the documented shapes
+    if "angles" in namespace:  # the IMU snippet: seated-leg exercise, first frames seated
+        q = np.degrees(namespace["meas"].q)
+        assert np.abs(q - [0.0, 0.0, 90.0, 90.0, 0.0]).max() < 5.0, q
+        assert namespace["angles"].last.rms_error_deg < 5.0
+    elif "leg" in namespace:  # the model snippet: numpy arrays of the documented shapes
         assert namespace["D"].shape == (5, 5) and namespace["J"].shape == (6, 5)
         assert isinstance(namespace["qdd"], np.ndarray) and namespace["qdd"].shape == (5,)
         assert namespace["xml"].startswith("<?xml")

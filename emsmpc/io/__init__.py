@@ -5,6 +5,7 @@ text), plots (PNG, with the optional matplotlib) and reports.
 
 from emsmpc.io.closed_loop_files import read_trace_npz, trace_summary_text, write_trace
 from emsmpc.io.closed_loop_plots import plot_trace
+from emsmpc.io.imu_files import IkRun, ik_from_files, ik_summary_text, write_ik_motion
 from emsmpc.io.opensim import detect_knee_sign, load_reference, read_storage
 from emsmpc.io.orientation_files import (
     OrientationTable,
@@ -12,6 +13,7 @@ from emsmpc.io.orientation_files import (
     write_motion,
     write_orientations,
 )
+from emsmpc.io.osim_model import write_osim
 from emsmpc.io.reachability_report import plot_reachability, reachability_text
 from emsmpc.io.solution_files import read_solution_npz, write_solution
 from emsmpc.io.solution_plots import plot_solution
@@ -19,8 +21,11 @@ from emsmpc.io.subject_files import load_subject, subject_from_mapping
 from emsmpc.io.urdf_files import write_urdf
 
 __all__ = [
+    "IkRun",
     "OrientationTable",
     "detect_knee_sign",
+    "ik_from_files",
+    "ik_summary_text",
     "load_reference",
     "load_subject",
     "plot_reachability",
@@ -33,8 +38,10 @@ __all__ = [
     "read_trace_npz",
     "subject_from_mapping",
     "trace_summary_text",
+    "write_ik_motion",
     "write_motion",
     "write_orientations",
+    "write_osim",
     "write_solution",
     "write_trace",
     "write_urdf",

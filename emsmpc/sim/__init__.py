@@ -5,12 +5,15 @@
 """
 
 from emsmpc.sim.closed_loop import ClosedLoopTrace, closed_loop, metrics
+from emsmpc.sim.imu_sensors import ImuMeasurement, ImuSensorModel
 from emsmpc.sim.plant import Plant, PlantStep
 from emsmpc.sim.scenario import (
     IMU_NOISE,
     NOISE_CASES,
     NOMINAL_NOISE,
     ClosedLoopSettings,
+    ImuNoise,
+    MagneticDisturbance,
     NoiseCase,
 )
 from emsmpc.sim.sensors import JointSensor
@@ -21,7 +24,11 @@ __all__ = [
     "NOMINAL_NOISE",
     "ClosedLoopSettings",
     "ClosedLoopTrace",
+    "ImuMeasurement",
+    "ImuNoise",
+    "ImuSensorModel",
     "JointSensor",
+    "MagneticDisturbance",
     "NoiseCase",
     "Plant",
     "PlantStep",
