@@ -164,3 +164,16 @@ def vector(
 
 
 __all__ = ["integer", "is_real", "non_negative", "number", "positive", "vector"]
+
+
+def time_fault(t: np.ndarray) -> tuple[str, int] | None:
+    """The first sample that breaks a time axis: ("not finite", k) for a NaN or inf at
+    k, ("not increasing", k) for t[k] <= t[k - 1], or None when t (K,) s is finite and
+    strictly increasing. Each caller words its own message (a file names its line)."""
+    bad = ~np.isfinite(t)
+    if np.any(bad):
+        return "not finite", int(np.argmax(bad))
+    step = np.diff(t)
+    if np.any(step <= 0):
+        return "not increasing", int(np.argmax(step <= 0)) + 1
+    return None

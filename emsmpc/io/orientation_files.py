@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emsmpc.checks import time_fault
 from emsmpc.errors import ConfigError
 from emsmpc.io.opensim import _check_header_counts, _read_storage_header
 from emsmpc.io.reference_files import check_file_times, describe_file
@@ -237,13 +238,12 @@ def _checked_time(time: np.ndarray) -> np.ndarray:
     t = np.asarray(time, dtype=float)
     if t.ndim != 1 or t.size == 0:
         raise ConfigError(f"time must have shape (K,) with K >= 1, got shape {t.shape}")
-    bad = ~np.isfinite(t)
-    if np.any(bad):
-        k = int(np.argmax(bad))
+    fault = time_fault(t)
+    if fault is not None and fault[0] == "not finite":
+        k = fault[1]
         raise ConfigError(f"time must be finite, got time[{k}] = {t[k]}")
-    step = np.diff(t)
-    if np.any(step <= 0):
-        k = int(np.argmax(step <= 0)) + 1
+    if fault is not None:
+        k = fault[1]
         raise ConfigError(
             f"time must be strictly increasing, got time[{k}] = {t[k]!r} after "
             f"time[{k - 1}] = {t[k - 1]!r}"

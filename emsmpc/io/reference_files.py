@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emsmpc.checks import time_fault
 from emsmpc.errors import ConfigError
 from emsmpc.ocp.references import SampledReference, SampleOrigin
 
@@ -76,15 +77,14 @@ def describe_file(path: Path) -> str:
 def check_file_times(path: Path, t: np.ndarray, lines: np.ndarray) -> None:
     """ConfigError naming the file, line and value of the first non-finite or
     non-increasing time; t (K,) s, lines (K,) the file's line numbers (1-based)."""
-    bad = ~np.isfinite(t)
-    if np.any(bad):
-        k = int(np.argmax(bad))
+    fault = time_fault(t)
+    if fault is not None and fault[0] == "not finite":
+        k = fault[1]
         raise ConfigError(
             f"time in {describe_file(path)} is {t[k]} at line {lines[k]}; times must be finite"
         )
-    step = np.diff(t)
-    if np.any(step <= 0):
-        k = int(np.argmax(step <= 0)) + 1
+    if fault is not None:
+        k = fault[1]
         raise ConfigError(
             f"time in {describe_file(path)} must be strictly increasing: {t[k]:g} s at line "
             f"{lines[k]} (sample {k}) is not after {t[k - 1]:g} s at line {lines[k - 1]}"

@@ -27,6 +27,7 @@ from typing import Protocol
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from emsmpc.checks import time_fault
 from emsmpc.errors import ConfigError, describe_source
 
 
@@ -591,13 +592,12 @@ def sampled_reference_deg(
 
 def _check_times(t: np.ndarray, where: str = "") -> None:
     """ConfigError naming the first non-finite or non-increasing sample time (s)."""
-    bad = ~np.isfinite(t)
-    if np.any(bad):
-        k = int(np.argmax(bad))
+    fault = time_fault(t)
+    if fault is not None and fault[0] == "not finite":
+        k = fault[1]
         raise ConfigError(f"time must be finite, got t[{k}] = {t[k]}{where}")
-    step = np.diff(t)
-    if np.any(step <= 0):
-        k = int(np.argmax(step <= 0)) + 1
+    if fault is not None:
+        k = fault[1]
         raise ConfigError(
             f"time must be strictly increasing: t[{k}] = {t[k]:g} s is not after "
             f"t[{k - 1}] = {t[k - 1]:g} s{where}"
