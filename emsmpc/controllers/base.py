@@ -51,7 +51,10 @@ class Command:
         status: see :class:`Status`.
         fallback_reason: see :class:`FallbackReason`, or None.
         solve_time_s: s, wall time of the solver in this step (0 if none ran).
-        prep_time_s, feedback_time_s: s, RTI's preparation and feedback phases.
+        prep_time_s, feedback_time_s: s, RTI's preparation and feedback phases (the
+            preparation ran before the measurement when the loop called ``prepare``).
+        latency_s: s, wall time from the call of ``step`` (the measurement in hand) to
+            this command: what sits between measurement and stimulation.
         iterations: solver iterations in this step.
         message: free text (the solver's status, a measurement problem...).
         limited: (nu,) bool, which channels the safety layer changed.
@@ -64,6 +67,7 @@ class Command:
     solve_time_s: float = 0.0
     prep_time_s: float = 0.0
     feedback_time_s: float = 0.0
+    latency_s: float = 0.0
     iterations: int = 0
     message: str = ""
     limited: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))

@@ -73,10 +73,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from emsmpc.checks import integer, positive, vector
+from emsmpc.checks import integer, number, positive, vector
 from emsmpc.controllers.base import Measurement
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel
+from emsmpc.ocp.delay import piecewise_rk4
 from emsmpc.ocp.integrators import default_substeps, rk4
 from emsmpc.ocp.problems import Problem
 
@@ -148,10 +149,14 @@ class DisturbanceEKF:
         strength_scale: the strength multiplier per stimulated group the controller
             believes in (scalar or (n_stim,)); None = nominal (1).
         jacobian: "auto", "exact" or "averaged" (module docstring).
+        delay_fraction: the fraction f of a sample during which the older of two
+            commands still acts on a delayed plant (:mod:`emsmpc.ocp.delay`); with
+            f > 0, :meth:`update` takes u_applied as (2, nu): (older, newer).
 
     Attributes:
-        transition: Function ``(z, u, s) -> (z_next, A)`` ("exact") or
-            ``(z_next, J_start, J_end)`` ("averaged"); s = dstrength (n_stim,).
+        transition: Function ``(z, U, s) -> (z_next, A)`` ("exact") or
+            ``(z_next, J_start, J_end)`` ("averaged"); U (nu, 2) the two inputs of the
+            sample (the same twice without a delay), s = dstrength (n_stim,).
         substeps, jacobian_mode, nz, build_time_s.
     """
 
@@ -171,8 +176,11 @@ class DisturbanceEKF:
         initial_disturbance_std: float = 5.0,
         strength_scale: float | np.ndarray | None = None,
         jacobian: str = "auto",
+        delay_fraction: float = 0.0,
     ) -> None:
         t0 = time.perf_counter()
+        self.delay_fraction = number(delay_fraction, "delay_fraction", low=0.0, high=1.0,
+                                     low_open=False, high_open=True)
         dt = positive(dt, "dt", "s")
         substeps = integer(substeps, "substeps", low=1)
         if jacobian not in JACOBIAN_MODES:
@@ -248,28 +256,35 @@ class DisturbanceEKF:
     # -- construction ------------------------------------------------------------------
 
     def _build_transition(self) -> ca.Function:
-        m, M = self.model, self.substeps
+        """(z, U (nu, 2), s) -> z_next and A (or the two Jacobians): column 0 of U held
+        over the first ``delay_fraction`` of the sample, column 1 over the rest (the
+        same column twice for an input held over the whole sample)."""
+        m, M, f = self.model, self.substeps, self.delay_fraction
         nx = m.nx
-        step = rk4(m, self.dt / M, 1)
         z = ca.MX.sym("z", self.nz)
-        u = ca.MX.sym("u", m.nu)
+        U = ca.MX.sym("U", m.nu, 2)
         s = ca.MX.sym("s", m.n_stim)
         p = ca.vertcat(s, z[nx:])
-        xk = z[:nx]
-        for _ in range(M):
-            xk = step(xk, u, p)
+        if f > 0:
+            xk = piecewise_rk4(m, [f * self.dt, (1 - f) * self.dt], self.dt / M)(z[:nx], U, p)
+        else:
+            step = rk4(m, self.dt / M, 1)
+            xk = z[:nx]
+            for _ in range(M):
+                xk = step(xk, U[:, 1], p)
         z_next = ca.vertcat(xk, z[nx:])
         if self.jacobian_mode == "exact":
             return ca.Function(
-                "ekf_transition", [z, u, s], [z_next, ca.jacobian(z_next, z)],
-                ["z", "u", "s"], ["z_next", "A"],
+                "ekf_transition", [z, U, s], [z_next, ca.jacobian(z_next, z)],
+                ["z", "U", "s"], ["z_next", "A"],
             )
         zs, us, ss = ca.SX.sym("z", self.nz), ca.SX.sym("u", m.nu), ca.SX.sym("s", m.n_stim)
         zdot = ca.vertcat(m.ode(zs[:nx], us, ca.vertcat(ss, zs[nx:])), ca.SX.zeros(self.nq))
         jac = ca.Function("ekf_jc", [zs, us, ss], [ca.jacobian(zdot, zs)])
         return ca.Function(
-            "ekf_transition", [z, u, s], [z_next, jac(z, u, s), jac(z_next, u, s)],
-            ["z", "u", "s"], ["z_next", "J_start", "J_end"],
+            "ekf_transition", [z, U, s],
+            [z_next, jac(z, U[:, 0], s), jac(z_next, U[:, 1], s)],
+            ["z", "U", "s"], ["z_next", "J_start", "J_end"],
         )
 
     # -- state -------------------------------------------------------------------------
@@ -377,13 +392,16 @@ class DisturbanceEKF:
         """One prediction step; returns a note when something was sanitised."""
         m = self.model
         message = ""
-        u = np.asarray(u_applied, dtype=float).ravel()
-        if u.shape != (m.nu,):
-            raise ConfigError(f"u_applied must have {m.nu} entries ({m.u_names}), got {u.shape}")
+        u = np.asarray(u_applied, dtype=float)
+        if u.shape == (m.nu,):
+            u = np.stack([u, u])
+        if u.shape != (2, m.nu):
+            raise ConfigError(f"u_applied must have {m.nu} entries ({m.u_names}), or (2, "
+                              f"{m.nu}) for the two parts of a delayed sample, got {u.shape}")
         if not np.all(np.isfinite(u)) or np.any((u < 0) | (u > 1)):
             message = "u_applied outside [0, 1] or not finite: clipped, NaN taken as 0"
             u = np.clip(np.nan_to_num(u, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-        out = self.transition(self._z, u, self._dstrength)
+        out = self.transition(self._z, u.T, self._dstrength)
         z_next = np.array(out[0], dtype=float).ravel()
         if self.jacobian_mode == "exact":
             A = np.array(out[1], dtype=float)

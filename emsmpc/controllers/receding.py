@@ -5,14 +5,23 @@
 1. check the measurement (NaN, implausible, stale) -> if invalid: predict the estimate
    without correction and ramp the stimulation down;
 2. update the estimate (EKF over activations and a disturbance torque) with the
-   stimulation applied in the last sample;
-3. ask the subclass for a plan over the horizon (:meth:`_plan`), timing it;
-4. if the solve failed or took longer than the deadline: use the previous plan shifted
+   stimulation the plant felt over the last sample (with a delay tau, the commands sent
+   tau earlier, two of them when tau is not a whole number of samples);
+3. with a delay, predict the state at t + tau through the commands still in flight
+   (:class:`~emsmpc.ocp.delay.DelayPredictor`): the horizon starts there, on the
+   reference from t + tau, and its first control is the command sent now;
+4. ask the subclass for a plan over the horizon (:meth:`_plan`), timing it;
+5. if the solve failed or took longer than the deadline: use the previous plan shifted
    by one sample while it lasts, else ramp down. A late but successful plan is not
    thrown away: it takes over from the first sample whose deadline it met (shifted by
    the samples it was late), the old plan bridging the samples in between;
-5. stop groups that push a joint further beyond its range of motion;
-6. pass everything through the one safety limiter and return a :class:`Command`.
+6. stop groups that push a joint further beyond its range of motion;
+7. pass everything through the one safety limiter and return a :class:`Command`, with
+   the time from the call to the command (``latency_s``).
+
+A loop that calls :meth:`RecedingHorizonController.prepare` after sending a command lets
+a controller do the work that needs no measurement then (RTI: linearise and condense),
+so that only the feedback phase sits between measurement and command.
 
 It never raises out of :meth:`step`: an exception inside the optimiser is a failed solve.
 """
@@ -22,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -33,7 +43,8 @@ from emsmpc.controllers.base import Command, FallbackReason, Measurement, Status
 from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.errors import ConfigError, parse_choice
-from emsmpc.ocp.problems import Problem
+from emsmpc.ocp.delay import DelayPredictor, applied_over_last_sample, delay_split, in_flight
+from emsmpc.ocp.problems import Problem, check_delay
 
 
 class Drive(str, Enum):
@@ -79,6 +90,7 @@ class Plan:
     iterations: int = 0
     prep_time_s: float = 0.0
     feedback_time_s: float = 0.0
+    prepared_early: bool = False  # the preparation ran before the measurement
 
 
 class RecedingHorizonController:
@@ -96,6 +108,9 @@ class RecedingHorizonController:
         offset_free: feed the estimated disturbance torque to the prediction model.
         drive: what the optimiser plans (:class:`Drive`, default recruitment); the
             Command's u is always stimulation.
+        delay_s: s, the command-to-torque delay to compensate (default the problem's
+            ``settings.delay_s``; 0 = none): electromechanical delay plus the loop's
+            latency. Need not be a whole number of samples.
     """
 
     name = "receding"
@@ -110,14 +125,22 @@ class RecedingHorizonController:
         deadline_s: float | None = None,
         offset_free: bool = True,
         drive: Drive | str = Drive.RECRUITMENT,
+        delay_s: float | None = None,
     ) -> None:
         self.problem = problem
         self.drive = parse_choice(Drive, drive, "drive")
         m = problem.model
         self._check_base_options({"estimator": estimator, "sensor_std": sensor_std})
+        self.delay_s = problem.delay_s if delay_s is None else check_delay(delay_s)
+        _, fraction = delay_split(self.delay_s, problem.dt)
         q_std, qd_std = (None, None) if sensor_std is None else sensor_std
         self.estimator = estimator or DisturbanceEKF.from_problem(
-            problem, q_std=q_std, qd_std=qd_std)
+            problem, q_std=q_std, qd_std=qd_std, delay_fraction=fraction)
+        if abs(self.estimator.delay_fraction - fraction) > 1e-9:
+            raise ConfigError(
+                f"the estimator's delay_fraction {self.estimator.delay_fraction:g} does not "
+                f"match delay_s = {self.delay_s:g} s ({fraction:g} of a sample)")
+        self.delay = DelayPredictor(m, problem.dt, self.delay_s, self.estimator.substeps)
         self.safety = safety or SafetyLayer(
             SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
             m.free_joints,
@@ -131,7 +154,8 @@ class RecedingHorizonController:
         self.reset(problem.x0)
 
     #: The keyword arguments of the base class (what subclasses pass on).
-    BASE_OPTIONS = ("estimator", "sensor_std", "safety", "deadline_s", "offset_free")
+    BASE_OPTIONS = ("estimator", "sensor_std", "safety", "deadline_s", "offset_free",
+                    "delay_s")
 
     @classmethod
     def _check_base_options(cls, kwargs: dict[str, Any]) -> None:
@@ -145,6 +169,8 @@ class RecedingHorizonController:
             positive(kwargs["deadline_s"], "deadline_s", "s")
         if kwargs.get("estimator") is not None and kwargs.get("sensor_std") is not None:
             raise ConfigError("give either estimator or sensor_std, not both")
+        if kwargs.get("delay_s") is not None:
+            check_delay(kwargs["delay_s"])
 
     # -- to implement --------------------------------------------------------------------
 
@@ -161,6 +187,9 @@ class RecedingHorizonController:
         m = self.problem.model
         self.estimator.reset(np.asarray(x0, float))
         self.u_last = np.zeros(m.nu)
+        # Commands sent, newest last: the delayed plant still feels the older ones.
+        self._sent: deque[np.ndarray] = deque(
+            [np.zeros(m.nu)] * (self.delay.whole + 2), maxlen=self.delay.whole + 2)
         self._fallback: np.ndarray | None = None  # remaining shifted plan (k, nu)
         self._reset_solver()
         try:
@@ -206,22 +235,45 @@ class RecedingHorizonController:
         q, qd, _ = ref(dt * np.arange(n + self.N + 1))
         return q, qd
 
+    def felt(self) -> np.ndarray:
+        """(2, nu) what the plant felt over the last sample: the older command for the
+        delay's fraction of a sample, then the newer (:mod:`emsmpc.ocp.delay`)."""
+        return applied_over_last_sample(self._sent, self.delay.whole, self.delay.fraction)
+
+    def in_flight(self) -> np.ndarray:
+        """(n, nu) the commands sent but not yet acting, oldest first."""
+        return in_flight(self._sent, self.delay.whole, self.delay.fraction)
+
+    def prepare(self, t: float) -> float:
+        """Work for the sample at t (s) that needs no measurement, done after the last
+        command went out (RTI: linearise and condense); returns its wall time, s. Calling
+        it is optional: :meth:`step` does what was not prepared."""
+        return 0.0
+
     def step(self, t: float, measurement: Measurement) -> Command:
         """The command for time t (s); never raises (a failure is a Command's status)."""
+        t_in = time.perf_counter()
+        cmd = self._step(t, measurement)
+        return dataclasses.replace(cmd, latency_s=time.perf_counter() - t_in)
+
+    def _step(self, t: float, measurement: Measurement) -> Command:
         reason = self.safety.check_measurement(measurement, t)
         if reason is not None:
-            self.estimator.predict_only(self.u_last)
+            self.estimator.predict_only(self.felt())
             return self._finish(self.safety.ramp_down(self.u_last), Status.FALLBACK_RAMP,
                                 reason, 0.0, f"measurement rejected: {reason.value}",
                                 measurement)
-        est = self.estimator.update(self.u_last, measurement)
+        est = self.estimator.update(self.felt(), measurement)
         p_hat = est.p_hat if self.offset_free else self.problem.model.p_nominal
         # The horizon starts from an estimate inside the bounds (noise can put it just
-        # outside, which would make the initial-state constraint infeasible).
+        # outside, which would make the initial-state constraint infeasible), carried
+        # through the commands in flight to t + tau.
         x_hat = np.clip(est.x_hat, self._x_lo, self._x_hi)
+        if self.delay_s > 0:
+            x_hat = np.clip(self.delay(x_hat, self.in_flight(), p_hat), self._x_lo, self._x_hi)
         t0 = time.perf_counter()
         try:
-            plan = self._plan(t, x_hat, p_hat, self.to_drive(self.u_last))
+            plan = self._plan(t + self.delay_s, x_hat, p_hat, self.to_drive(self.u_last))
             plan = dataclasses.replace(plan, u=self.to_stimulation(plan.u))
         except Exception as exc:  # the loop must survive any solver error
             plan = Plan(np.zeros((self.N, self.problem.model.nu)), False,
@@ -267,7 +319,7 @@ class RecedingHorizonController:
     def info(self) -> dict[str, Any]:
         """What a run should report about how this controller ran (name, deadline)."""
         return {"controller": self.name, "deadline_s": self.deadline_s,
-                "drive": self.drive.value}
+                "drive": self.drive.value, "delay_s": self.delay_s}
 
     def _finish(self, u_request, status, reason, solve_time, message, measurement, plan=None):
         stopped = np.zeros(self.problem.model.nu, bool)
@@ -279,6 +331,7 @@ class RecedingHorizonController:
                 status, reason = Status.STOPPED, FallbackReason.ROM_EXCEEDED
         u, limited = self.safety.limit(u_request, self.u_last)
         self.u_last = u
+        self._sent.append(np.asarray(u, dtype=float).copy())
         extra = {}
         if plan is not None:
             extra = {"iterations": plan.iterations, "prep_time_s": plan.prep_time_s,

@@ -25,7 +25,7 @@ from emsmpc.controllers.receding import (
 )
 from emsmpc.errors import parse_choice
 from emsmpc.ocp.problems import Problem
-from emsmpc.ocp.qp import Linearisation, RtiQp
+from emsmpc.ocp.qp import Linearisation, PreparedQp, RtiQp
 from emsmpc.ocp.qp.backends import check_qp_name
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
 from emsmpc.ocp.transcription import (
@@ -100,7 +100,38 @@ class RtiController(RecedingHorizonController):
 
     def _reset_solver(self) -> None:
         self._w: np.ndarray | None = None
+        self._prepared: tuple[float, PreparedQp] | None = None
         self.qp_problem.reset()
+
+    def _linearisation_point(self, t: float, x0: np.ndarray, u_prev: np.ndarray,
+                             p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(w, P) of the QP for the horizon starting at t (s): the previous solution
+        shifted by one stage (or a guess on the reference), and its parameters."""
+        tr = self.transcription
+        q_ref, qd_ref = self.reference_window(t)
+        if self._w is None:
+            w = tr.reference_guess(x0, q_ref, qd_ref, u_prev)
+        else:
+            w = np.clip(tr.shift(self._w)[0], tr.lbw, tr.ubw)
+        return w, tr.parameters(x0, q_ref, qd_ref, u_prev, p)
+
+    def prepare(self, t: float) -> float:
+        """RTI's preparation phase for the sample at t (s), after the last command went
+        out: linearise and condense along the shifted solution, with the disturbance
+        estimate of the last sample (the new one arrives with the measurement; only the
+        initial state is replaced in the feedback phase). Returns its wall time, s."""
+        if self._w is None:
+            self._prepared = None
+            return 0.0
+        t0 = time.perf_counter()
+        tr = self.transcription
+        p = self.estimator.p if self.offset_free else self.problem.model.p_nominal
+        t_plan = t + self.delay_s
+        x_placeholder = tr.unpack(np.clip(tr.shift(self._w)[0], tr.lbw, tr.ubw))[0][0]
+        w, P = self._linearisation_point(t_plan, x_placeholder,
+                                         self.to_drive(self.u_last), p)
+        self._prepared = (t_plan, self.qp_problem.prepare(w, P))
+        return time.perf_counter() - t0
 
     def _initialise(self, x0: np.ndarray) -> None:
         """Solve the horizon NLP to convergence at the start state before the loop begins
@@ -120,15 +151,20 @@ class RtiController(RecedingHorizonController):
 
     def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
         tr = self.transcription
-        t0 = time.perf_counter()
-        q_ref, qd_ref = self.reference_window(t)
-        if self._w is None:
-            w = tr.reference_guess(x_hat, q_ref, qd_ref, u_prev)
+        prepared, self._prepared = self._prepared, None
+        prep = 0.0
+        if prepared is not None and abs(prepared[0] - t) <= 1e-9 * max(1.0, abs(t)):
+            # The preparation ran after the last command: only the feedback phase here.
+            qp_in = prepared[1]
+            early = True
         else:
-            w = np.clip(tr.shift(self._w)[0], tr.lbw, tr.ubw)
-        P = tr.parameters(x_hat, q_ref, qd_ref, u_prev, p_hat)
-        prep = time.perf_counter() - t0
-        step = self.qp_problem.step(w, P)
+            t0 = time.perf_counter()
+            w, P = self._linearisation_point(t, x_hat, u_prev, p_hat)
+            prep = time.perf_counter() - t0
+            qp_in = self.qp_problem.prepare(w, P)
+            early = False
+        w = qp_in.w
+        step = self.qp_problem.feedback(qp_in, x_hat, p_hat)
         if not step.finite:
             # Start the next linearisation afresh from the estimate.
             self._w = None
@@ -140,4 +176,4 @@ class RtiController(RecedingHorizonController):
         _, u = tr.unpack(w + step.dw)
         return Plan(u=u, success=step.success, message=step.status,
                     iterations=step.iterations, prep_time_s=prep + step.prep_time_s,
-                    feedback_time_s=step.feedback_time_s)
+                    feedback_time_s=step.feedback_time_s, prepared_early=early)

@@ -29,6 +29,16 @@ from emsmpc.models.muscle import MUSCLE_GROUPS, DeviceProfile
 from emsmpc.models.subject import JOINT_NAMES, Subject
 from emsmpc.ocp.references import Reference, via_pose_reference_deg
 
+#: Longest delay a controller compensates, s: electromechanical delays of stimulated
+#: muscle are 20-100 ms and grow with fatigue (Sharma et al. 2011, Merad et al. 2016);
+#: beyond a quarter second the in-flight commands outweigh the horizon's first half.
+MAX_DELAY_S = 0.25
+
+
+def check_delay(value: object, field: str = "delay_s") -> float:
+    """A delay in s within [0, :data:`MAX_DELAY_S`], or ConfigError naming ``field``."""
+    return number(value, field, "s", low=0.0, high=MAX_DELAY_S, low_open=False)
+
 
 @dataclass(frozen=True)
 class ControllerSettings:
@@ -46,12 +56,17 @@ class ControllerSettings:
     R: float = 1.0
     S: float = 10.0
     terminal_factor: float = 10.0
+    #: s, the delay between a command leaving the controller and the torque it causes
+    #: (electromechanical delay plus the loop's own latency) that the controller
+    #: compensates; 0 = none. Need not be a whole number of samples.
+    delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dt", positive(self.dt, "dt", "s"))
         integer(self.N, "N", low=1)
         for name in ("Wq", "Wv", "R", "S", "terminal_factor"):
             object.__setattr__(self, name, non_negative(getattr(self, name), name))
+        object.__setattr__(self, "delay_s", check_delay(self.delay_s))
 
 
 @dataclass(frozen=True)
@@ -102,6 +117,11 @@ class Problem:
     @property
     def N(self) -> int:
         return self.settings.N
+
+    @property
+    def delay_s(self) -> float:
+        """s, the command-to-torque delay the controllers compensate (settings.delay_s)."""
+        return self.settings.delay_s
 
 
 def _controller_settings(kw: Mapping[str, Any], own: tuple[str, ...] = ()) -> ControllerSettings:

@@ -63,6 +63,10 @@ class ClosedLoopTrace:
     metrics: dict[str, Any] = field(default_factory=dict)
     device: DeviceProfile | None = None  # how u maps to mA and us on the stimulator
     sensing: str = "joint"  # "joint": a joint sensor; "imu": synthetic IMUs and the IK
+    plant_delay_s: float = 0.0  # the plant's stimulation-to-activation delay, s
+    applied_latency_s: np.ndarray | None = None  # (K,) when each command reached the plant
+    prep_early: np.ndarray | None = None  # (K,) bool: the preparation ran before the sample
+    latency_s: np.ndarray | None = None  # (K,) measurement-to-command time of each sample
     controller_info: dict[str, Any] = field(default_factory=dict)  # controller.info
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -70,6 +74,8 @@ class ClosedLoopTrace:
         names = ("t", "q", "qd", "a", "q_ref", "u_applied", "t_s", "q_meas", "qd_meas", "u",
                  "solve_time_s", "prep_time_s", "feedback_time_s", "q_min", "q_max")
         out = {n: np.asarray(getattr(self, n)) for n in names}
+        out["latency_s"] = np.asarray(self.latency_s if self.latency_s is not None
+                                      else np.zeros(len(self.status)))
         out["status"] = np.array(self.status)
         out["fallback"] = np.array([f or "" for f in self.fallback])
         return out
@@ -123,6 +129,14 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
         "solve_time_s": _quantiles(trace.solve_time_s),
         "prep_time_s": _quantiles(trace.prep_time_s),
         "feedback_time_s": _quantiles(trace.feedback_time_s),
+        # Measurement to command (what delays the stimulation), apart from the compute
+        # per sample (that plus the preparation done after the command went out).
+        "latency_s": _quantiles(_latency(trace)),
+        "compute_per_sample_s": _quantiles(_latency(trace) + _prepared_early(trace)),
+        "plant_delay_s": trace.plant_delay_s,
+        "applied_latency_s": _quantiles(trace.applied_latency_s
+                                        if trace.applied_latency_s is not None
+                                        else np.zeros(0)),
         "deadline_s": trace.deadline_s,
         "deadline_misses": int(np.sum(trace.solve_time_s > trace.deadline_s)),
         "fallbacks": dict(fallbacks),
@@ -133,6 +147,18 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
         "wall_time_s": trace.wall_time_s,
         "controller_info": dict(trace.controller_info),
     }
+
+
+def _latency(trace: ClosedLoopTrace) -> np.ndarray:
+    """(K,) s, measurement to command (zeros for a trace that did not record it)."""
+    return trace.latency_s if trace.latency_s is not None else np.zeros(len(trace.status))
+
+
+def _prepared_early(trace: ClosedLoopTrace) -> np.ndarray:
+    """(K,) the preparation time of each sample that ran before its measurement (the
+    RTI split), 0 where the step prepared inline (then it is inside the latency)."""
+    early = trace.prep_early if trace.prep_early is not None else np.zeros(len(trace.status))
+    return np.where(early, trace.prep_time_s, 0.0)
 
 
 def closed_loop(
@@ -175,6 +201,9 @@ def closed_loop(
     fine_t, fine_x, fine_u = [np.array([0.0])], [plant.x[None, :]], [np.zeros((1, nu))]
     t_s, qm, qdm, us = np.zeros(K), np.zeros((K, nq)), np.zeros((K, nq)), np.zeros((K, nu))
     solve, prep, feed = np.zeros(K), np.zeros(K), np.zeros(K)
+    latency, applied, early = np.zeros(K), np.zeros(K), np.zeros(K, dtype=bool)
+    prepare = getattr(controller, "prepare", None)
+    prepared_for_next = False
     status: list[str] = []
     fallback: list[str | None] = []
     t_start = time.perf_counter()
@@ -182,7 +211,14 @@ def closed_loop(
         t = k * dt
         meas = plant.measure()
         cmd = controller.step(t, meas)
-        step = plant.step(cmd.u)
+        early[k] = prepared_for_next
+        latency[k] = cmd.latency_s
+        applied[k] = (cmd.latency_s if settings.compute_latency == "measured"
+                      else float(settings.compute_latency))
+        step = plant.step(cmd.u, latency_s=applied[k])
+        # The real RTI split: what needs no measurement runs now, after the command
+        # went out, before the next sample's measurement.
+        prepared_for_next = prepare is not None and prepare((k + 1) * dt) > 0.0
         fine_t.append(step.t)
         fine_x.append(step.x)
         fine_u.append(step.u_applied)
@@ -209,10 +245,12 @@ def closed_loop(
         deadline_s=float(getattr(controller, "deadline_s", dt)),
         t=t_f, q=x_f[:, sl["q"]], qd=x_f[:, sl["qd"]], a=x_f[:, sl["a"]], q_ref=q_ref,
         u_applied=np.vstack(fine_u), t_s=t_s, q_meas=qm, qd_meas=qdm, u=us,
-        solve_time_s=solve, prep_time_s=prep, feedback_time_s=feed,
+        solve_time_s=solve, prep_time_s=prep, feedback_time_s=feed, latency_s=latency,
         status=status, fallback=fallback, wall_time_s=wall, device=problem.model.device,
         controller_info=dict(getattr(controller, "info", {})),
         sensing=getattr(plant.sensor, "kind", "joint"),
+        plant_delay_s=plant.delay_steps * plant.output_dt,
+        applied_latency_s=applied, prep_early=early,
     )
     trace.metrics = metrics(trace)
     return trace

@@ -4,7 +4,9 @@
 with CasADi's CVODES (BDF, variable step and order; the light foot makes the full leg
 stiff), reporting the state on a fine output grid (1 ms by default). The intensity is
 held over each output interval, so a stimulation-to-activation delay is a shift of the
-command by whole output intervals (the delay is rounded to the grid). Each run of
+command by whole output intervals (the delay is rounded to the grid), and so is the
+controller's compute latency (:meth:`Plant.step`'s ``latency_s``): a command reaches
+the muscles that long after its sample starts. Each run of
 constant intensity is one CVODES call over its output grid: CVODES fails its error test
 when a piecewise-constant input jumps inside one multi-point call (casadi #3189,
 reproduced with casadi 3.8.2), and restarting at the jump is what a variable-step
@@ -23,7 +25,6 @@ safety layer's job upstream; here a violation means a bug.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import casadi as ca
@@ -138,7 +139,7 @@ class Plant:
             model.parameters(strength_scale=scale),
             dt=problem.dt,
             output_dt=loop.plant_output_dt,
-            delay_s=case.delay_s,
+            delay_s=case.delay_s if loop.plant_delay_s is None else loop.plant_delay_s,
             sensor=(ImuMeasurement(model, loop.imu, case, seed) if loop.sensing == "imu"
                     else JointSensor(case, model.nq, seed)),
         )
@@ -162,9 +163,9 @@ class Plant:
         start = getattr(self.sensor, "start", None)
         if start is not None:  # IMUs calibrate on a static trial at the start pose
             start(self.q)
-        self._pending: deque[np.ndarray] = deque(
-            np.zeros(m.nu) for _ in range(self.delay_steps)
-        )
+        # What the plant will feel on each coming output interval (the last row held):
+        # a command overwrites it from the interval it arrives at on.
+        self._future = np.zeros((1, m.nu))
 
     @property
     def q(self) -> np.ndarray:
@@ -182,8 +183,14 @@ class Plant:
 
     # -- stepping ----------------------------------------------------------------------
 
-    def step(self, u: np.ndarray) -> PlantStep:
-        """Apply intensities u (nu,) in [0, 1] for one sample (after the delay)."""
+    def step(self, u: np.ndarray, latency_s: float = 0.0) -> PlantStep:
+        """Advance one sample; the command u (nu,) in [0, 1] reaches the muscles after
+        ``latency_s`` (s, the controller's compute time: the command leaves that long
+        after the sample started) plus the plant's own delay, both rounded to the output
+        grid, and holds until the next command arrives. A command arriving before the
+        one before it takes over from its own arrival."""
+        if not (np.isfinite(latency_s) and latency_s >= 0.0):
+            raise PlantError(f"latency_s must be a number >= 0 s, got {latency_s!r}")
         u = np.array(u, dtype=float).ravel()  # a copy: the delay line must own its commands
         m = self.model
         if u.shape != (m.nu,):
@@ -195,9 +202,14 @@ class Plant:
                 f"stimulation intensity u[{k}] ({m.u_names[k]}) must be a number in [0, 1], "
                 f"got {u[k]!r}; the safety layer clamps before the plant"
             )
-        for _ in range(self.n_sub):
-            self._pending.append(u)
-        applied = np.array([self._pending.popleft() for _ in range(self.n_sub)])
+        start = self.delay_steps + round(latency_s / self.output_dt)
+        need = max(start, self.n_sub) + 1
+        if self._future.shape[0] < need:  # extend by holding the last row
+            tail = np.repeat(self._future[-1:], need - self._future.shape[0], axis=0)
+            self._future = np.vstack([self._future, tail])
+        self._future[start:] = u
+        applied = self._future[: self.n_sub].copy()
+        self._future = self._future[self.n_sub:]
         pieces, x_start, start = [], self.x, 0
         # Runs of equal intensity: one CVODES call each.
         change = np.flatnonzero(np.any(np.diff(applied, axis=0) != 0.0, axis=1)) + 1

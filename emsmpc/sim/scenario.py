@@ -179,6 +179,11 @@ class ClosedLoopSettings:
         sensing: "joint" (the noise case's joint sensor) or "imu" (synthetic IMUs,
             calibration on a static trial at the start pose, IMU inverse kinematics).
         imu: the synthetic IMUs of ``sensing="imu"``.
+        plant_delay_s: s, the plant's stimulation-to-activation delay (electromechanical
+            delay); None: the noise case's (0, or 25 ms for "imu").
+        compute_latency: when a command reaches the plant after its sample starts: 0.0
+            (at once, as if computing took no time), a number of seconds (a fixed
+            latency), or "measured" (each command's own measurement-to-command time).
     """
 
     duration: float = 20.0
@@ -189,9 +194,19 @@ class ClosedLoopSettings:
     noise: NoiseCase | str = NOMINAL_NOISE
     sensing: str = "joint"
     imu: ImuNoise = ImuNoise()
+    plant_delay_s: float | None = None
+    compute_latency: float | str = 0.0
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        if self.plant_delay_s is not None:
+            set_(self, "plant_delay_s", non_negative(self.plant_delay_s, "plant_delay_s", "s"))
+        if self.compute_latency != "measured":
+            if isinstance(self.compute_latency, str):
+                raise ConfigError("compute_latency must be a number of seconds >= 0 or "
+                                  f"'measured', got {self.compute_latency!r}")
+            set_(self, "compute_latency",
+                 non_negative(self.compute_latency, "compute_latency", "s"))
         if self.sensing not in SENSING_KINDS:
             raise ConfigError(f"sensing must be one of {list(SENSING_KINDS)}, got "
                               f"{self.sensing!r}")

@@ -18,12 +18,13 @@ from emsmpc.ocp.qp.backends import (
 )
 from emsmpc.ocp.qp.condensing import StageCondenser
 from emsmpc.ocp.qp.linearisation import Linearisation, StageLinearisation
-from emsmpc.ocp.qp.rti_qp import QpStep, RtiQp
+from emsmpc.ocp.qp.rti_qp import PreparedQp, QpStep, RtiQp
 
 __all__ = [
     "HpipmBackend",
     "Linearisation",
     "OsqpBackend",
+    "PreparedQp",
     "QpBackend",
     "QpSolution",
     "QpStep",

@@ -210,6 +210,22 @@ class StageCondenser:
         trip = np.concatenate([self._direct_values, block.ravel()])
         return g_c, trip[self._perm], M
 
+    @property
+    def gap_rows_c(self) -> np.ndarray:
+        """(N, nx) where each stage's gap rows x_{k+1} - x_end sit in the condensed g."""
+        return self._c_gap_x
+
+    def gap_sensitivity(self, J_end: np.ndarray, J_res: np.ndarray, J_end_p: np.ndarray,
+                        J_res_p: np.ndarray) -> np.ndarray:
+        """(N, nx, np) d(condensed gap rows)/dp: the gaps x_{k+1} - x_end - Gz Rz^-1 res
+        with the collocation states eliminated, Gz = -dx_end/dz and Rz = dres/dz, move
+        with p by -(dx_end/dp + Gz Rz^-1 dres/dp)."""
+        if self.nz == 0:
+            return -J_end_p
+        nxu = self.nx + self.nu
+        Rz_inv_Rp = np.linalg.solve(J_res[:, :, nxu:], J_res_p)
+        return -(J_end_p - J_end[:, :, nxu:] @ Rz_inv_Rp)
+
     def collocation_step(self, M: np.ndarray, dxu: np.ndarray) -> np.ndarray:
         """dz (N, nz) from M of :meth:`condense` and dxu (N, nx + nu) per stage."""
         return -(M[:, :, 0] + np.einsum("kij,kj->ki", M[:, :, 1:], dxu))

@@ -69,8 +69,13 @@ class StageLinearisation:
         x, u, z, p = (ca.SX.sym(n, dyn.size1_in(i)) for i, n in enumerate("xuzp"))
         x_end, res = dyn(x, u, z, p)
         J = ca.jacobian(ca.vertcat(x_end, res), ca.vertcat(x, u, z))
-        # One dense output per interval: x_end, residuals, then J's structural nonzeros.
-        out = ca.vertcat(x_end, res, *J.nonzeros()) if J.nnz() else ca.vertcat(x_end, res)
+        # d(x_end, res)/dp, dense: how the QP's gaps move with the parameters (the
+        # disturbance estimate that arrives with the measurement, after preparation).
+        self.n_p = p.numel()
+        Jp = ca.densify(ca.jacobian(ca.vertcat(x_end, res), p))
+        # One dense output per interval: x_end, residuals, then J's structural nonzeros,
+        # then Jp row-major.
+        out = ca.vertcat(x_end, res, *J.nonzeros(), ca.vec(Jp.T))
         stage = ca.Function(function_name("rti_stage_lin", tr.problem.name.lower()),
                             [x, u, z, p], [out])
         # The interval's Function is compiled, not the map: one library per model,
@@ -80,7 +85,8 @@ class StageLinearisation:
         self.is_compiled = c.is_compiled
         self.function = c.function.map(f"{stage.name()}_map{N}", "serial", N, [3], [])
         nv = nx + nu + nz
-        self._n_out = nx + nz + J.nnz()
+        self._n_jac = J.nnz()
+        self._n_out = nx + nz + J.nnz() + (nx + nz) * self.n_p
         # Where each nonzero of J goes in the dense (nx + nz, nv) block (row-major).
         sp_J = J.sparsity()
         self._dense_pos = np.asarray(sp_J.row()) * nv + np.repeat(
@@ -117,6 +123,13 @@ class StageLinearisation:
             raise RuntimeError(f"{self.function.name()} returned {self._fb.ret()}")
         nx, nz, N = self.nx, self.nz, self.N
         out = self._res.reshape(N, self._n_out)
-        self._dense[:, self._dense_pos] = out[:, nx + nz:]
+        first = nx + nz + self._n_jac
+        self._dense[:, self._dense_pos] = out[:, nx + nz:first]
         J = self._dense.reshape(N, nx + nz, self._nv)
-        return out[:, :nx], out[:, nx:nx + nz], J[:, :nx], J[:, nx:]
+        self._Jp = out[:, first:].reshape(N, nx + nz, self.n_p)
+        self.last = (out[:, :nx], out[:, nx:nx + nz], J[:, :nx], J[:, nx:])
+        return self.last
+
+    def parameter_jacobians(self) -> tuple[np.ndarray, np.ndarray]:
+        """(d x_end/dp (N, nx, np), d res/dp (N, nz, np)) of the last call (views)."""
+        return self._Jp[:, :self.nx], self._Jp[:, self.nx:]

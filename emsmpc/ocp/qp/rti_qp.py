@@ -13,8 +13,9 @@ transcription; each :meth:`RtiQp.step` at a linearisation point w and parameters
   the step dw of the full decision vector.
 
 The new state estimate enters only the initial-state rows x_0 - x0, which are linear in
-x0, so linearising before or after the measurement gives the same QP; the reported
-split times the linearisation (preparation) and the QP (feedback).
+x0, so linearising before or after the measurement gives the same QP: :meth:`RtiQp.prepare`
+runs before the measurement (the real RTI split: after the previous command went out),
+:meth:`RtiQp.feedback` patches those rows with the new x0 and solves.
 
 QP: min 1/2 dv' H dv + grad' dv  s.t.  lbg - g <= J dv <= ubg - g,  lbw - w <= dv <= ubw - w,
 over the kept variables v (all of w but the collocation states, when condensed).
@@ -48,6 +49,23 @@ from emsmpc.ocp.qp.backends import (
 from emsmpc.ocp.qp.condensing import StageCondenser
 from emsmpc.ocp.qp.linearisation import Linearisation, StageLinearisation
 from emsmpc.ocp.transcription import Transcription
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedQp:
+    """The preparation phase's result (:meth:`RtiQp.prepare`): the linearisation point
+    w, the QP's constraint values g, Jacobian values, gradient and condensing blocks M
+    there, the x0 they were computed with, and the time it took (s)."""
+
+    w: np.ndarray
+    g: np.ndarray
+    J_values: np.ndarray
+    q: np.ndarray
+    M: np.ndarray | None
+    x0: np.ndarray
+    prep_time_s: float
+    p: np.ndarray | None = None  # the model parameters the linearisation used
+    gap_sensitivity: np.ndarray | None = None  # (N, nx, np) d gaps / dp (stage route)
 
 
 def csc(M: ca.DM) -> sp.csc_matrix:
@@ -171,6 +189,9 @@ class RtiQp:
         H_kept = H_full[self.kept][:, self.kept].tocsc()
         self.n_v, self.n_g = int(self.kept.size), int(J_pattern.shape[0])
         self._lbg, self._ubg = tr.lbg[self._rows], tr.ubg[self._rows]
+        # Where the rows x_0 - x0 sit in the QP's g (the kept rows are sorted).
+        self._init_rows = np.searchsorted(self._rows, tr.g_init_idx[: tr.problem.model.nx])
+        assert np.array_equal(self._rows[self._init_rows], tr.g_init_idx[: tr.problem.model.nx])
         lbw, ubw = tr.lbw.copy(), tr.ubw.copy()
         m = tr.problem.model
         lbw[tr.x_idx[: m.nq]], ubw[tr.x_idx[: m.nq]] = -np.inf, np.inf  # no RoM rows
@@ -263,19 +284,47 @@ class RtiQp:
                     J_values = np.full(self._J_pattern.nnz, np.nan)
         return g, J_values, q, M
 
-    def step(self, w: np.ndarray, P: np.ndarray) -> QpStep:
-        """Linearise at w (n_w,) for parameters P and solve the QP (module docstring)."""
+    def prepare(self, w: np.ndarray, P: np.ndarray) -> PreparedQp:
+        """The preparation phase: linearise and condense at w (n_w,) for P, before the
+        measurement (P's x0 may be a placeholder: :meth:`feedback` replaces it)."""
         t0 = time.perf_counter()
         g, J_values, q, M = self.linearise(w, P)
-        w_v = w[self.kept]
+        x0 = np.asarray(P[self.tr.p_layout["x0"]], float).copy()
+        S = None
+        if self._stage_lin is not None and np.all(np.isfinite(g)):
+            _, _, J_end, J_res = self._stage_lin.last
+            try:
+                S = self._condenser.gap_sensitivity(J_end, J_res,
+                                                    *self._stage_lin.parameter_jacobians())
+            except np.linalg.LinAlgError:
+                S = None
+        p = np.asarray(P[self.tr.p_layout["p"]], float).copy()
+        return PreparedQp(w.copy(), g, J_values, q, M, x0, time.perf_counter() - t0, p, S)
+
+    def feedback(self, prepared: PreparedQp, x0: np.ndarray,
+                 p: np.ndarray | None = None) -> QpStep:
+        """The feedback phase: the prepared QP with the initial state x0 (nx,) (only the
+        initial-state rows x_0 - x0 change, linearly) and, when given, the model
+        parameters p (np,) that arrived since the preparation (the disturbance estimate:
+        the gap rows move by their sensitivity times the change, to first order),
+        solved."""
+        t0 = time.perf_counter()
+        g = prepared.g.copy()
+        g[self._init_rows] += prepared.x0 - np.asarray(x0, float)
+        if p is not None and prepared.gap_sensitivity is not None:
+            dp = np.asarray(p, float) - prepared.p
+            if np.any(dp != 0.0):
+                g[self._condenser.gap_rows_c] += np.einsum(
+                    "kij,j->ki", prepared.gap_sensitivity, dp)
+        w_v = prepared.w[self.kept]
         lo = np.concatenate([self._lbg - g, self._lbw - w_v])
         hi = np.concatenate([self._ubg - g, self._ubw - w_v])
-        t1 = time.perf_counter()
+        J_values, q, M = prepared.J_values, prepared.q, prepared.M
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(J_values))
                 and np.all(np.isfinite(q)) and np.all(lo <= hi)):
             # OSQP would reject the update and silently solve its previous QP.
             return QpStep(np.zeros(self.tr.n_w), False, "linearisation not finite",
-                          finite=False, prep_time_s=t1 - t0)
+                          finite=False, prep_time_s=prepared.prep_time_s)
         sol = self.backend.solve(q, J_values, lo, hi)
         ok = sol.ok and bool(np.all(np.isfinite(sol.dv)))
         dw = np.zeros(self.tr.n_w)
@@ -284,8 +333,13 @@ class RtiQp:
             if M is not None and M.shape[1]:
                 cond = self._condenser
                 dw[cond.z_cols] = cond.collocation_step(M, dw[cond.xu_cols])
-        t2 = time.perf_counter()
-        return QpStep(dw, ok, sol.status, True, sol.iterations, t1 - t0, t2 - t1)
+        return QpStep(dw, ok, sol.status, True, sol.iterations, prepared.prep_time_s,
+                      time.perf_counter() - t0)
+
+    def step(self, w: np.ndarray, P: np.ndarray) -> QpStep:
+        """Linearise at w (n_w,) for parameters P and solve the QP (module docstring):
+        :meth:`prepare` then :meth:`feedback` with P's own x0."""
+        return self.feedback(self.prepare(w, P), P[self.tr.p_layout["x0"]])
 
 
-__all__ = ["QpStep", "RtiQp", "csc"]
+__all__ = ["PreparedQp", "QpStep", "RtiQp", "csc"]
