@@ -8,10 +8,14 @@ its unit. Two grids: the plant's fine grid (``t``, ``q``, ``qd``, ``a``, ``q_ref
 ``u_applied``; 1 kHz, M rows) and the controller's samples (``t_s``, ``q_meas``,
 ``qd_meas``, ``u``, the solve times, ``status``, ``fallback``; 50 Hz, K rows; ``u[k]``
 is held on [t_s[k], t_s[k] + dt)). ``fallback`` is "" where the fresh solution was used.
-Plain numeric and unicode data: ``np.load`` needs no ``allow_pickle``.
+Per group: ``thresholds`` (nu,), the recruitment threshold u_thr of the problem model
+(NaN: not recorded). Plain numeric and unicode data: ``np.load`` needs no
+``allow_pickle``. :func:`read_trace_npz` reads files written before a field existed,
+filling it with its default (``thresholds``: NaN per group).
 
 ``metrics.json``: ``trace.metrics`` (RMSE and peak error per joint in deg, total
-stimulation, solve-time quantiles, deadline misses, fallback and status counts) plus
+stimulation, threshold switches per second, co-contraction indices, charge per minute,
+solve-time quantiles, deadline misses, fallback and status counts) plus
 problem, controller, noise, seed, duration, the labels, ``units`` and any extra entries
 of the caller; NaN and inf are written as null (strict JSON).
 
@@ -48,6 +52,7 @@ TRACE_UNITS: dict[str, str] = {
     "feedback_time_s": "s",
     "q_min": "rad",
     "q_max": "rad",
+    "thresholds": "1",
     "status": "label",
     "fallback": "label",
     "joint_names": "label",
@@ -86,7 +91,11 @@ def trace_metrics(trace: ClosedLoopTrace, extra: Mapping[str, Any] | None = None
         "units": {
             "metrics": "in the key names: _deg deg, _s s (solve_time_s, prep_time_s and "
                        "feedback_time_s hold median/p99/max in s); total_stimulation_s is "
-                       "the time integral of u summed over the groups (s); counts are samples",
+                       "the time integral of u summed over the groups (s); counts are samples; "
+                       "switches_per_s: recruitment-threshold crossings of the commands per "
+                       "second (1/s); co_contraction: index 2 sum min(a1, a2) / sum(a1 + a2) "
+                       "per antagonist pair (1); charge_uc_per_min: uC per minute, one phase "
+                       "per pulse",
             "arrays": {k: v for k, v in TRACE_UNITS.items()},
         },
     }
@@ -122,6 +131,7 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
     groups = ", ".join(f"{g} {v:.2f}" for g, v in zip(trace.group_names, per_group, strict=True))
     lines.append(f"total stimulation (integral of u): {m['total_stimulation_s']:.2f} s "
                  f"({groups})")
+    lines.extend(_comfort_lines(trace))
     st, deadline = m["solve_time_s"], m["deadline_s"]
     misses = m["deadline_misses"]
     lines.append(
@@ -157,6 +167,50 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
     return "\n".join(lines)
 
 
+def _num(value: float, fmt: str) -> str:
+    return format(value, fmt) if math.isfinite(value) else "n/a"
+
+
+def _comfort_lines(trace: ClosedLoopTrace) -> list[str]:
+    """Switching (worst channel first), co-contraction per pair, charge per minute."""
+    m = trace.metrics
+    lines = []
+    sw = m.get("switches_per_s")
+    if sw:
+        ranked = sorted(sw.items(), key=lambda kv: -kv[1] if math.isfinite(kv[1]) else 0.0)
+        worst, rate = ranked[0]
+        rest = ", ".join(f"{g} {_num(v, '.2f')}" for g, v in ranked[1:])
+        if not math.isfinite(rate):
+            lines.append("threshold switches: n/a (the trace has no recruitment thresholds)")
+        else:
+            lines.append(f"threshold switches (on/off across u_thr, per s): worst {worst} "
+                         f"{rate:.2f}/s" + (f" ({rest})" if rest else ""))
+    cci = m.get("co_contraction")
+    if cci:
+        pairs = ", ".join(f"{j} {v:.3f}" for j, v in cci.items())
+        lines.append(f"co-contraction index (0 none, 1 identical activations): {pairs}"
+                     + (f"; mean {m['co_contraction_mean']:.3f}" if len(cci) > 1 else ""))
+    charge = m.get("charge_uc_per_min")
+    if charge and not math.isfinite(m["charge_uc_per_min_total"]):
+        lines.append("charge delivered: n/a (the trace has no device profile)")
+    elif charge:
+        groups = ", ".join(f"{g} {_num(v, '.0f')}" for g, v in charge.items())
+        lines.append(f"charge delivered (one phase per pulse): "
+                     f"{_num(m['charge_uc_per_min_total'], '.0f')} uC/min in total ({groups})")
+    return lines
+
+
+def read_trace_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a ``trace.npz`` by name (``units`` a 0-d JSON string); a field the
+    file predates takes its default: ``thresholds`` NaN per group."""
+    arrays = read_npz(path)
+    if "thresholds" not in arrays:
+        n = arrays["group_names"].size if "group_names" in arrays else (
+            arrays["u"].shape[1] if "u" in arrays and arrays["u"].ndim == 2 else 0)
+        arrays["thresholds"] = np.full(n, np.nan)
+    return arrays
+
+
 def write_trace(
     trace: ClosedLoopTrace,
     out_dir: str | Path,
@@ -178,9 +232,6 @@ def write_trace(
     summary = out / SUMMARY_NAME
     summary.write_text(trace_summary_text(trace) + "\n")
     return {"npz": npz, "metrics": metrics, "summary": summary}
-
-
-read_trace_npz = read_npz
 
 
 __all__ = [

@@ -15,7 +15,11 @@ its legends in a column right of the panels.
   muscle group, u 0..1 on the left axis and the stimulator's mA at the fixed pulse width
   (or us at the fixed current) on the right; a strip below the panels shows the samples
   where the controller fell back (shifted plan / ramp-down / stopped), counted per
-  reason, and the same samples are shaded faintly behind the stimulation.
+  reason, and the same samples are shaded faintly behind the stimulation. Each group's
+  recruitment threshold u_thr is a dotted line in its colour; the legend states each
+  group's threshold switches per second of the commands, a panel title the
+  co-contraction index of the joint's agonist/antagonist pair (see
+  :mod:`emsmpc.sim.comfort`).
 - ``activations.png``: the plant's true activations per group, same panels and colours.
 - ``solve_times.png``: histogram of the controller's solve time per sample (ms) with the
   deadline; RTI's preparation/feedback split when the controller reports one; the solve
@@ -37,9 +41,11 @@ from emsmpc.io.solution_plots import (
     _MEASURED,
     _REF,
     _TRUE,
+    _device_value,
     _error_panel,
     _finish,
     _group_panels,
+    _groups_by_joint,
     _layout,
     _legend,
     _matplotlib,
@@ -48,6 +54,8 @@ from emsmpc.io.solution_plots import (
     _rom_handle,
     _save,
     _scale_note,
+    _u_top,
+    group_colour,
     joint_label,
     wrap_title,
 )
@@ -212,15 +220,66 @@ def _fallback_strip(ax: Any, cell: Any, trace: ClosedLoopTrace, panels: list[Any
     return True
 
 
+def _comfort_marks(trace: ClosedLoopTrace, axes: list[Any], cells: list[Any], top: float
+                   ) -> float:
+    """Into the group panels: each group's threshold as a dotted line, its threshold
+    switches per second in its legend entry, the pair's co-contraction index in the
+    panel title. Returns the u-axis top (raised if a threshold lies above it)."""
+    from matplotlib.lines import Line2D
+
+    m = trace.metrics
+    thr = trace.threshold_array()
+    known = thr[np.isfinite(thr)]
+    if known.size:
+        new_top = _u_top([trace.u_applied, 1.05 * known])
+        if new_top > top:
+            top = new_top
+            for ax in axes[: len(_groups_by_joint(trace))]:
+                ax.set_ylim(0.0, top)
+    switches = m.get("switches_per_s", {})
+    cci = m.get("co_contraction", {})
+    for ax, cell, (label, idx) in zip(axes, cells, _groups_by_joint(trace), strict=False):
+        drawn = False
+        for i in idx:
+            if math.isfinite(thr[i]):
+                ax.axhline(thr[i], color=group_colour(trace.group_names[i]), lw=1.0, ls=":",
+                           zorder=2.5)
+                drawn = True
+        if label in cci:
+            ax.set_title(f"{ax.get_title(loc='left')}; co-contraction index "
+                         f"{cci[label]:.3f} (0 none, 1 identical activations)",
+                         fontsize=9, loc="left")
+        legend = cell.get_legend()
+        if legend is None:
+            continue
+        entries = []
+        for i, h, text in zip(idx, legend.legend_handles, [t.get_text() for t in legend.texts],
+                              strict=True):
+            rate = switches.get(trace.group_names[i], float("nan"))
+            rate_text = f"{rate:.2f}" if math.isfinite(rate) else "n/a"
+            entries.append((h, f"{text}\n{rate_text} threshold switches/s"))
+        if drawn:
+            shown = sorted({float(thr[i]) for i in idx if math.isfinite(thr[i])})
+            values = ", ".join(f"{v:.3f}{_device_value(v, trace.device)}" for v in shown)
+            entries.append((Line2D([], [], color="0.3", lw=1.0, ls=":"),
+                            f"dotted: recruitment threshold u_thr\n{values}"))
+        legend.remove()
+        _legend(cell, entries)
+    return top
+
+
 def stimulation_figure(trace: ClosedLoopTrace) -> Any:
     """Figure of ``stimulation.png``: applied u (0..1, and the device's mA or us) per
-    muscle group as steps; a strip below marks the fallback samples."""
+    muscle group as steps with each group's recruitment threshold dotted, its threshold
+    switches per second in the legend and each antagonist pair's co-contraction index in
+    the panel title; a strip below marks the fallback samples."""
     _mpl()
     tr = trace
     # u_applied[i] was applied over the interval that ends at t[i]
     fig, axes, cells, top = _group_panels(
         tr, tr.u_applied, ylabel="u (0..1)", step="pre", t=tr.t, device=tr.device,
         device_axis=True, extra_rows=(0.55,))
+    top = _comfort_marks(tr, axes, cells, top)
     if _fallback_strip(axes[-1], cells[-1], tr, axes[:-1]):
         legend = cells[0].get_legend()
         _, _, Patch = _matplotlib()

@@ -22,6 +22,12 @@ import numpy as np
 from emsmpc.controllers.base import Command, Controller
 from emsmpc.models.muscle import DeviceProfile
 from emsmpc.ocp.problems import Problem, samples_for
+from emsmpc.sim.comfort import (
+    antagonist_pairs,
+    charge_per_minute_uc,
+    co_contraction_index,
+    threshold_switches,
+)
 from emsmpc.sim.plant import Plant
 from emsmpc.sim.scenario import ClosedLoopSettings, NoiseCase, noise_case
 
@@ -33,6 +39,9 @@ class ClosedLoopTrace:
     Fine grid (plant output, 1 kHz): t (M,), q, qd (M, nq), a (M, nu), q_ref (M, nq),
     u_applied (M, nu). Samples (controller, 50 Hz): t_s (K,), q_meas, qd_meas (K, nq),
     u (K, nu), solve_time_s, prep_time_s, feedback_time_s (K,), status, fallback (K,).
+    Per group: thresholds (nu,), the intensity u_thr below which the problem model's
+    recruitment curve recruits nothing (None: not recorded, e.g. an old trace; the
+    switching metrics are then NaN).
     """
 
     problem: str
@@ -64,12 +73,20 @@ class ClosedLoopTrace:
     device: DeviceProfile | None = None  # how u maps to mA and us on the stimulator
     sensing: str = "joint"  # "joint": a joint sensor; "imu": synthetic IMUs and the IK
     controller_info: dict[str, Any] = field(default_factory=dict)  # controller.info
+    thresholds: np.ndarray | None = None  # (nu,) recruitment threshold u_thr per group
+
+    def threshold_array(self) -> np.ndarray:
+        """(nu,) the recruitment thresholds, NaN where not recorded."""
+        if self.thresholds is None:
+            return np.full(len(self.group_names), np.nan)
+        return np.asarray(self.thresholds, dtype=float).reshape(-1)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The numeric arrays, for an NPZ file."""
         names = ("t", "q", "qd", "a", "q_ref", "u_applied", "t_s", "q_meas", "qd_meas", "u",
                  "solve_time_s", "prep_time_s", "feedback_time_s", "q_min", "q_max")
         out = {n: np.asarray(getattr(self, n)) for n in names}
+        out["thresholds"] = self.threshold_array()
         out["status"] = np.array(self.status)
         out["fallback"] = np.array([f or "" for f in self.fallback])
         return out
@@ -87,13 +104,58 @@ def _quantiles(x: np.ndarray) -> dict[str, float]:
             "max": float(np.max(x))}
 
 
+def _nan_reduce(fn: Callable[[np.ndarray], Any], values: np.ndarray) -> float:
+    """fn over the finite values, NaN if there are none."""
+    finite = values[np.isfinite(values)]
+    return float(fn(finite)) if finite.size else float("nan")
+
+
+def comfort_metrics(trace: ClosedLoopTrace) -> dict[str, Any]:
+    """How bearable the stimulation was (:mod:`emsmpc.sim.comfort`):
+
+    - ``switches_per_s``: group -> 1/s, crossings of the group's recruitment threshold
+      by the 50 Hz commands ``trace.u`` (either way) per second of the run;
+      ``switches_per_s_max`` the worst channel (NaN without thresholds).
+    - ``co_contraction``: joint -> co-contraction index 2 sum min(a1, a2) / sum(a1 + a2)
+      of the plant's activations of each stimulated agonist/antagonist pair;
+      ``co_contraction_mean`` their mean (NaN without a pair).
+    - ``charge_uc_per_min``: group -> uC/min of one phase per pulse at the device's
+      frequency, over the applied stimulation on the 1 kHz grid;
+      ``charge_uc_per_min_total`` their sum (NaN without a device profile).
+    """
+    groups = trace.group_names
+    nu = len(groups)
+    dt = float(trace.t_s[1] - trace.t_s[0]) if trace.t_s.size > 1 else (
+        float(trace.t[-1] - trace.t_s[0]) if trace.t.size > 1 and trace.t_s.size else 0.0)
+    if trace.u.size and dt > 0:
+        sw = threshold_switches(trace.u, trace.threshold_array(), dt)
+    else:
+        sw = np.where(np.isnan(trace.threshold_array()), np.nan, 0.0)
+    cci = {joint: co_contraction_index(trace.a[:, i], trace.a[:, j])
+           for joint, i, j in antagonist_pairs(groups)}
+    if trace.device is not None:
+        charge = charge_per_minute_uc(trace.u_applied, trace.t, trace.device)
+    else:
+        charge = np.full(nu, np.nan)
+    return {
+        "switches_per_s": {g: float(v) for g, v in zip(groups, sw, strict=True)},
+        "switches_per_s_max": _nan_reduce(np.max, sw),
+        "co_contraction": cci,
+        "co_contraction_mean": _nan_reduce(np.mean, np.array(list(cci.values()), float)),
+        "charge_uc_per_min": {g: float(v) for g, v in zip(groups, charge, strict=True)},
+        "charge_uc_per_min_total": float(np.sum(charge)) if nu else 0.0,
+    }
+
+
 def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
     """RMSE and peak error per joint (deg, after ``settle_s``), total stimulation (s),
-    solve-time quantiles (s), fallback counts and fraction, deadline misses, and the
-    run's verdict: "failed" when more than :data:`FALLBACK_DOMINATED_FRACTION` of the
-    samples fell back (the controller did not run as designed, whatever the tracking),
-    else "ok"; ``verdict_reasons`` says why; ``notes`` what is worth knowing but no
-    failure (a linearisation that ran in CasADi's VM instead of generated C)."""
+    the comfort of the stimulation over the whole run (:func:`comfort_metrics`:
+    threshold switches per second, co-contraction index per antagonist pair, charge per
+    minute), solve-time quantiles (s), fallback counts and fraction, deadline misses,
+    and the run's verdict: "failed" when more than :data:`FALLBACK_DOMINATED_FRACTION`
+    of the samples fell back (the controller did not run as designed, whatever the
+    tracking), else "ok"; ``verdict_reasons`` says why; ``notes`` what is worth knowing
+    but no failure (a linearisation that ran in CasADi's VM instead of generated C)."""
     keep = trace.t >= settle_s
     err = trace.q[keep] - trace.q_ref[keep]
     rmse = np.degrees(np.sqrt(np.mean(err**2, axis=0)))
@@ -120,6 +182,7 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
         "rmse_deg_overall": float(math.sqrt(np.mean(rmse**2))),
         "peak_error_deg": {j: float(v) for j, v in zip(trace.joint_names, peak, strict=True)},
         "total_stimulation_s": float(np.sum(trace.u_applied) * dt_fine),
+        **comfort_metrics(trace),
         "solve_time_s": _quantiles(trace.solve_time_s),
         "prep_time_s": _quantiles(trace.prep_time_s),
         "feedback_time_s": _quantiles(trace.feedback_time_s),
@@ -213,6 +276,7 @@ def closed_loop(
         status=status, fallback=fallback, wall_time_s=wall, device=problem.model.device,
         controller_info=dict(getattr(controller, "info", {})),
         sensing=getattr(plant.sensor, "kind", "joint"),
+        thresholds=np.array([problem.model.muscles[g].u_thr for g in m.stimulated]),
     )
     trace.metrics = metrics(trace)
     return trace

@@ -274,10 +274,11 @@ def test_fallbacks_are_a_strip_below_the_stimulation_not_marks_in_it(trace):
     assert strip.get_position().y1 < min(ax.get_position().y0 for ax in u_panels)
     assert strip.get_ylabel() == "fallback" and "not stimulation" in strip.get_title(loc="left")
     assert len(strip.patches) == 3
-    # in the u panels: only the groups' stairs as lines; fallbacks are background shades
+    # in the u panels: only the groups' stairs (and their dotted thresholds) as lines;
+    # fallbacks are background shades
     u_max = float(tr.u_applied.max())
     for ax in u_panels:
-        lines = ax.get_lines()
+        lines = [ln for ln in ax.get_lines() if ln.get_linestyle() != ":"]
         assert len(lines) == len(tr.group_names)
         assert all(np.max(ln.get_ydata()) <= u_max + 1e-12 for ln in lines)
         assert all(p.get_zorder() < min(ln.get_zorder() for ln in lines) for p in ax.patches)
@@ -288,6 +289,31 @@ def test_fallbacks_are_a_strip_below_the_stimulation_not_marks_in_it(trace):
     assert "ramp-down to zero: 10 samples\n(solver failed 10)" in texts
     assert "shifted plan: 4 samples\n(deadline missed 4)" in texts
     assert any(t.startswith("groups stopped at the range of motion: 1 sample") for t in texts)
+
+
+def test_stimulation_shows_thresholds_switches_and_co_contraction(trace):
+    fig = clp.stimulation_figure(trace)
+    (u_ax, *_), m = _data_axes(fig), trace.metrics
+    dotted = [ln for ln in u_ax.get_lines() if ln.get_linestyle() == ":"]
+    assert len(dotted) == len(trace.group_names)
+    np.testing.assert_allclose(sorted(float(ln.get_ydata()[0]) for ln in dotted),
+                               sorted(trace.thresholds))
+    assert {ln.get_color() for ln in dotted} == {spl.group_colour(g) for g in trace.group_names}
+    texts = _legend_texts(fig)
+    for g in trace.group_names:
+        label = spl.group_label(g)
+        entry = next(t for t in texts if t.startswith(label))
+        assert f"{m['switches_per_s'][g]:.2f} threshold switches/s" in entry
+    assert any(t.startswith("dotted: recruitment threshold u_thr") for t in texts)
+    cci = m["co_contraction"]["knee_flexion"]
+    assert f"co-contraction index {cci:.3f}" in u_ax.get_title(loc="left")
+
+
+def test_a_threshold_above_the_stimulation_raises_the_u_axis(trace):
+    tr = replace(trace, thresholds=np.array([0.75, 0.75]))
+    tr.metrics = metrics(tr)
+    u_ax = _data_axes(clp.stimulation_figure(tr))[0]
+    assert u_ax.get_ylim()[1] >= 0.75 * 1.05
 
 
 def test_no_fallback_is_stated(trace):
