@@ -9,7 +9,8 @@
                     [--duration S] [--out DIR] [--quiet]
     emsmpc simulate [--problem K1|L5] [--controller rti|nmpc] [--qp osqp|NAME]
                     [--solver ipopt|fatrop|sqp] [--noise nominal|imu]
-                    [--sensing joint|imu] [--duration S] [--seed N]
+                    [--sensing joint|imu] [--delay S] [--controller-delay S]
+                    [--latency S|measured] [--duration S] [--seed N]
                     [--exercise FILE [--knee-sign ...]] [--subject FILE]
                     [--out DIR] [--quiet]
     emsmpc ik --orientations FILE.sto [--calibration FILE.sto] [--side r|l]
@@ -33,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emsmpc.checks import integer
+from emsmpc.checks import integer, number
 from emsmpc.errors import ConfigError, EmsmpcError, ModelError
 from emsmpc.models import LowerLimb, Posture
 
@@ -269,17 +270,20 @@ SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver
 
 
 def _build_controller(problem, controller: str, qp: str | None, solver: str | None,
-                      sensor_std: tuple[float, float] | None = None):
+                      sensor_std: tuple[float, float] | None = None,
+                      delay_s: float | None = None):
     """The closed-loop controller by name: ``rti`` (RtiController with the QP solver
     ``qp``) or ``nmpc`` (NmpcController with the NLP solver ``solver``, expanded to SX),
-    its estimator assuming ``sensor_std`` (rad, rad/s). ConfigError for an unknown name
-    or an option of the other controller."""
+    its estimator assuming ``sensor_std`` (rad, rad/s), compensating ``delay_s`` (s;
+    None: the problem's). ConfigError for an unknown name or an option of the other
+    controller."""
     if controller == "rti":
         if solver is not None:
             raise ConfigError("--solver is for --controller nmpc; rti takes --qp")
         from emsmpc.controllers.rti import RtiController
 
-        return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std)
+        return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std,
+                             delay_s=delay_s)
     if controller == "nmpc":
         if qp is not None:
             raise ConfigError("--qp is for --controller rti; nmpc takes --solver")
@@ -288,9 +292,9 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
 
         name = solver or SIMULATE_DEFAULTS["solver"]
         if name is None:  # fatrop for multiple shooting, Ipopt for collocation
-            return NmpcController(problem, sensor_std=sensor_std)
+            return NmpcController(problem, sensor_std=sensor_std, delay_s=delay_s)
         return NmpcController(problem, solver=solver_options(name, expand=True),
-                              sensor_std=sensor_std)
+                              sensor_std=sensor_std, delay_s=delay_s)
     raise ConfigError(f"--controller must be one of ['nmpc', 'rti'], got {controller!r}")
 
 
@@ -322,7 +326,7 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
 
     from emsmpc.io.closed_loop_files import trace_summary_text, write_trace
     from emsmpc.io.closed_loop_plots import plot_trace
-    from emsmpc.ocp.problems import samples_for
+    from emsmpc.ocp.problems import check_delay, samples_for
     from emsmpc.sim.closed_loop import closed_loop
     from emsmpc.sim.scenario import (
         MAX_DURATION_S,
@@ -342,7 +346,17 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     # The noise case is the test's: the plant's sensor and delay; the controller's
     # estimator assumes the same sensor noise (through IMUs: what the IK gives).
     sensing = getattr(args, "sensing", "joint")
-    settings = ClosedLoopSettings(duration=duration, noise=case, sensing=sensing)
+    plant_delay = case.delay_s if getattr(args, "delay", None) is None else check_delay(
+        args.delay, "--delay")
+    latency = _latency_option(getattr(args, "latency", "0"))
+    # The controller compensates what it is told, by default the plant's delay plus a
+    # fixed compute latency (a measured latency is not known in advance).
+    ctrl_delay = getattr(args, "controller_delay", None)
+    ctrl_delay = (check_delay(ctrl_delay, "--controller-delay") if ctrl_delay is not None
+                  else check_delay(plant_delay + (latency if isinstance(latency, float)
+                                                  else 0.0), "--delay + --latency"))
+    settings = ClosedLoopSettings(duration=duration, noise=case, sensing=sensing,
+                                  plant_delay_s=plant_delay, compute_latency=latency)
     sensor_std = (settings.imu.estimator_std if sensing == "imu"
                   else (case.q_std, case.qd_std))
     try:
@@ -358,7 +372,7 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
         print(f"building the {args.controller} controller ...", flush=True)
     t0 = time.perf_counter()
     controller = _build_controller(problem, args.controller, args.qp, args.solver,
-                                   sensor_std)
+                                   sensor_std, ctrl_delay)
     if not quiet:
         how = ("IMUs -> calibration -> IMU inverse kinematics" if sensing == "imu"
                else "joint sensor")
@@ -392,6 +406,17 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
               "exit code 1", file=sys.stderr)
         return 1
     return 0
+
+
+def _latency_option(text: str) -> float | str:
+    """--latency: "measured" or a number of seconds >= 0."""
+    if text == "measured":
+        return "measured"
+    try:
+        return number(float(text), "--latency", "s", low=0.0, low_open=False, high=1.0)
+    except ValueError:
+        raise ConfigError(f"--latency must be a number of seconds >= 0 or 'measured', got "
+                          f"{text!r}") from None
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -644,6 +669,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "with the noise case's noise; imu, four synthetic IMUs (2 deg noise, "
                    "heading drift, unknown mountings) calibrated on a static trial and "
                    "fitted by IMU inverse kinematics (default: %(default)s)")
+    s.add_argument("--delay", type=float, metavar="S",
+                   help="the plant's stimulation-to-torque delay in s, e.g. 0.05 "
+                   "(electromechanical delay; default: the noise case's, 0 or 0.025)")
+    s.add_argument("--controller-delay", type=float, metavar="S",
+                   help="the delay the controller compensates, in s (default: --delay plus "
+                   "a fixed --latency; 0 for none); may differ from the plant's")
+    s.add_argument("--latency", default="0", metavar="S|measured",
+                   help="when a command reaches the plant after its sample starts: a fixed "
+                   "compute latency in s, or measured (each command's own measurement-to-"
+                   "command time) (default: %(default)s, at once)")
     s.add_argument("--duration", type=float, default=d["duration"], metavar="S",
                    help="simulated time in s (default: %(default)g)")
     s.add_argument("--seed", type=int, default=0, metavar="N",

@@ -85,6 +85,12 @@ JACOBIAN_MODES = ("auto", "exact", "averaged")
 #: Sensor noise (deg on q, deg/s on qd) the estimator assumes unless told otherwise: the
 #: nominal case of the closed-loop test (reference problems: 0.5 deg, 5 deg/s).
 NOMINAL_SENSOR_NOISE_DEG = (0.5, 5.0)
+#: N m/sqrt(s), the disturbance random walk's intensity: how fast the estimate follows
+#: a changing torque mismatch. Measured in the reference closed loop (RTI-OSQP, plant
+#: 20 % weaker, nominal noise), 2 -> 10: K1 knee RMSE 1.00 -> 0.62 deg (20 s), L5 worst
+#: joint 1.23 -> 0.68 deg (6 s); with a 100 ms plant delay compensated, K1 2.20 -> 1.37
+#: deg (10 s). 20 gave no further gain (1.35 deg).
+DEFAULT_DISTURBANCE_STD = 10.0
 
 
 @dataclass(frozen=True)
@@ -172,7 +178,7 @@ class DisturbanceEKF:
         process_std_qd: float = 0.1,
         process_std_a: float = 0.02,
         process_std_fit: float = 0.01,
-        disturbance_std: float = 2.0,
+        disturbance_std: float = DEFAULT_DISTURBANCE_STD,
         initial_disturbance_std: float = 5.0,
         strength_scale: float | np.ndarray | None = None,
         jacobian: str = "auto",

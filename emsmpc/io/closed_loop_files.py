@@ -145,6 +145,20 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
             f"  RTI split (ms): preparation median {_ms(prep['median'])} / max "
             f"{_ms(prep['max'])}, feedback median {_ms(feed['median'])} / max {_ms(feed['max'])}"
         )
+    lat, comp = m.get("latency_s"), m.get("compute_per_sample_s")
+    if lat is not None and comp is not None:
+        lines.append(
+            f"  measurement to command (ms): median {_ms(lat['median'])}, p99 "
+            f"{_ms(lat['p99'])}; compute per sample (with the preparation after the "
+            f"command) median {_ms(comp['median'])}, p99 {_ms(comp['p99'])}")
+    info = trace.controller_info
+    applied = m.get("applied_latency_s", {})
+    delay_line = (f"delays (ms): plant {1e3 * m.get('plant_delay_s', 0.0):.1f}, "
+                  f"compensated by the controller {1e3 * float(info.get('delay_s', 0.0)):.1f}")
+    if applied and math.isfinite(applied.get("median", math.nan)) and applied["max"] > 0:
+        delay_line += (f", commands reached the plant after a latency of median "
+                       f"{_ms(applied['median'])} / max {_ms(applied['max'])}")
+    lines.append(delay_line)
     fallbacks = m["fallbacks"]
     total = sum(fallbacks.values())
     if total:

@@ -136,3 +136,27 @@ def test_simulate_bad_input_exits_2_with_a_message(argv, message, tmp_path, capf
     assert run_cli([*argv, "--out", str(tmp_path / "x")]) == 2
     err = capfd.readouterr().err
     assert message in err
+
+
+def test_simulate_takes_the_plant_delay_the_controller_delay_and_a_latency(tmp_path, capfd):
+    out = tmp_path / "delay"
+    assert run_cli(["simulate", "--delay", "0.05", "--controller-delay", "0.04", "--latency",
+                    "0.005", "--duration", "1", "--quiet", "--out", str(out)]) == 0
+    stdout = capfd.readouterr().out
+    assert "delays (ms): plant 50.0, compensated by the controller 40.0" in stdout
+    assert "measurement to command (ms): median" in stdout
+    metrics = strict_json(out / "metrics.json")
+    assert metrics["plant_delay_s"] == pytest.approx(0.05)
+    assert metrics["controller_info"]["delay_s"] == pytest.approx(0.04)
+    assert metrics["applied_latency_s"]["median"] == pytest.approx(0.005)
+    assert metrics["latency_s"]["median"] > 0
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--latency", "soon"], "--latency must be a number of seconds >= 0 or 'measured'"),
+    (["--delay", "0.5"], "--delay must be a finite number in [0, 0.25] s"),
+    (["--controller-delay", "-0.1"], "--controller-delay must be a finite number in [0, 0.25]"),
+])
+def test_simulate_bad_delay_options(tmp_path, capfd, argv, message):
+    assert run_cli(["simulate", "--duration", "1", "--out", str(tmp_path / "o"), *argv]) == 2
+    assert message in capfd.readouterr().err

@@ -51,15 +51,13 @@ def test_solver_crash_ramps_down_and_never_raises(k1):
 
 
 class _Clock:
-    """Stands in for ``time`` in the controller module: every solve takes ``solve`` s."""
+    """Stands in for ``time`` in the controller module: every solve takes ``solve`` s
+    (the scripted controller's plan advances it)."""
 
     def __init__(self) -> None:
-        self.now, self.solve, self._calls = 0.0, 0.0, 0
+        self.now, self.solve = 0.0, 0.0
 
     def perf_counter(self) -> float:
-        self._calls += 1
-        if self._calls % 2 == 0:  # the call after the plan
-            self.now += self.solve
         return self.now
 
 
@@ -72,7 +70,11 @@ class _Scripted(RecedingHorizonController):
     def _reset_solver(self) -> None:
         self.k = 0
 
+    clock: _Clock | None = None
+
     def _plan(self, t, x_hat, p_hat, u_prev):
+        if self.clock is not None:
+            self.clock.now += self.clock.solve
         codes = 100 * self.k + np.arange(self.N)
         u = 0.2 + 1e-4 * codes[:, None] * np.ones(self.problem.model.nu)
         self.k += 1
@@ -94,6 +96,7 @@ def test_a_late_plan_takes_over_shifted_by_the_samples_it_was_late(k1, monkeypat
     clock = _Clock()
     monkeypatch.setattr(receding, "time", clock)
     ctrl = _Scripted(k1, drive="stimulation")
+    ctrl.clock = clock
     meas = Measurement(0.0, np.radians([90.0]), np.zeros(1))
     first = ctrl.step(0.0, meas)  # on time: plan 0, stage 0
     assert first.status is Status.OK and _origin(first.u) == (0, 0)

@@ -19,6 +19,7 @@ from emsmpc.ocp import problems
 from emsmpc.ocp.solvers import IpoptOptions
 from emsmpc.sim.closed_loop import closed_loop
 from emsmpc.sim.plant import Plant
+from emsmpc.sim.scenario import IMU_NOISE
 
 RELAXED = 2.0  # s: a deadline no solve misses, so the figures do not depend on machine load
 TIGHT_OSQP = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000}
@@ -123,8 +124,8 @@ def test_hpipm_is_refused_for_the_condensed_collocation_qp(l5):
 @pytest.mark.slow
 def test_k1_rti_offset_free_tracks_below_1_5_deg_over_20_s_and_what_the_estimate_buys(k1):
     """Reference-problems closed loop: plant 20 % weaker, piecewise recruitment, fatigue,
-    nominal noise (0.5 deg, 5 deg/s). Measured: 0.99 deg with the disturbance estimate,
-    4.61 deg without it (a steady lag)."""
+    nominal noise (0.5 deg, 5 deg/s). Measured: 0.53 deg with the disturbance estimate,
+    4.59 deg without it (a steady lag)."""
     with_d = closed_loop(k1, RtiController(k1, deadline_s=RELAXED), duration=20.0).metrics
     plain = RtiController(k1, deadline_s=RELAXED, offset_free=False)
     without = closed_loop(k1, plain, duration=20.0).metrics
@@ -135,9 +136,13 @@ def test_k1_rti_offset_free_tracks_below_1_5_deg_over_20_s_and_what_the_estimate
 
 @pytest.mark.slow
 def test_k1_rti_imu_noise_case(k1):
-    """IMU-realistic sensing (the problem's IMU noise case: noise, drifting bias, 25 ms
-    delay): measured 2.18 deg over 20 s, no fallbacks."""
-    trace = closed_loop(k1, RtiController(k1, deadline_s=RELAXED), duration=20.0, noise="imu")
+    """IMU-realistic sensing (the problem's IMU noise case: noise, drifting bias, a 25 ms
+    plant delay the controller compensates, its estimator told the noise): measured 1.78
+    deg over 20 s, no fallbacks (2.72 with the delay uncompensated and the nominal noise
+    assumed)."""
+    ctrl = RtiController(k1, deadline_s=RELAXED, delay_s=IMU_NOISE.delay_s,
+                         sensor_std=(IMU_NOISE.q_std, IMU_NOISE.qd_std))
+    trace = closed_loop(k1, ctrl, duration=20.0, noise="imu")
     assert trace.metrics["rmse_deg"]["knee_flexion"] < 2.5, trace.metrics["rmse_deg"]
 
 

@@ -13,7 +13,7 @@ from emsmpc.models import LowerLimb
 from emsmpc.sensing import ImuJointAngles
 from emsmpc.sim import closed_loop
 from emsmpc.sim.imu_sensors import ImuSensorModel
-from emsmpc.sim.scenario import ClosedLoopSettings, ImuNoise, MagneticDisturbance
+from emsmpc.sim.scenario import IMU_NOISE, ClosedLoopSettings, ImuNoise, MagneticDisturbance
 
 SAGITTAL = [2, 3, 4]  # hip flexion, knee, ankle
 
@@ -84,9 +84,11 @@ def test_a_magnetic_episode_on_the_shank_hurts_the_hip_not_the_sagittal_joints()
 @pytest.mark.parametrize(("name", "duration", "bound"), [("k1", 20.0, 2.0), ("l5", 6.0, 3.0)])
 def test_the_closed_loop_through_imus_tracks(name, duration, bound):
     """Plant -> synthetic IMUs -> calibration -> IK -> estimator -> RTI, the IMU case
-    (25 ms plant delay, plant 20 % weaker): K1 RMSE <= 2 deg, L5 worst joint <= 3 deg."""
+    (25 ms plant delay, compensated; plant 20 % weaker): K1 RMSE <= 2 deg, L5 worst
+    joint <= 3 deg."""
     problem = getattr(problems, name)()
-    ctrl = RtiController(problem, sensor_std=ImuNoise().estimator_std)
+    ctrl = RtiController(problem, sensor_std=ImuNoise().estimator_std,
+                         delay_s=IMU_NOISE.delay_s)
     trace = closed_loop(problem, ctrl, ClosedLoopSettings(noise="imu", sensing="imu",
                                                           duration=duration))
     m = trace.metrics

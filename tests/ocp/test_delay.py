@@ -1,0 +1,161 @@
+"""The delay between a command and its torque: the split, the prediction through the
+commands in flight, the estimator's delayed input, the real RTI split."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from emsmpc.controllers.estimation import DisturbanceEKF
+from emsmpc.controllers.rti import RtiController
+from emsmpc.ocp.delay import DelayPredictor, applied_over_last_sample, delay_split, in_flight
+from emsmpc.ocp.integrators import default_substeps
+from emsmpc.sim.plant import Plant
+
+COMMANDS = np.array([[0.0, 0.4], [0.1, 0.5], [0.3, 0.2], [0.0, 0.6], [0.2, 0.3],
+                     [0.5, 0.0], [0.0, 0.45], [0.25, 0.25]])
+
+
+@pytest.mark.parametrize(("delay", "dt", "split"), [
+    (0.0, 0.02, (0, 0.0)), (0.04, 0.02, (2, 0.0)), (0.05, 0.02, (2, 0.5)),
+    (0.013, 0.02, (0, 0.65)), (0.1, 0.02, (5, 0.0)),
+])
+def test_delay_split(delay, dt, split):
+    n, f = delay_split(delay, dt)
+    assert n == split[0] and f == pytest.approx(split[1], abs=1e-12)
+
+
+def test_history_gives_what_the_plant_felt_and_what_is_in_flight():
+    """tau = 2.5 samples, commands c_0..c_7 sent: over [t_7, t_8) the plant felt c_4 for
+    half a sample then c_5; in flight at t_8: c_5 (half), c_6, c_7."""
+    hist = list(COMMANDS)
+    felt = applied_over_last_sample(hist, 2, 0.5)
+    assert np.array_equal(felt, COMMANDS[[4, 5]])
+    assert np.array_equal(in_flight(hist, 2, 0.5), COMMANDS[[5, 6, 7]])
+    assert np.array_equal(in_flight(hist, 2, 0.0), COMMANDS[[6, 7]])
+    assert np.array_equal(applied_over_last_sample(hist, 0, 0.0)[1], COMMANDS[7])
+
+
+def _open_loop(k1, delay: float, steps: int = 8):
+    """The K1 model as its own plant (no mismatch) with a delay, driven by COMMANDS from
+    a flexed pose; (plant states at every 1 ms, and the sample-time states)."""
+    m = k1.model.variant(recruitment="smooth", fatigue=False)
+    plant = Plant(m, dt=k1.dt, delay_s=delay)
+    x0 = m.state(q=[np.radians(70.0)], qd=[0.0], a=0.1)
+    plant.reset(x0)
+    fine, samples = [x0], [x0]
+    for u in COMMANDS[:steps]:
+        step = plant.step(u)
+        fine += list(step.x)
+        samples.append(step.x[-1])
+    return m, np.array(fine), np.array(samples)
+
+
+@pytest.mark.parametrize("delay", [0.04, 0.05, 0.013])
+def test_the_prediction_through_the_commands_in_flight_matches_the_delayed_plant(k1, delay):
+    """From the plant's state at t_k and the commands sent before t_k, the predictor
+    gives the delayed plant's state at t_k + tau (CVODES to 1e-8 against RK4 with the
+    estimator's substeps: within 1e-4 rad and 1e-3 rad/s), whole and fractional delays."""
+    m, fine, samples = _open_loop(k1, delay)
+    pred = DelayPredictor(m, k1.dt, delay, default_substeps(k1))
+    n, f = delay_split(delay, k1.dt)
+    k = 5
+    got = pred(samples[k], in_flight(list(COMMANDS[:k]), n, f), m.p_nominal)
+    want = fine[round(k * 20 + delay * 1e3)]
+    assert np.abs(got[0] - want[0]) < 1e-4
+    assert np.abs(got[1] - want[1]) < 1e-3
+    assert np.abs(got[2:] - want[2:]).max() < 1e-4
+    # and without the in-flight commands (what an uncompensated controller assumes)
+    # the prediction is off by far more
+    wrong = pred(samples[k], np.zeros((pred.n_in_flight, m.nu)), m.p_nominal)
+    assert np.abs(wrong[2:] - want[2:]).max() > 0.02
+
+
+def test_the_estimator_driven_by_the_delayed_input_follows_the_delayed_plant(k1):
+    """Open loop, predictions only: the EKF fed what the plant felt (two commands per
+    sample for a 2.5-sample delay) stays on the plant; fed the commands as sent, it
+    drifts off."""
+    delay = 0.05
+    m, _, samples = _open_loop(k1, delay)
+    n, f = delay_split(delay, k1.dt)
+    felt_ekf = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1,
+                              delay_fraction=f)
+    naive = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1)
+    for e in (felt_ekf, naive):
+        e.reset(samples[0])
+    hist = [np.zeros(2)] * (n + 2)
+    for k, u in enumerate(COMMANDS):
+        felt_ekf.predict_only(applied_over_last_sample(hist, n, f)) if k else None
+        naive.predict_only(hist[-1]) if k else None
+        hist.append(u)
+    # both have predicted samples 1..7; compare with the plant's state at t_7
+    assert np.abs(felt_ekf.x - samples[7]).max() < 1e-3
+    assert np.abs(naive.x - samples[7]).max() > 0.05
+
+
+def test_rti_prepare_then_feedback_is_the_step_with_the_new_state(k1):
+    """The real RTI split: the QP prepared before the measurement (a placeholder x0) and
+    fed back with the new state gives the same step as the one built with it; a
+    disturbance estimate that changed in between is taken to first order."""
+    ctrl = RtiController(k1)
+    tr, qp, w = ctrl.transcription, ctrl.qp_problem, ctrl._w
+    q_ref, qd_ref = ctrl.reference_window(0.0)
+    u = np.zeros(k1.model.nu)
+    x_a = k1.x0.copy()
+    x_b = x_a.copy()
+    x_b[:2] += [0.05, 0.1]
+    p_a = k1.model.p_nominal.copy()
+    p_b = p_a.copy()
+    p_b[-1] = 2.0  # N m of disturbance torque on the knee
+    P_a = tr.parameters(x_a, q_ref, qd_ref, u, p_a)
+    qp.reset()
+    direct = qp.step(w, tr.parameters(x_b, q_ref, qd_ref, u, p_a))
+    qp.reset()
+    split = qp.feedback(qp.prepare(w, P_a), x_b)
+    assert np.array_equal(direct.dw, split.dw)
+    qp.reset()
+    direct_p = qp.step(w, tr.parameters(x_b, q_ref, qd_ref, u, p_b))
+    qp.reset()
+    first_order = qp.feedback(qp.prepare(w, P_a), x_b, p_b)
+    qp.reset()
+    stale = qp.feedback(qp.prepare(w, P_a), x_b)
+    err_first = np.abs(first_order.dw - direct_p.dw).max()
+    err_stale = np.abs(stale.dw - direct_p.dw).max()
+    assert err_first < 0.02 * err_stale
+
+
+def test_a_command_reaches_the_plant_after_its_latency(k1):
+    """15 ms latency on a 20 ms sample and a 1 ms grid: the first 15 intervals still
+    feel the previous command, the rest the new one; with the plant's own 10 ms delay on
+    top, each command arrives 25 ms after its sample starts, 5 ms into the next."""
+    m = k1.model
+    plant = Plant(m, dt=k1.dt)
+    plant.reset(k1.x0)
+    plant.step(np.array([0.1, 0.2]))
+    step = plant.step(np.array([0.3, 0.4]), latency_s=0.015)
+    assert np.allclose(step.u_applied[:15], [0.1, 0.2]) and np.allclose(
+        step.u_applied[15:], [0.3, 0.4])
+    delayed = Plant(m, dt=k1.dt, delay_s=0.01)
+    delayed.reset(k1.x0)
+    first = delayed.step(np.array([0.3, 0.4]), latency_s=0.015)
+    assert np.allclose(first.u_applied, 0.0)
+    second = delayed.step(np.array([0.5, 0.5]), latency_s=0.015)
+    assert np.allclose(second.u_applied[:5], 0.0)  # the first arrives at 25 ms
+    assert np.allclose(second.u_applied[5:], [0.3, 0.4])
+    third = delayed.step(np.array([0.0, 0.0]), latency_s=0.015)
+    assert np.allclose(third.u_applied[:5], [0.3, 0.4])
+    assert np.allclose(third.u_applied[5:], [0.5, 0.5])
+    with pytest.raises(Exception, match="latency_s must be a number >= 0"):
+        plant.step(np.zeros(2), latency_s=-1.0)
+
+
+def test_delay_options_are_checked(k1):
+    from emsmpc.ocp import problems
+
+    with pytest.raises(Exception, match=r"delay_s must be a finite number in \[0, 0.25\] s"):
+        problems.k1(delay_s=0.3)
+    with pytest.raises(Exception, match=r"delay_s must be a finite number in \[0, 0.25\] s"):
+        RtiController(k1, delay_s=-0.01)
+    ekf = DisturbanceEKF.from_problem(k1)
+    with pytest.raises(Exception, match="does not match delay_s"):
+        RtiController(k1, delay_s=0.05, estimator=ekf)
