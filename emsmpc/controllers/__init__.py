@@ -9,6 +9,7 @@ plan, fall back, limit. They define no physics and build no QPs.
 """
 
 from emsmpc.controllers.base import Command, Controller, FallbackReason, Measurement, Status
+from emsmpc.controllers.comfort import ComfortSettings, ThresholdHysteresis
 from emsmpc.controllers.estimation import (
     NOMINAL_SENSOR_NOISE_DEG,
     DisturbanceEKF,
@@ -21,6 +22,7 @@ from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 
 __all__ = [
     "NOMINAL_SENSOR_NOISE_DEG",
+    "ComfortSettings",
     "Command",
     "Controller",
     "DisturbanceEKF",
@@ -35,4 +37,5 @@ __all__ = [
     "SafetyLayer",
     "SafetyLimits",
     "Status",
+    "ThresholdHysteresis",
 ]

@@ -40,6 +40,7 @@ import numpy as np
 
 from emsmpc.checks import positive
 from emsmpc.controllers.base import Command, FallbackReason, Measurement, Status
+from emsmpc.controllers.comfort import ComfortSettings, ThresholdHysteresis
 from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.errors import ConfigError, parse_choice
@@ -111,6 +112,8 @@ class RecedingHorizonController:
         delay_s: s, the command-to-torque delay to compensate (default the problem's
             ``settings.delay_s``; 0 = none): electromechanical delay plus the loop's
             latency. Need not be a whole number of samples.
+        comfort: hysteresis at the recruitment threshold
+            (:class:`~emsmpc.controllers.comfort.ComfortSettings`), or None for none.
     """
 
     name = "receding"
@@ -126,6 +129,7 @@ class RecedingHorizonController:
         offset_free: bool = True,
         drive: Drive | str = Drive.RECRUITMENT,
         delay_s: float | None = None,
+        comfort: ComfortSettings | None = None,
     ) -> None:
         self.problem = problem
         self.drive = parse_choice(Drive, drive, "drive")
@@ -141,6 +145,8 @@ class RecedingHorizonController:
                 f"the estimator's delay_fraction {self.estimator.delay_fraction:g} does not "
                 f"match delay_s = {self.delay_s:g} s ({fraction:g} of a sample)")
         self.delay = DelayPredictor(m, problem.dt, self.delay_s, self.estimator.substeps)
+        self.comfort = None if comfort is None else ThresholdHysteresis(
+            np.array([m.muscles[g].u_thr for g in m.stimulated]), problem.dt, comfort)
         self.safety = safety or SafetyLayer(
             SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
             m.free_joints,
@@ -155,7 +161,7 @@ class RecedingHorizonController:
 
     #: The keyword arguments of the base class (what subclasses pass on).
     BASE_OPTIONS = ("estimator", "sensor_std", "safety", "deadline_s", "offset_free",
-                    "delay_s")
+                    "delay_s", "comfort")
 
     @classmethod
     def _check_base_options(cls, kwargs: dict[str, Any]) -> None:
@@ -187,6 +193,8 @@ class RecedingHorizonController:
         m = self.problem.model
         self.estimator.reset(np.asarray(x0, float))
         self.u_last = np.zeros(m.nu)
+        if getattr(self, "comfort", None) is not None:
+            self.comfort.reset()
         # Commands sent, newest last: the delayed plant still feels the older ones.
         self._sent: deque[np.ndarray] = deque(
             [np.zeros(m.nu)] * (self.delay.whole + 2), maxlen=self.delay.whole + 2)
@@ -323,6 +331,8 @@ class RecedingHorizonController:
 
     def _finish(self, u_request, status, reason, solve_time, message, measurement, plan=None):
         stopped = np.zeros(self.problem.model.nu, bool)
+        if self.comfort is not None and status in (Status.OK, Status.FALLBACK_SHIFTED):
+            u_request = self.comfort.apply(u_request)
         if reason not in (FallbackReason.INVALID_MEASUREMENT, FallbackReason.STALE_MEASUREMENT):
             # A rejected measurement already ramps everything down; its q is not trusted.
             u_request, stopped = self.safety.rom_guard(np.asarray(measurement.q, float),

@@ -60,12 +60,21 @@ class ControllerSettings:
     #: (electromechanical delay plus the loop's own latency) that the controller
     #: compensates; 0 = none. Need not be a whole number of samples.
     delay_s: float = 0.0
+    #: Linear effort weight per unit of control (controls are >= 0: an L1 cost, which
+    #: plans exact zeros for groups not needed, instead of small ones).
+    L1: float = 0.0
+    #: Co-activation weight: C r_a r_b for each antagonist pair, added to R's
+    #: off-diagonal; 0 <= C <= 2 R keeps the effort term convex.
+    C: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dt", positive(self.dt, "dt", "s"))
         integer(self.N, "N", low=1)
-        for name in ("Wq", "Wv", "R", "S", "terminal_factor"):
+        for name in ("Wq", "Wv", "R", "S", "terminal_factor", "L1", "C"):
             object.__setattr__(self, name, non_negative(getattr(self, name), name))
+        if self.C > 2 * self.R:
+            raise ConfigError(f"C must be at most 2 R = {2 * self.R:g} (a convex effort "
+                              f"term), got {self.C:g}")
         object.__setattr__(self, "delay_s", check_delay(self.delay_s))
 
 

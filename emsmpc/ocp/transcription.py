@@ -37,6 +37,8 @@ import numpy as np
 
 from emsmpc.checks import integer, positive
 from emsmpc.errors import ConfigError, parse_choice
+from emsmpc.models.leg import LegModel
+from emsmpc.models.muscle import muscle_group
 from emsmpc.ocp.costs import TrackingCost, tracking_cost
 from emsmpc.ocp.integrators import collocation_interval, default_substeps, rk4
 from emsmpc.ocp.problems import Problem
@@ -271,6 +273,18 @@ def parameter_layout(nx: int, nq: int, nu: int, np_: int, N: int) -> dict[str, s
     return out
 
 
+def effort_matrix(model: LegModel, R: float, C: float) -> np.ndarray:
+    """(nu, nu) R I plus C / 2 on the off-diagonal of each antagonist pair (two groups
+    of one joint): u' R u then holds C u_a u_b, the co-activation cost."""
+    W = R * np.eye(model.nu)
+    joints = [muscle_group(g).joint for g in model.stimulated]
+    for a in range(model.nu):
+        for b in range(a + 1, model.nu):
+            if joints[a] == joints[b]:
+                W[a, b] = W[b, a] = 0.5 * C
+    return W
+
+
 def transcribe(
     problem: Problem,
     N: int | None = None,
@@ -284,7 +298,8 @@ def transcribe(
     s = problem.settings
     N = s.N if N is None else N
     integer(N, "N", low=1)
-    cost = cost or tracking_cost(m.nq, m.nu, s.Wq, s.Wv, s.R, s.S, s.terminal_factor)
+    cost = cost or tracking_cost(m.nq, m.nu, s.Wq, s.Wv, effort_matrix(m, s.R, s.C), s.S,
+                                 s.terminal_factor, s.L1)
     nx, nu, nq = m.nx, m.nu, m.nq
     dt = problem.dt
     collocation = opts.scheme is Scheme.COLLOCATION
