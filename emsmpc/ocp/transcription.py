@@ -277,6 +277,8 @@ def effort_matrix(model: LegModel, R: float, C: float) -> np.ndarray:
     """(nu, nu) R I plus C / 2 on the off-diagonal of each antagonist pair (two groups
     of one joint): u' R u then holds C u_a u_b, the co-activation cost."""
     W = R * np.eye(model.nu)
+    if C == 0.0:  # (any model: the pairs are looked up only when needed)
+        return W
     joints = [muscle_group(g).joint for g in model.stimulated]
     for a in range(model.nu):
         for b in range(a + 1, model.nu):
