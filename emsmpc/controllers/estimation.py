@@ -86,11 +86,13 @@ JACOBIAN_MODES = ("auto", "exact", "averaged")
 #: nominal case of the closed-loop test (reference problems: 0.5 deg, 5 deg/s).
 NOMINAL_SENSOR_NOISE_DEG = (0.5, 5.0)
 #: N m/sqrt(s), the disturbance random walk's intensity: how fast the estimate follows
-#: a changing torque mismatch. Measured in the reference closed loop (RTI-OSQP, plant
-#: 20 % weaker, nominal noise), 2 -> 10: K1 knee RMSE 1.00 -> 0.62 deg (20 s), L5 worst
-#: joint 1.23 -> 0.68 deg (6 s); with a 100 ms plant delay compensated, K1 2.20 -> 1.37
-#: deg (10 s). 20 gave no further gain (1.35 deg).
-DEFAULT_DISTURBANCE_STD = 10.0
+#: a changing torque mismatch; faster tracks better and stimulates more nervously.
+#: Measured in the reference closed loop (RTI-OSQP, plant 20 % weaker, nominal noise),
+#: for 2, 5 and 10: K1 knee RMSE 1.00, 0.63, 0.54 deg (20 s) with co-contraction index
+#: 0.006, 0.011, 0.029 and 1.9, 3.0, 4.8 threshold switches/s; L5 worst joint 1.25, 0.67,
+#: 0.77 deg (6 s) with co-contraction 0.047, 0.092, 0.172. 5 is the compromise; with a
+#: long delay (100 ms) 10 tracks better (K1 1.37 deg against 1.63 at 5).
+DEFAULT_DISTURBANCE_STD = 5.0
 
 
 @dataclass(frozen=True)

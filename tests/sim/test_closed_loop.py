@@ -124,7 +124,7 @@ def test_hpipm_is_refused_for_the_condensed_collocation_qp(l5):
 @pytest.mark.slow
 def test_k1_rti_offset_free_tracks_below_1_5_deg_over_20_s_and_what_the_estimate_buys(k1):
     """Reference-problems closed loop: plant 20 % weaker, piecewise recruitment, fatigue,
-    nominal noise (0.5 deg, 5 deg/s). Measured: 0.53 deg with the disturbance estimate,
+    nominal noise (0.5 deg, 5 deg/s). Measured: 0.63 deg with the disturbance estimate,
     4.59 deg without it (a steady lag)."""
     with_d = closed_loop(k1, RtiController(k1, deadline_s=RELAXED), duration=20.0).metrics
     plain = RtiController(k1, deadline_s=RELAXED, offset_free=False)
@@ -137,9 +137,8 @@ def test_k1_rti_offset_free_tracks_below_1_5_deg_over_20_s_and_what_the_estimate
 @pytest.mark.slow
 def test_k1_rti_imu_noise_case(k1):
     """IMU-realistic sensing (the problem's IMU noise case: noise, drifting bias, a 25 ms
-    plant delay the controller compensates, its estimator told the noise): measured 1.78
-    deg over 20 s, no fallbacks (2.72 with the delay uncompensated and the nominal noise
-    assumed)."""
+    plant delay the controller compensates, its estimator told the noise): measured 1.84
+    deg over 20 s, no fallbacks."""
     ctrl = RtiController(k1, deadline_s=RELAXED, delay_s=IMU_NOISE.delay_s,
                          sensor_std=(IMU_NOISE.q_std, IMU_NOISE.qd_std))
     trace = closed_loop(k1, ctrl, duration=20.0, noise="imu")
@@ -149,8 +148,8 @@ def test_k1_rti_imu_noise_case(k1):
 @pytest.mark.slow
 def test_l5_rti_tracks_every_joint_below_2_5_deg(l5):
     """L5 over 10 s (two repetitions of the exercise), offset-free RTI on the condensed
-    Radau QP. Measured (deg): hip rotation 0.56, abduction 1.01, flexion 0.27, knee
-    0.58, ankle 0.53, no fallbacks."""
+    Radau QP. Measured (deg): hip rotation 0.49, abduction 0.81, flexion 0.22, knee
+    0.54, ankle 0.53."""
     trace = closed_loop(l5, RtiController(l5, deadline_s=RELAXED), duration=10.0)
     rmse = trace.metrics["rmse_deg"]
     assert all(v < 2.5 for v in rmse.values()), rmse

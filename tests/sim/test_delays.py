@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.rti import RtiController
 from emsmpc.sim.closed_loop import closed_loop
 from emsmpc.sim.scenario import ClosedLoopSettings
@@ -23,8 +24,8 @@ def _run(problem, plant_delay: float, ctrl_delay: float, duration: float = 10.0,
 @pytest.mark.parametrize("ctrl_delay", [0.04, 0.05, 0.06])
 def test_k1_tracks_a_50_ms_plant_delay_known_within_20_percent(k1, ctrl_delay):
     """Plant 50 ms late (20 % weaker, nominal noise), controller told 40, 50 or 60 ms:
-    knee RMSE <= 1.5 deg over 10 s (measured 0.98-1.07), every output within the limits;
-    told nothing, it oscillates (measured 10.4 deg)."""
+    knee RMSE <= 1.5 deg over 10 s (measured 1.12-1.17), every output within the limits;
+    told nothing, it oscillates."""
     trace = _run(k1, 0.05, ctrl_delay)
     m = trace.metrics
     assert m["verdict"] == "ok"
@@ -41,9 +42,12 @@ def test_without_compensation_the_same_delay_ruins_the_tracking(k1):
 
 @pytest.mark.slow
 def test_k1_tracks_a_100_ms_plant_delay_compensated(k1):
-    """Plant 100 ms late, controller told 100 ms: RMSE <= 1.5 deg (measured 1.37;
-    uncompensated 20.7)."""
-    m = _run(k1, 0.1, 0.1).metrics
+    """Plant 100 ms late, controller told 100 ms, its disturbance estimate quicker than
+    the default (10 N m/sqrt(s): a long delay needs it): RMSE <= 1.5 deg (measured 1.37;
+    1.63 at the default 5; uncompensated 20 and more)."""
+    ekf = DisturbanceEKF.from_problem(k1, disturbance_std=10.0)
+    ctrl = RtiController(k1, delay_s=0.1, estimator=ekf)
+    m = _run(k1, 0.1, 0.1, controller=ctrl).metrics
     assert m["rmse_deg"]["knee_flexion"] <= 1.5, m["rmse_deg"]
 
 
