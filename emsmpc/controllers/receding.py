@@ -193,7 +193,7 @@ class RecedingHorizonController:
         m = self.problem.model
         self.estimator.reset(np.asarray(x0, float))
         self.u_last = np.zeros(m.nu)
-        if getattr(self, "comfort", None) is not None:
+        if self.comfort is not None:
             self.comfort.reset()
         # Commands sent, newest last: the delayed plant still feels the older ones.
         self._sent: deque[np.ndarray] = deque(

@@ -114,8 +114,12 @@ class ImuJointAngles:
         """The Measurement of one frame (invalid, with :attr:`fault` set, for a bad one)."""
         self.fault = ""
         qs = np.asarray(quaternions, dtype=float)
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            return self._invalid(math.nan, f"time stamp {t!r} is not a number")
         if not math.isfinite(t):
-            return self._invalid(t if isinstance(t, float) else math.nan, f"time stamp {t!r}")
+            return self._invalid(t, f"time stamp {t!r}")
         if qs.shape != (self.m, 4):
             return self._invalid(t, f"quaternions must be ({self.m}, 4), got {qs.shape}")
         if not np.all(np.isfinite(qs)):

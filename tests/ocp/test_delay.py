@@ -159,3 +159,28 @@ def test_delay_options_are_checked(k1):
     ekf = DisturbanceEKF.from_problem(k1)
     with pytest.raises(Exception, match="does not match delay_s"):
         RtiController(k1, delay_s=0.05, estimator=ekf)
+
+
+def test_the_gap_sensitivity_of_a_condensed_collocation_qp_is_first_order_exact():
+    """L5 (Radau collocation, condensed) with a short horizon: moving the disturbance
+    torques by dp moves the prepared QP's gap rows by S dp to second order (the error of
+    S dp is below 1 % of the change)."""
+    from emsmpc.ocp import problems
+
+    l5 = problems.l5(N=4)
+    ctrl = RtiController(l5)
+    tr, qp = ctrl.transcription, ctrl.qp_problem
+    q_ref, qd_ref = ctrl.reference_window(0.0)
+    P = tr.parameters(l5.x0, q_ref, qd_ref, np.zeros(l5.model.nu), l5.model.p_nominal)
+    w = ctrl._w
+    prep = qp.prepare(w, P)
+    dp = np.zeros_like(prep.p)
+    dp[-l5.model.nq:] = 0.2  # N m on every joint
+    P2 = P.copy()
+    P2[tr.p_layout["p"]] = prep.p + dp
+    moved = qp.prepare(w, P2).g
+    predicted = prep.g.copy()
+    predicted[qp._condenser.gap_rows_c] += np.einsum("kij,j->ki", prep.gap_sensitivity, dp)
+    change = np.abs(moved - prep.g).max()
+    assert change > 1e-4
+    assert np.abs(predicted - moved).max() < 0.01 * change

@@ -182,49 +182,47 @@ class StageCondenser:
         return g_full[self.rows], trip[self._perm], M
 
     def _eliminate(self, Rz, Rxu, r, Gz) -> tuple[np.ndarray, np.ndarray]:
-        """M = Rz^-1 [r, Rxu] and Gz M per stage (both (N, ., 1 + nx + nu))."""
+        """M = Rz^-1 [r, Rxu] and Gz M per stage (both (N, ., 1 + Rxu's columns))."""
         if self.nz == 0:
-            M = np.zeros((self.N, 0, 1 + self.nx + self.nu))
-            return M, np.zeros((self.N, self.nx, 1 + self.nx + self.nu))
+            cols = 1 + Rxu.shape[2]
+            return np.zeros((self.N, 0, cols)), np.zeros((self.N, self.nx, cols))
         M = np.linalg.solve(Rz, np.concatenate([r[:, :, None], Rxu], axis=2))
         return M, Gz @ M
 
     def condense_stages(
         self, w: np.ndarray, P: np.ndarray, x_end: np.ndarray, res: np.ndarray,
-        J_end: np.ndarray, J_res: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        J_end: np.ndarray, J_res: np.ndarray, J_end_p: np.ndarray | None = None,
+        J_res_p: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """As :meth:`condense`, from the per-interval blocks at w (n_w,) and P:
         x_end (N, nx), res (N, nz), and their Jacobians J_end (N, nx, nx + nu + nz) and
         J_res (N, nz, nx + nu + nz) with respect to (x_k, u_k, z_k). The gap rows are
-        x_{k+1} - x_end, so their blocks are -J_end."""
+        x_{k+1} - x_end, so their blocks are -J_end. With the parameter Jacobians
+        J_end_p (N, nx, np) and J_res_p (N, nz, np), also S (N, nx, np), how the
+        condensed gap rows x_{k+1} - x_end - Gz Rz^-1 res move with p: -(dx_end/dp +
+        Gz Rz^-1 dres/dp), from the same solve with Rz (else None)."""
         if self._direct_values is None:
             raise RuntimeError("set_constants() first")
         nxu = self.nx + self.nu
-        M, GzM = self._eliminate(J_res[:, :, nxu:], J_res[:, :, :nxu], res,
-                                 -J_end[:, :, nxu:])
+        rhs = J_res[:, :, :nxu]
+        with_p = J_end_p is not None and J_res_p is not None
+        if with_p:
+            rhs = np.concatenate([rhs, J_res_p], axis=2)
+        M, GzM = self._eliminate(J_res[:, :, nxu:], rhs, res, -J_end[:, :, nxu:])
+        S = -(J_end_p + GzM[:, :, 1 + nxu:]) if with_p else None
+        M, GzM = M[:, :, :1 + nxu], GzM[:, :, :1 + nxu]
         g_c = np.empty(self.rows.size)
         g_c[self._c_gap_x] = w[self._w_x1] - x_end - GzM[:, :, 0]
         g_c[self._c_gap_v] = w[self._w_v1] - w[self._w_u]
         g_c[self._c_init] = w[self._w_init] - P[self._p_init]
         block = -J_end[:, :, :nxu] - GzM[:, :, 1:]
         trip = np.concatenate([self._direct_values, block.ravel()])
-        return g_c, trip[self._perm], M
+        return g_c, trip[self._perm], M, S
 
     @property
     def gap_rows_c(self) -> np.ndarray:
         """(N, nx) where each stage's gap rows x_{k+1} - x_end sit in the condensed g."""
         return self._c_gap_x
-
-    def gap_sensitivity(self, J_end: np.ndarray, J_res: np.ndarray, J_end_p: np.ndarray,
-                        J_res_p: np.ndarray) -> np.ndarray:
-        """(N, nx, np) d(condensed gap rows)/dp: the gaps x_{k+1} - x_end - Gz Rz^-1 res
-        with the collocation states eliminated, Gz = -dx_end/dz and Rz = dres/dz, move
-        with p by -(dx_end/dp + Gz Rz^-1 dres/dp)."""
-        if self.nz == 0:
-            return -J_end_p
-        nxu = self.nx + self.nu
-        Rz_inv_Rp = np.linalg.solve(J_res[:, :, nxu:], J_res_p)
-        return -(J_end_p - J_end[:, :, nxu:] @ Rz_inv_Rp)
 
     def collocation_step(self, M: np.ndarray, dxu: np.ndarray) -> np.ndarray:
         """dz (N, nz) from M of :meth:`condense` and dxu (N, nx + nu) per stage."""

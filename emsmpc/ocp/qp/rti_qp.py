@@ -263,12 +263,18 @@ class RtiQp:
         constraint values, Jacobian and gradient on the kept variables; M the condensing
         blocks (None uncondensed). Non-finite entries (a singular collocation block)
         come back as NaN."""
-        M = None
+        return self._linearise(w, P)[:4]
+
+    def _linearise(self, w: np.ndarray, P: np.ndarray) -> tuple:
+        """:meth:`linearise`'s four, and the gap rows' sensitivity to the model
+        parameters (N, nx, np) on the stage route (else None)."""
+        M = S = None
         if self._stage_lin is not None:
             blocks = self._stage_lin(w, P)
             q = self._grad_H @ w + self._grad_G @ P + self._grad_c
             try:
-                g, J_values, M = self._condenser.condense_stages(w, P, *blocks)
+                g, J_values, M, S = self._condenser.condense_stages(
+                    w, P, *blocks, *self._stage_lin.parameter_jacobians())
             except np.linalg.LinAlgError:
                 g = np.full(self.n_g, np.nan)
                 J_values = np.full(self._J_pattern.nnz, np.nan)
@@ -282,22 +288,14 @@ class RtiQp:
                     g, J_values, M = self._condenser.condense(g, J_values)
                 except np.linalg.LinAlgError:
                     J_values = np.full(self._J_pattern.nnz, np.nan)
-        return g, J_values, q, M
+        return g, J_values, q, M, S
 
     def prepare(self, w: np.ndarray, P: np.ndarray) -> PreparedQp:
         """The preparation phase: linearise and condense at w (n_w,) for P, before the
         measurement (P's x0 may be a placeholder: :meth:`feedback` replaces it)."""
         t0 = time.perf_counter()
-        g, J_values, q, M = self.linearise(w, P)
+        g, J_values, q, M, S = self._linearise(w, P)
         x0 = np.asarray(P[self.tr.p_layout["x0"]], float).copy()
-        S = None
-        if self._stage_lin is not None and np.all(np.isfinite(g)):
-            _, _, J_end, J_res = self._stage_lin.last
-            try:
-                S = self._condenser.gap_sensitivity(J_end, J_res,
-                                                    *self._stage_lin.parameter_jacobians())
-            except np.linalg.LinAlgError:
-                S = None
         p = np.asarray(P[self.tr.p_layout["p"]], float).copy()
         return PreparedQp(w.copy(), g, J_values, q, M, x0, time.perf_counter() - t0, p, S)
 
