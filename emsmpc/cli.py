@@ -10,7 +10,8 @@
     emsmpc simulate [--problem K1|L5] [--controller rti|nmpc] [--qp osqp|NAME]
                     [--solver ipopt|fatrop|sqp] [--noise nominal|imu]
                     [--sensing joint|imu] [--delay S] [--controller-delay S]
-                    [--latency S|measured] [--duration S] [--seed N]
+                    [--latency S|measured] [--delay-estimation] [--reciprocal]
+                    [--duration S] [--seed N]
                     [--exercise FILE [--knee-sign ...]] [--subject FILE]
                     [--out DIR] [--quiet]
     emsmpc ik --orientations FILE.sto [--calibration FILE.sto] [--side r|l]
@@ -271,19 +272,29 @@ SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver
 
 def _build_controller(problem, controller: str, qp: str | None, solver: str | None,
                       sensor_std: tuple[float, float] | None = None,
-                      delay_s: float | None = None):
+                      delay_s: float | None = None, delay_estimation: bool = False,
+                      reciprocal: bool = False):
     """The closed-loop controller by name: ``rti`` (RtiController with the QP solver
     ``qp``) or ``nmpc`` (NmpcController with the NLP solver ``solver``, expanded to SX),
     its estimator assuming ``sensor_std`` (rad, rad/s), compensating ``delay_s`` (s;
-    None: the problem's). ConfigError for an unknown name or an option of the other
+    None: the problem's), estimating it online (``delay_estimation``), with reciprocal
+    inhibition (rti). ConfigError for an unknown name or an option of the other
     controller."""
+    extra: dict = {}
+    if delay_estimation:
+        extra["delay_estimation"] = True
     if controller == "rti":
         if solver is not None:
             raise ConfigError("--solver is for --controller nmpc; rti takes --qp")
+        from emsmpc.controllers.comfort import ComfortSettings
         from emsmpc.controllers.rti import RtiController
 
+        if reciprocal:
+            extra["comfort"] = ComfortSettings(reciprocal=True)
         return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std,
-                             delay_s=delay_s)
+                             delay_s=delay_s, **extra)
+    if reciprocal:
+        raise ConfigError("--reciprocal is for --controller rti (it bounds the QP per stage)")
     if controller == "nmpc":
         if qp is not None:
             raise ConfigError("--qp is for --controller rti; nmpc takes --solver")
@@ -292,9 +303,9 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
 
         name = solver or SIMULATE_DEFAULTS["solver"]
         if name is None:  # fatrop for multiple shooting, Ipopt for collocation
-            return NmpcController(problem, sensor_std=sensor_std, delay_s=delay_s)
+            return NmpcController(problem, sensor_std=sensor_std, delay_s=delay_s, **extra)
         return NmpcController(problem, solver=solver_options(name, expand=True),
-                              sensor_std=sensor_std, delay_s=delay_s)
+                              sensor_std=sensor_std, delay_s=delay_s, **extra)
     raise ConfigError(f"--controller must be one of ['nmpc', 'rti'], got {controller!r}")
 
 
@@ -372,7 +383,9 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
         print(f"building the {args.controller} controller ...", flush=True)
     t0 = time.perf_counter()
     controller = _build_controller(problem, args.controller, args.qp, args.solver,
-                                   sensor_std, ctrl_delay)
+                                   sensor_std, ctrl_delay,
+                                   getattr(args, "delay_estimation", False),
+                                   getattr(args, "reciprocal", False))
     if not quiet:
         how = ("IMUs -> calibration -> IMU inverse kinematics" if sensing == "imu"
                else "joint sensor")
@@ -675,6 +688,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller-delay", type=float, metavar="S",
                    help="the delay the controller compensates, in s (default: --delay plus "
                    "a fixed --latency; 0 for none); may differ from the plant's")
+    s.add_argument("--delay-estimation", action="store_true",
+                   help="estimate the delay online around --controller-delay (a bank of "
+                   "one-step predictors, 0.6 to 1.4 times it) and compensate the estimate")
+    s.add_argument("--reciprocal", action="store_true",
+                   help="rti: at most one group of each antagonist pair per stage "
+                   "(reciprocal inhibition: less co-contraction)")
     s.add_argument("--latency", default="0", metavar="S|measured",
                    help="when a command reaches the plant after its sample starts: a fixed "
                    "compute latency in s, or measured (each command's own measurement-to-"

@@ -9,7 +9,8 @@ plan, fall back, limit. They define no physics and build no QPs.
 """
 
 from emsmpc.controllers.base import Command, Controller, FallbackReason, Measurement, Status
-from emsmpc.controllers.comfort import ComfortSettings, ThresholdHysteresis
+from emsmpc.controllers.comfort import ComfortSettings, ThresholdHold, reciprocal_bounds
+from emsmpc.controllers.delay_estimation import DelayEstimation, OnlineDelayEstimator
 from emsmpc.controllers.estimation import (
     NOMINAL_SENSOR_NOISE_DEG,
     DisturbanceEKF,
@@ -25,17 +26,20 @@ __all__ = [
     "ComfortSettings",
     "Command",
     "Controller",
+    "DelayEstimation",
     "DisturbanceEKF",
     "Drive",
     "EstimateResult",
     "FallbackReason",
     "Measurement",
     "NmpcController",
+    "OnlineDelayEstimator",
     "Plan",
     "RecedingHorizonController",
     "RtiController",
     "SafetyLayer",
     "SafetyLimits",
     "Status",
-    "ThresholdHysteresis",
+    "ThresholdHold",
+    "reciprocal_bounds",
 ]

@@ -1,21 +1,32 @@
-"""Stimulation a person can bear: no twitching on and off at the recruitment threshold.
+"""Stimulation a person can bear: no twitching on and off at the recruitment threshold,
+no antagonists fighting each other.
 
-Below its recruitment threshold u_thr a channel recruits nothing; each crossing of the
-threshold is a felt twitch. An optimiser that corrects small errors sends small
-requests, and small requests cross the threshold every few samples (measured on K1 at
-rest: 3-5 switches per second per channel). :class:`ThresholdHysteresis` sits between
-the plan and the safety limiter, per channel:
+Threshold hold (:class:`ThresholdHold`)
+    Below its recruitment threshold u_thr a channel recruits nothing; each crossing of
+    the threshold from 0 is a felt twitch. An optimiser that corrects small errors
+    sends small requests, and small requests leave and re-enter recruitment every few
+    samples (measured: 3 to 22 switches per second per channel on K1 and L5). The hold
+    keeps a channel that was in use *at* its threshold instead of dropping it to 0:
+    recruitment there is still zero (the calibrated piecewise curve, r(u_thr) = 0), so
+    the muscle does exactly what the plan asked for, but the current does not jump. A
+    channel turns ON as soon as a request recruits (u > u_thr) and OFF only after no
+    request has recruited for ``hold_s``; so it switches at most 2 / hold_s times per
+    second when it is used at all. The price is charge: a held channel delivers the
+    threshold charge every pulse (measured in the closed-loop summary).
 
-* OFF: the output is 0 (a request below the threshold does nothing in the muscle
-  anyway); the channel turns ON when the request reaches u_thr + ``on_margin`` and it has
-  been OFF for at least ``min_off_s``;
-* ON: the output is the request, but never below u_thr (the channel stays at the edge
-  of recruitment, no twitch); it turns OFF when the request has stayed below
-  u_thr - ``off_margin`` for ``min_off_request_s`` and it has been ON for at least
-  ``min_on_s``.
+    The hold is exact only when the controller's output map and estimator use the
+    piecewise curve (``recruitment="piecewise"``): with the smooth curve u_thr already
+    recruits a few per cent, and holding there would be a torque the model does not
+    expect. The controllers refuse that combination.
 
-With dwell times T_on and T_off a channel switches at most 2 / (T_on + T_off) times per
-second. The output still passes the safety limiter, which has the last word.
+Reciprocal inhibition (:func:`reciprocal_bounds`, RTI only)
+    The spinal cord inhibits a muscle's antagonist while it contracts; an optimiser does
+    not, and co-activates pairs whenever that buys a little tracking (e.g. braking with
+    the antagonist while the agonist's activation decays). With ``reciprocal=True`` the
+    RTI controller bounds, stage by stage, one group of every antagonist pair to zero:
+    the one the previous plan (shifted by a sample, the linearisation point) used less.
+    The QP stays convex (only bounds change, no rebuild); a side the previous plan did
+    not use at a stage (both zero) is free again, so the plan can reverse in one sample.
 """
 
 from __future__ import annotations
@@ -26,59 +37,79 @@ import numpy as np
 
 from emsmpc.checks import non_negative
 
+#: Recruitment below which a stage's use of a group counts as none (reciprocal bounds).
+RECIPROCAL_TOLERANCE = 1e-4
+
 
 @dataclass(frozen=True)
 class ComfortSettings:
-    """The hysteresis of :class:`ThresholdHysteresis` (intensities in [0, 1], times s)."""
+    """How the controller keeps the stimulation bearable.
 
-    on_margin: float = 0.02
-    off_margin: float = 0.02
-    min_on_s: float = 1.0
-    min_off_s: float = 1.0
-    min_off_request_s: float = 0.2
-
-    def __post_init__(self) -> None:
-        for name, unit in (("on_margin", ""), ("off_margin", ""), ("min_on_s", "s"),
-                           ("min_off_s", "s"), ("min_off_request_s", "s")):
-            object.__setattr__(self, name, non_negative(getattr(self, name), name, unit))
-
-
-class ThresholdHysteresis:
-    """Per-channel on/off state with dwell times around the recruitment thresholds.
-
-    Args:
-        thresholds: (nu,) u_thr per channel.
-        dt: s, sample time.
-        settings: the margins and dwell times.
+    Attributes:
+        hold_s: s, >= 0, how long a channel stays at its threshold after its last
+            recruiting request (0: no hold, the request passes through).
+        reciprocal: bound one group of each antagonist pair to zero per stage
+            (RTI controllers only).
     """
 
-    def __init__(self, thresholds: np.ndarray, dt: float,
-                 settings: ComfortSettings | None = None) -> None:
-        self.thr = np.asarray(thresholds, dtype=float)
+    hold_s: float = 2.0
+    reciprocal: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hold_s", non_negative(self.hold_s, "hold_s", "s"))
+        if not isinstance(self.reciprocal, bool):
+            raise TypeError(f"reciprocal must be True or False, got {self.reciprocal!r}")
+
+
+class ThresholdHold:
+    """Per-channel hold at the recruitment threshold (module docstring).
+
+    Args:
+        thresholds: (nu,) u_thr per channel, intensities in [0, 1].
+        dt: s, sample time (one :meth:`apply` per sample).
+        hold_s: s, how long an unused channel stays at its threshold.
+    """
+
+    def __init__(self, thresholds: np.ndarray, dt: float, hold_s: float) -> None:
+        self.thr = np.asarray(thresholds, dtype=float).reshape(-1)
         self.dt = float(dt)
-        self.settings = settings or ComfortSettings()
+        self.hold_s = float(hold_s)
         self.reset()
 
     def reset(self) -> None:
-        n = self.thr.size
-        self.on = np.zeros(n, dtype=bool)
-        self._since = np.full(n, np.inf)  # s in the current state
-        self._low = np.zeros(n)  # s the request has stayed below the off level
+        self.on = np.zeros(self.thr.size, dtype=bool)
+        self._idle = np.zeros(self.thr.size)  # s since the last recruiting request
 
     def apply(self, u: np.ndarray) -> np.ndarray:
-        """The output for requests u (nu,) this sample (advances the state by dt)."""
-        s = self.settings
-        u = np.asarray(u, dtype=float)
-        self._since += self.dt
-        below = u < self.thr - s.off_margin
-        self._low = np.where(below, self._low + self.dt, 0.0)
-        turn_on = ~self.on & (u >= self.thr + s.on_margin) & (self._since >= s.min_off_s)
-        turn_off = (self.on & (self._low >= s.min_off_request_s)
-                    & (self._since >= s.min_on_s))
-        changed = turn_on | turn_off
-        self.on = np.where(changed, ~self.on, self.on)
-        self._since = np.where(changed, 0.0, self._since)
+        """The output (nu,) for the requests u (nu,) of this sample (advances by dt):
+        the request where it recruits, u_thr on a held channel, 0 on one that is off."""
+        u = np.asarray(u, dtype=float).reshape(-1)
+        recruits = u > self.thr
+        self._idle = np.where(recruits, 0.0, self._idle + self.dt)
+        # The idle time counts this sample: a hold of k samples keeps k - 1 more.
+        self.on = recruits | (self.on & (self._idle < self.hold_s - 1e-9))
         return np.where(self.on, np.maximum(u, self.thr), 0.0)
 
 
-__all__ = ["ComfortSettings", "ThresholdHysteresis"]
+def reciprocal_bounds(U: np.ndarray, pairs: list[tuple[str, int, int]],
+                      tolerance: float = RECIPROCAL_TOLERANCE) -> np.ndarray:
+    """Which stage controls to bound to zero so that no antagonist pair is co-recruited.
+
+    Args:
+        U: (nu, N) the recruitment the previous plan gives each group at each stage.
+        pairs: (joint, i, j) antagonist pairs, indices into the groups
+            (:func:`~emsmpc.models.muscle.antagonist_pairs`).
+        tolerance: recruitment difference below which neither side leads (both free).
+
+    Returns:
+        (nu, N) bool, True where the control must be 0.
+    """
+    U = np.asarray(U, dtype=float)
+    off = np.zeros(U.shape, dtype=bool)
+    for _, i, j in pairs:
+        off[j] |= U[i] > U[j] + tolerance
+        off[i] |= U[j] > U[i] + tolerance
+    return off
+
+
+__all__ = ["RECIPROCAL_TOLERANCE", "ComfortSettings", "ThresholdHold", "reciprocal_bounds"]

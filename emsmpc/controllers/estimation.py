@@ -77,7 +77,7 @@ from emsmpc.checks import integer, number, positive, vector
 from emsmpc.controllers.base import Measurement
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel
-from emsmpc.ocp.delay import piecewise_rk4
+from emsmpc.ocp.delay import piecewise_rk4, segment_rk4
 from emsmpc.ocp.integrators import default_substeps, rk4
 from emsmpc.ocp.problems import Problem
 
@@ -160,6 +160,8 @@ class DisturbanceEKF:
         delay_fraction: the fraction f of a sample during which the older of two
             commands still acts on a delayed plant (:mod:`emsmpc.ocp.delay`); with
             f > 0, :meth:`update` takes u_applied as (2, nu): (older, newer).
+        variable_delay: f is given to every :meth:`update` (an online delay estimate
+            moves it); each of the two parts then takes ``substeps`` RK4 steps.
 
     Attributes:
         transition: Function ``(z, U, s) -> (z_next, A)`` ("exact") or
@@ -185,8 +187,10 @@ class DisturbanceEKF:
         strength_scale: float | np.ndarray | None = None,
         jacobian: str = "auto",
         delay_fraction: float = 0.0,
+        variable_delay: bool = False,
     ) -> None:
         t0 = time.perf_counter()
+        self.variable_delay = bool(variable_delay)
         self.delay_fraction = number(delay_fraction, "delay_fraction", low=0.0, high=1.0,
                                      low_open=False, high_open=True)
         dt = positive(dt, "dt", "s")
@@ -245,17 +249,20 @@ class DisturbanceEKF:
         cls,
         problem: Problem,
         *,
+        model: LegModel | None = None,
         q_std: float | np.ndarray | None = None,
         qd_std: float | np.ndarray | None = None,
         **kwargs: object,
     ) -> DisturbanceEKF:
-        """The filter for a problem: its model and dt, the substeps of
+        """The filter for a problem: its model (or ``model``, e.g. a controller's
+        :attr:`~emsmpc.controllers.receding.RecedingHorizonController.response`, the same
+        leg with another recruitment curve) and dt, the substeps of
         :func:`~emsmpc.ocp.integrators.default_substeps` (stiffness along the reference),
         and the sensor noise ``q_std`` (rad) and ``qd_std`` (rad/s) the measurements carry
         (default :data:`NOMINAL_SENSOR_NOISE_DEG`); keywords override the rest."""
         q_deg, qd_deg = NOMINAL_SENSOR_NOISE_DEG
         kwargs.setdefault("substeps", default_substeps(problem))
-        ekf = cls(problem.model, problem.dt,
+        ekf = cls(problem.model if model is None else model, problem.dt,
                   q_std=math.radians(q_deg) if q_std is None else q_std,
                   qd_std=math.radians(qd_deg) if qd_std is None else qd_std, **kwargs)
         ekf.reset(problem.x0)
@@ -273,7 +280,11 @@ class DisturbanceEKF:
         U = ca.MX.sym("U", m.nu, 2)
         s = ca.MX.sym("s", m.n_stim)
         p = ca.vertcat(s, z[nx:])
-        if f > 0:
+        fs = ca.MX.sym("f")
+        if self.variable_delay:
+            xk = segment_rk4(m, 2, M)(z[:nx], U, ca.vertcat(fs * self.dt, (1 - fs) * self.dt),
+                                      p)
+        elif f > 0:
             xk = piecewise_rk4(m, [f * self.dt, (1 - f) * self.dt], self.dt / M)(z[:nx], U, p)
         else:
             step = rk4(m, self.dt / M, 1)
@@ -281,18 +292,22 @@ class DisturbanceEKF:
             for _ in range(M):
                 xk = step(xk, U[:, 1], p)
         z_next = ca.vertcat(xk, z[nx:])
+        # The fraction is an input only when it varies (the fixed case keeps its
+        # signature and its cost).
+        ins, names = ([z, U, s, fs], ["z", "U", "s", "f"]) if self.variable_delay else (
+            [z, U, s], ["z", "U", "s"])
         if self.jacobian_mode == "exact":
             return ca.Function(
-                "ekf_transition", [z, U, s], [z_next, ca.jacobian(z_next, z)],
-                ["z", "U", "s"], ["z_next", "A"],
+                "ekf_transition", ins, [z_next, ca.jacobian(z_next, z)],
+                names, ["z_next", "A"],
             )
         zs, us, ss = ca.SX.sym("z", self.nz), ca.SX.sym("u", m.nu), ca.SX.sym("s", m.n_stim)
         zdot = ca.vertcat(m.ode(zs[:nx], us, ca.vertcat(ss, zs[nx:])), ca.SX.zeros(self.nq))
         jac = ca.Function("ekf_jc", [zs, us, ss], [ca.jacobian(zdot, zs)])
         return ca.Function(
-            "ekf_transition", [z, U, s],
+            "ekf_transition", ins,
             [z_next, jac(z, U[:, 0], s), jac(z_next, U[:, 1], s)],
-            ["z", "U", "s"], ["z_next", "J_start", "J_end"],
+            names, ["z_next", "J_start", "J_end"],
         )
 
     # -- state -------------------------------------------------------------------------
@@ -350,21 +365,27 @@ class DisturbanceEKF:
 
     # -- filtering ---------------------------------------------------------------------
 
-    def predict_only(self, u_applied: np.ndarray) -> EstimateResult:
-        """Advance one sample with the applied intensities (nu,), without correction."""
+    def predict_only(self, u_applied: np.ndarray,
+                     delay_fraction: float | None = None) -> EstimateResult:
+        """Advance one sample with the applied intensities (nu,) (or (2, nu), see
+        :meth:`update`), without correction."""
         t0 = time.perf_counter()
-        message = self._predict(u_applied)
+        message = self._predict(u_applied, delay_fraction)
         return self._result(False, "predict_only", t0, message=message)
 
     def update(
-        self, u_applied: np.ndarray | None, measurement: Measurement
+        self, u_applied: np.ndarray | None, measurement: Measurement,
+        delay_fraction: float | None = None,
     ) -> EstimateResult:
         """Predict one sample with ``u_applied`` (the intensities held since the last
         estimate; None = no time has passed, correction only), then correct with the
         measurement of q, qd taken at the end of that sample. An invalid measurement
-        (not finite, wrong shape) is skipped: the result says ``corrected=False``."""
+        (not finite, wrong shape) is skipped: the result says ``corrected=False``.
+        ``delay_fraction`` (filters built with ``variable_delay``; default the
+        constructor's) is the part of the sample the older command of a (2, nu)
+        u_applied acted."""
         t0 = time.perf_counter()
-        message = "" if u_applied is None else self._predict(u_applied)
+        message = "" if u_applied is None else self._predict(u_applied, delay_fraction)
         t_meas = float(getattr(measurement, "t", math.nan))
         y = self._measurement_vector(measurement)
         if y is None:
@@ -396,7 +417,7 @@ class DisturbanceEKF:
         self._P = 0.5 * (P_new + P_new.T)
         return self._result(True, None, t0, t_meas, message, innovation, nis)
 
-    def _predict(self, u_applied: np.ndarray) -> str:
+    def _predict(self, u_applied: np.ndarray, delay_fraction: float | None = None) -> str:
         """One prediction step; returns a note when something was sanitised."""
         m = self.model
         message = ""
@@ -409,7 +430,14 @@ class DisturbanceEKF:
         if not np.all(np.isfinite(u)) or np.any((u < 0) | (u > 1)):
             message = "u_applied outside [0, 1] or not finite: clipped, NaN taken as 0"
             u = np.clip(np.nan_to_num(u, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-        out = self.transition(self._z, u.T, self._dstrength)
+        if self.variable_delay:
+            f = self.delay_fraction if delay_fraction is None else float(delay_fraction)
+            out = self.transition(self._z, u.T, self._dstrength, f)
+        elif delay_fraction is not None and abs(delay_fraction - self.delay_fraction) > 1e-9:
+            raise ConfigError(f"this filter was built for delay_fraction "
+                              f"{self.delay_fraction:g}; build it with variable_delay=True")
+        else:
+            out = self.transition(self._z, u.T, self._dstrength)
         z_next = np.array(out[0], dtype=float).ravel()
         if self.jacobian_mode == "exact":
             A = np.array(out[1], dtype=float)

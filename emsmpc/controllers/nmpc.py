@@ -66,7 +66,7 @@ class NmpcController(RecedingHorizonController):
     ) -> None:
         drive = parse_choice(Drive, drive, "drive")
         self._check_base_options(kwargs)
-        plan_problem = planning_problem(problem, drive)
+        plan_problem = planning_problem(problem, drive, kwargs.get("recruitment") or "piecewise")
         self.transcription = transcribe(
             plan_problem, problem.N, transcription or controller_transcription(plan_problem)
         )

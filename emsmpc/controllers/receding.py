@@ -15,8 +15,10 @@
    by one sample while it lasts, else ramp down. A late but successful plan is not
    thrown away: it takes over from the first sample whose deadline it met (shifted by
    the samples it was late), the old plan bridging the samples in between;
-6. stop groups that push a joint further beyond its range of motion;
-7. pass everything through the one safety limiter and return a :class:`Command`, with
+6. keep the stimulation bearable (:mod:`emsmpc.controllers.comfort`: hold a channel
+   that is in use at its recruitment threshold instead of switching it off and on);
+7. stop groups that push a joint further beyond its range of motion;
+8. pass everything through the one safety limiter and return a :class:`Command`, with
    the time from the call to the command (``latency_s``).
 
 A loop that calls :meth:`RecedingHorizonController.prepare` after sending a command lets
@@ -40,10 +42,13 @@ import numpy as np
 
 from emsmpc.checks import positive
 from emsmpc.controllers.base import Command, FallbackReason, Measurement, Status
-from emsmpc.controllers.comfort import ComfortSettings, ThresholdHysteresis
+from emsmpc.controllers.comfort import ComfortSettings, ThresholdHold
+from emsmpc.controllers.delay_estimation import DelayEstimation, OnlineDelayEstimator
 from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.errors import ConfigError, parse_choice
+from emsmpc.models.leg import LegModel, Recruitment
+from emsmpc.models.muscle import antagonist_pairs
 from emsmpc.ocp.delay import DelayPredictor, applied_over_last_sample, delay_split, in_flight
 from emsmpc.ocp.problems import Problem, check_delay
 
@@ -60,12 +65,41 @@ class Drive(str, Enum):
     STIMULATION = "stimulation"
 
 
-def planning_problem(problem: Problem, drive: Drive | str = Drive.RECRUITMENT) -> Problem:
+#: The recruitment curves a controller can assume for the person (:func:`response_model`).
+RESPONSE_CURVES = (Recruitment.PIECEWISE, Recruitment.SMOOTH)
+
+
+def response_model(problem: Problem, drive: Drive | str = Drive.RECRUITMENT,
+                   recruitment: Recruitment | str = Recruitment.PIECEWISE) -> LegModel:
+    """The model of how the person answers the stimulation that a controller sends: what
+    its estimator and delay predictor simulate, and (recruitment drive) the curve its
+    output map inverts.
+
+    For the recruitment drive, the problem's model with the ``recruitment`` curve:
+    "piecewise" (default), Veltink's ramp from the calibrated threshold u_thr to the
+    saturation u_sat, which recruits exactly nothing below threshold (as a stimulated
+    muscle does); or "smooth", the problem's optimisation curve, which recruits a few
+    per cent at u_thr and puts a plan's small recruitments below threshold, where the
+    muscle does nothing (measured on K1: RMSE 0.66 deg smooth, 0.48 piecewise, same
+    run). The stimulation drive plans through the problem's own curve and keeps it.
+    """
+    rec = parse_choice(Recruitment, recruitment, "recruitment")
+    if rec not in RESPONSE_CURVES:
+        raise ConfigError(f"recruitment must be one of {[c.value for c in RESPONSE_CURVES]}, "
+                          f"got {rec.value!r}")
+    if parse_choice(Drive, drive, "drive") is Drive.STIMULATION:
+        return problem.model
+    m = problem.model
+    return m if m.recruitment is rec else m.variant(recruitment=rec.value)
+
+
+def planning_problem(problem: Problem, drive: Drive | str = Drive.RECRUITMENT,
+                     recruitment: Recruitment | str = Recruitment.PIECEWISE) -> Problem:
     """The problem the optimiser solves for a drive (see :class:`Drive`).
 
     "stimulation": the problem itself. "recruitment": the same problem on the model's
-    DIRECT variant (controls r in [R(u_min), R(u_max)], R the model's recruitment
-    curve). Both predict the same motion for u = R^-1(r); planning in r keeps the
+    DIRECT variant (controls r in [R(u_min), R(u_max)], R the ``recruitment`` curve of
+    :func:`response_model`). Both predict the same motion for u = R^-1(r); planning in r keeps the
     activation dynamics linear in the control, which a one-step (RTI) QP needs: with u
     as control, the linearised smooth curve is flat below threshold and above
     saturation, and on K1 RTI's QPs went infeasible (measured: RMSE 36 deg with a plant
@@ -74,9 +108,10 @@ def planning_problem(problem: Problem, drive: Drive | str = Drive.RECRUITMENT) -
     if parse_choice(Drive, drive, "drive") is Drive.STIMULATION:
         return problem
     m = problem.model
+    curve = response_model(problem, drive, recruitment)
     return dataclasses.replace(
         problem, model=m.variant(recruitment="direct"),
-        u_min=m.recruited(problem.u_min), u_max=m.recruited(problem.u_max),
+        u_min=curve.recruited(problem.u_min), u_max=curve.recruited(problem.u_max),
     )
 
 
@@ -112,9 +147,20 @@ class RecedingHorizonController:
         delay_s: s, the command-to-torque delay to compensate (default the problem's
             ``settings.delay_s``; 0 = none): electromechanical delay plus the loop's
             latency. Need not be a whole number of samples.
-        comfort: hysteresis at the recruitment threshold
-            (:class:`~emsmpc.controllers.comfort.ComfortSettings`), or None for none.
+        delay_estimation: estimate the delay online around ``delay_s``
+            (:class:`~emsmpc.controllers.delay_estimation.DelayEstimation`, or True
+            for the default settings) and compensate the estimate
+            (:attr:`delay_estimate_s`); None/False: compensate ``delay_s`` as given.
+        recruitment: the recruitment curve assumed for the person (recruitment drive;
+            :func:`response_model`): "piecewise" (default) or "smooth".
+        comfort: :class:`~emsmpc.controllers.comfort.ComfortSettings` (threshold hold,
+            reciprocal inhibition), None for none; default ("auto") the default
+            settings when the response curve is piecewise, else none. A threshold hold
+            on a smooth response curve is refused (it would recruit a few per cent).
     """
+
+    #: Whether the optimiser can take per-stage control bounds (reciprocal inhibition).
+    supports_reciprocal = False
 
     name = "receding"
 
@@ -129,24 +175,64 @@ class RecedingHorizonController:
         offset_free: bool = True,
         drive: Drive | str = Drive.RECRUITMENT,
         delay_s: float | None = None,
-        comfort: ComfortSettings | None = None,
+        delay_estimation: DelayEstimation | bool | None = None,
+        recruitment: Recruitment | str = Recruitment.PIECEWISE,
+        comfort: ComfortSettings | str | None = "auto",
     ) -> None:
         self.problem = problem
         self.drive = parse_choice(Drive, drive, "drive")
-        m = problem.model
-        self._check_base_options({"estimator": estimator, "sensor_std": sensor_std})
+        self._check_base_options({"estimator": estimator, "sensor_std": sensor_std,
+                                  "comfort": comfort})
+        #: How the person answers the stimulation (estimator, delay, output map).
+        self.response = m = response_model(problem, self.drive, recruitment)
         self.delay_s = problem.delay_s if delay_s is None else check_delay(delay_s)
+        #: s, the delay compensated now: delay_s, or its online estimate.
+        self.delay_estimate_s = self.delay_s
+        if delay_estimation is True:
+            delay_estimation = DelayEstimation()
+        if delay_estimation is not None and delay_estimation is not False:
+            if not isinstance(delay_estimation, DelayEstimation):
+                raise ConfigError(f"delay_estimation must be a DelayEstimation, True or "
+                                  f"None, got {delay_estimation!r}")
+            if not self.delay_s > 0:
+                raise ConfigError("delay_estimation needs a configured delay_s > 0 s (the "
+                                  "middle of the candidates)")
+        else:
+            delay_estimation = None
         _, fraction = delay_split(self.delay_s, problem.dt)
         q_std, qd_std = (None, None) if sensor_std is None else sensor_std
         self.estimator = estimator or DisturbanceEKF.from_problem(
-            problem, q_std=q_std, qd_std=qd_std, delay_fraction=fraction)
+            problem, model=m, q_std=q_std, qd_std=qd_std, delay_fraction=fraction,
+            variable_delay=delay_estimation is not None)
+        if delay_estimation is not None and not self.estimator.variable_delay:
+            raise ConfigError("delay_estimation needs an estimator built with "
+                              "variable_delay=True")
+        if self.estimator.model.recruitment is not m.recruitment:
+            raise ConfigError(
+                f"the estimator's model recruits by the {self.estimator.model.recruitment.value}"
+                f" curve, the controller's response curve is {m.recruitment.value}: build "
+                f"it with DisturbanceEKF.from_problem(problem, model=controller.response)")
         if abs(self.estimator.delay_fraction - fraction) > 1e-9:
             raise ConfigError(
                 f"the estimator's delay_fraction {self.estimator.delay_fraction:g} does not "
                 f"match delay_s = {self.delay_s:g} s ({fraction:g} of a sample)")
-        self.delay = DelayPredictor(m, problem.dt, self.delay_s, self.estimator.substeps)
-        self.comfort = None if comfort is None else ThresholdHysteresis(
-            np.array([m.muscles[g].u_thr for g in m.stimulated]), problem.dt, comfort)
+        self.delay_estimator: OnlineDelayEstimator | None = None
+        max_delay = None
+        if delay_estimation is not None:
+            self.delay_estimator = OnlineDelayEstimator(
+                m, problem.dt, self.delay_s, self.estimator.substeps,
+                np.sqrt(np.diag(self.estimator.R)), delay_estimation)
+            max_delay = float(self.delay_estimator.candidates_s.max())
+        self.delay = DelayPredictor(m, problem.dt, self.delay_s, self.estimator.substeps,
+                                    max_delay_s=max_delay)
+        self.comfort_settings = self._comfort_settings(comfort, m)
+        self.comfort = None
+        if self.comfort_settings is not None and self.comfort_settings.hold_s > 0:
+            self.comfort = ThresholdHold(np.array([m.muscles[g].u_thr for g in m.stimulated]),
+                                         problem.dt, self.comfort_settings.hold_s)
+        self.reciprocal = (self.comfort_settings is not None
+                           and self.comfort_settings.reciprocal)
+        self._pairs = antagonist_pairs(m.stimulated)
         self.safety = safety or SafetyLayer(
             SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
             m.free_joints,
@@ -161,7 +247,26 @@ class RecedingHorizonController:
 
     #: The keyword arguments of the base class (what subclasses pass on).
     BASE_OPTIONS = ("estimator", "sensor_std", "safety", "deadline_s", "offset_free",
-                    "delay_s", "comfort")
+                    "delay_s", "delay_estimation", "recruitment", "comfort")
+
+    def _comfort_settings(self, comfort: object, m: LegModel) -> ComfortSettings | None:
+        piecewise = m.recruitment is Recruitment.PIECEWISE
+        if isinstance(comfort, str) and comfort == "auto":
+            return ComfortSettings() if piecewise else None
+        if comfort is None:
+            return None
+        if not isinstance(comfort, ComfortSettings):
+            raise ConfigError(f"comfort must be a ComfortSettings, None or 'auto', got "
+                              f"{comfort!r}")
+        if comfort.hold_s > 0 and not piecewise:
+            raise ConfigError(
+                f"a threshold hold (comfort.hold_s = {comfort.hold_s:g} s) needs the "
+                f"piecewise response curve (recruitment='piecewise'): the "
+                f"{m.recruitment.value} curve recruits a few per cent at the threshold")
+        if comfort.reciprocal and not self.supports_reciprocal:
+            raise ConfigError(f"comfort.reciprocal needs a controller that takes per-stage "
+                              f"bounds (RTI); {type(self).__name__} does not")
+        return comfort
 
     @classmethod
     def _check_base_options(cls, kwargs: dict[str, Any]) -> None:
@@ -177,6 +282,11 @@ class RecedingHorizonController:
             raise ConfigError("give either estimator or sensor_std, not both")
         if kwargs.get("delay_s") is not None:
             check_delay(kwargs["delay_s"])
+        if kwargs.get("recruitment") is not None:
+            rec = parse_choice(Recruitment, kwargs["recruitment"], "recruitment")
+            if rec not in RESPONSE_CURVES:
+                raise ConfigError(f"recruitment must be one of "
+                                  f"{[c.value for c in RESPONSE_CURVES]}, got {rec.value!r}")
 
     # -- to implement --------------------------------------------------------------------
 
@@ -196,8 +306,12 @@ class RecedingHorizonController:
         if self.comfort is not None:
             self.comfort.reset()
         # Commands sent, newest last: the delayed plant still feels the older ones.
-        self._sent: deque[np.ndarray] = deque(
-            [np.zeros(m.nu)] * (self.delay.whole + 2), maxlen=self.delay.whole + 2)
+        keep = self.delay.whole + 2
+        self.delay_estimate_s = self.delay_s
+        if self.delay_estimator is not None:
+            self.delay_estimator.reset(np.asarray(x0, float))
+            keep = max(keep, self.delay_estimator.max_history)
+        self._sent: deque[np.ndarray] = deque([np.zeros(m.nu)] * keep, maxlen=keep)
         self._fallback: np.ndarray | None = None  # remaining shifted plan (k, nu)
         self._reset_solver()
         try:
@@ -211,12 +325,12 @@ class RecedingHorizonController:
     def to_drive(self, u: np.ndarray) -> np.ndarray:
         """Stimulation (..., nu) -> the optimiser's controls (r for the recruitment drive)."""
         u = np.asarray(u, dtype=float)
-        return self.problem.model.recruited(u) if self.drive is Drive.RECRUITMENT else u
+        return self.response.recruited(u) if self.drive is Drive.RECRUITMENT else u
 
     def to_stimulation(self, v: np.ndarray) -> np.ndarray:
         """The optimiser's controls (..., nu) -> stimulation intensities."""
         v = np.asarray(v, dtype=float)
-        return self.problem.model.stimulation_for(v) if self.drive is Drive.RECRUITMENT else v
+        return self.response.stimulation_for(v) if self.drive is Drive.RECRUITMENT else v
 
     def reference_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(q_ref, qd_ref) (N+1, nq) from t on the controller grid."""
@@ -246,11 +360,12 @@ class RecedingHorizonController:
     def felt(self) -> np.ndarray:
         """(2, nu) what the plant felt over the last sample: the older command for the
         delay's fraction of a sample, then the newer (:mod:`emsmpc.ocp.delay`)."""
-        return applied_over_last_sample(self._sent, self.delay.whole, self.delay.fraction)
+        return applied_over_last_sample(self._sent, *delay_split(self.delay_estimate_s,
+                                                                  self.problem.dt))
 
     def in_flight(self) -> np.ndarray:
         """(n, nu) the commands sent but not yet acting, oldest first."""
-        return in_flight(self._sent, self.delay.whole, self.delay.fraction)
+        return in_flight(self._sent, *delay_split(self.delay_estimate_s, self.problem.dt))
 
     def prepare(self, t: float) -> float:
         """Work for the sample at t (s) that needs no measurement, done after the last
@@ -266,27 +381,35 @@ class RecedingHorizonController:
 
     def _step(self, t: float, measurement: Measurement) -> Command:
         reason = self.safety.check_measurement(measurement, t)
+        fraction = delay_split(self.delay_estimate_s, self.problem.dt)[1]
         if reason is not None:
-            self.estimator.predict_only(self.felt())
+            self._estimate_delay(None)
+            self.estimator.predict_only(self.felt(), fraction)
             return self._finish(self.safety.ramp_down(self.u_last), Status.FALLBACK_RAMP,
                                 reason, 0.0, f"measurement rejected: {reason.value}",
                                 measurement)
-        est = self.estimator.update(self.felt(), measurement)
+        x_prev, p_prev = self.estimator.x, self.estimator.p
+        est = self.estimator.update(self.felt(), measurement, fraction)
+        next_delay = self._estimate_delay((x_prev, p_prev, measurement))
         p_hat = est.p_hat if self.offset_free else self.problem.model.p_nominal
         # The horizon starts from an estimate inside the bounds (noise can put it just
         # outside, which would make the initial-state constraint infeasible), carried
         # through the commands in flight to t + tau.
         x_hat = np.clip(est.x_hat, self._x_lo, self._x_hi)
-        if self.delay_s > 0:
-            x_hat = np.clip(self.delay(x_hat, self.in_flight(), p_hat), self._x_lo, self._x_hi)
+        tau = self.delay_estimate_s
+        if tau > 0:
+            x_hat = np.clip(self.delay(x_hat, self.in_flight(), p_hat, tau),
+                            self._x_lo, self._x_hi)
         t0 = time.perf_counter()
         try:
-            plan = self._plan(t + self.delay_s, x_hat, p_hat, self.to_drive(self.u_last))
+            plan = self._plan(t + tau, x_hat, p_hat, self.to_drive(self.u_last))
             plan = dataclasses.replace(plan, u=self.to_stimulation(plan.u))
         except Exception as exc:  # the loop must survive any solver error
             plan = Plan(np.zeros((self.N, self.problem.model.nu)), False,
                         f"exception: {exc}".splitlines()[0])
         elapsed = time.perf_counter() - t0
+        # The new estimate applies from the next sample on (its preparation included).
+        self.delay_estimate_s = next_delay
         late = elapsed > self.deadline_s
         fresh = plan.success and bool(np.all(np.isfinite(plan.u)))
         if fresh and not late:
@@ -314,6 +437,22 @@ class RecedingHorizonController:
             why = FallbackReason.SOLVER_FAILED
         return self._finish(u, status, why, elapsed, message, measurement, plan)
 
+    def _estimate_delay(self, data: tuple | None) -> float:
+        """The online delay estimate after this sample (the compensated delay without
+        estimation); ``data`` = (posterior x and p of the last sample, measurement), or
+        None for a rejected measurement (the estimate stays, the candidates advance)."""
+        if self.delay_estimator is None:
+            return self.delay_estimate_s
+        history = list(self._sent)
+        if data is None:
+            x = self.estimator.x
+            self.delay_estimator.update(x, self.estimator.p, history, None)
+            return self.delay_estimate_s
+        x_prev, p_prev, meas = data
+        y = np.concatenate([np.asarray(meas.q, float).ravel(),
+                            np.asarray(meas.qd, float).ravel()])
+        return self.delay_estimator.update(x_prev, p_prev, history, y)
+
     def _next_fallback(self) -> tuple[np.ndarray, Status]:
         """The next sample of the shifted plan (consumed), or a ramp down when none is
         left (or the buffer holds no plan for this sample)."""
@@ -327,7 +466,11 @@ class RecedingHorizonController:
     def info(self) -> dict[str, Any]:
         """What a run should report about how this controller ran (name, deadline)."""
         return {"controller": self.name, "deadline_s": self.deadline_s,
-                "drive": self.drive.value, "delay_s": self.delay_s}
+                "drive": self.drive.value, "delay_s": self.delay_s,
+                "delay_estimation": self.delay_estimator is not None,
+                "recruitment": self.response.recruitment.value,
+                "hold_s": 0.0 if self.comfort is None else self.comfort.hold_s,
+                "reciprocal": self.reciprocal}
 
     def _finish(self, u_request, status, reason, solve_time, message, measurement, plan=None):
         stopped = np.zeros(self.problem.model.nu, bool)

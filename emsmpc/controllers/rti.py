@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from emsmpc.controllers.comfort import reciprocal_bounds
 from emsmpc.controllers.receding import (
     Drive,
     Plan,
@@ -58,6 +59,7 @@ class RtiController(RecedingHorizonController):
     """
 
     name = "rti"
+    supports_reciprocal = True
 
     def __init__(
         self,
@@ -75,7 +77,7 @@ class RtiController(RecedingHorizonController):
         linearisation = parse_choice(Linearisation, linearisation, "linearisation")
         drive = parse_choice(Drive, drive, "drive")
         self._check_base_options(kwargs)
-        plan_problem = planning_problem(problem, drive)
+        plan_problem = planning_problem(problem, drive, kwargs.get("recruitment") or "piecewise")
         tr = transcribe(plan_problem, problem.N,
                         transcription or controller_transcription(plan_problem))
         self.transcription = tr
@@ -126,7 +128,7 @@ class RtiController(RecedingHorizonController):
         t0 = time.perf_counter()
         tr = self.transcription
         p = self.estimator.p if self.offset_free else self.problem.model.p_nominal
-        t_plan = t + self.delay_s
+        t_plan = t + self.delay_estimate_s
         x_placeholder = tr.unpack(np.clip(tr.shift(self._w)[0], tr.lbw, tr.ubw))[0][0]
         w, P = self._linearisation_point(t_plan, x_placeholder,
                                          self.to_drive(self.u_last), p)
@@ -164,7 +166,13 @@ class RtiController(RecedingHorizonController):
             qp_in = self.qp_problem.prepare(w, P)
             early = False
         w = qp_in.w
-        step = self.qp_problem.feedback(qp_in, x_hat, p_hat)
+        u_upper = None
+        if self.reciprocal:
+            # One side of each antagonist pair per stage: the one the shifted previous
+            # plan (this QP's linearisation point) used more (comfort module).
+            off = reciprocal_bounds(tr.unpack(w)[1].T, self._pairs)
+            u_upper = np.where(off, 0.0, np.inf)
+        step = self.qp_problem.feedback(qp_in, x_hat, p_hat, u_upper)
         if not step.finite:
             # Start the next linearisation afresh from the estimate.
             self._w = None

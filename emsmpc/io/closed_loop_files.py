@@ -158,6 +158,11 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
     if applied and math.isfinite(applied.get("median", math.nan)) and applied["max"] > 0:
         delay_line += (f", commands reached the plant after a latency of median "
                        f"{_ms(applied['median'])} / max {_ms(applied['max'])}")
+    est = m.get("delay_estimate_s")
+    if est:
+        delay_line += (f"; estimated online from {1e3 * est['configured']:.1f}: "
+                       f"{1e3 * est['final']:.1f} at the end (median over the second half "
+                       f"{1e3 * est['median_second_half']:.1f})")
     lines.append(delay_line)
     fallbacks = m["fallbacks"]
     total = sum(fallbacks.values())
@@ -199,6 +204,14 @@ def _comfort_lines(trace: ClosedLoopTrace) -> list[str]:
         else:
             lines.append(f"threshold switches (on/off across u_thr, per s): worst {worst} "
                          f"{rate:.2f}/s" + (f" ({rest})" if rest else ""))
+    info = m.get("controller_info", {})
+    if "recruitment" in info:
+        hold = float(info.get("hold_s", 0.0))
+        lines.append(
+            f"comfort: {info['recruitment']} recruitment curve; "
+            + (f"channels held at threshold for {hold:g} s after their last use"
+               if hold > 0 else "no threshold hold")
+            + ("; reciprocal inhibition" if info.get("reciprocal") else ""))
     cci = m.get("co_contraction")
     if cci:
         pairs = ", ".join(f"{j} {v:.3f}" for j, v in cci.items())

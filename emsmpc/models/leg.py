@@ -67,6 +67,10 @@ from emsmpc.models.seat import (
 )
 from emsmpc.models.subject import JOINT_NAMES, Subject
 
+#: Recruitment at or below which the piecewise output map sends nothing (1e-4 of the
+#: ramp: below a QP solver's accuracy and a stimulator's 1 mA step).
+RECRUITMENT_ZERO = 1e-4
+
 
 class Recruitment(str, Enum):
     """Which recruitment curve r(u) the ODE uses.
@@ -404,7 +408,9 @@ class LegModel:
     def stimulation_for(self, r: np.ndarray) -> np.ndarray:
         """The intensities u (..., nu) this model's curve recruits to r (..., nu): the
         output map of a controller that plans on the DIRECT variant of this model. For
-        the piecewise curve, r = 0 maps to u = 0 (not to any u below threshold)."""
+        the piecewise curve, r <= :data:`RECRUITMENT_ZERO` maps to u = 0 (not to any u
+        below threshold): an optimiser's zero is zero only to its tolerance, and a
+        1e-10 would otherwise switch the channel on at its threshold."""
         r = np.clip(np.nan_to_num(np.asarray(r, dtype=float), nan=0.0), 0.0, 1.0)
         if self.recruitment is Recruitment.DIRECT:
             return r
@@ -417,8 +423,8 @@ class LegModel:
                 out[..., k] = stimulation_for_recruitment(r[..., k], prm,
                                                           self._inverse_tables[g])
             else:
-                out[..., k] = np.where(r[..., k] > 0, prm.u_thr + r[..., k] * (prm.u_sat
-                                                                             - prm.u_thr), 0.0)
+                ramp = prm.u_thr + r[..., k] * (prm.u_sat - prm.u_thr)
+                out[..., k] = np.where(r[..., k] > RECRUITMENT_ZERO, ramp, 0.0)
         return out
 
     def state(

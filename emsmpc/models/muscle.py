@@ -141,6 +141,20 @@ MUSCLE_GROUP_NAMES: tuple[str, ...] = tuple(g.name for g in MUSCLE_GROUPS)
 _BY_NAME = {g.name: g for g in MUSCLE_GROUPS}
 
 
+def antagonist_pairs(group_names: tuple[str, ...] | list[str]) -> list[tuple[int, int, int]]:
+    """The agonist/antagonist pairs of :data:`MUSCLE_GROUPS` whose two groups are both in
+    ``group_names``: (joint index, index of the group pushing +q, index of the group
+    pushing -q), indices into ``group_names``, in joint order."""
+    names = list(group_names)
+    out = []
+    for j in sorted({g.joint for g in MUSCLE_GROUPS}):
+        plus = [g.name for g in MUSCLE_GROUPS if g.joint == j and g.sign > 0]
+        minus = [g.name for g in MUSCLE_GROUPS if g.joint == j and g.sign < 0]
+        out += [(j, names.index(a), names.index(b))
+                for a in plus for b in minus if a in names and b in names]
+    return out
+
+
 def muscle_group(name: str) -> MuscleGroup:
     """The :class:`MuscleGroup` called ``name``; ConfigError for an unknown name."""
     try:

@@ -31,19 +31,33 @@ RK4_STABILITY_MARGIN = 2.5  # |lambda h| allowed per substep (RK4 limit 2.785 on
 STIFFNESS_LEVELS = (0.0, 0.5, 1.0)
 
 
+def _rk4_step(model: LegModel, x: ca.SX, u: ca.SX, p: ca.SX, h: float | ca.SX) -> ca.SX:
+    """One classical RK4 step of length h (s; a number or a symbol) from x."""
+    k1 = model.ode(x, u, p)
+    k2 = model.ode(x + h / 2 * k1, u, p)
+    k3 = model.ode(x + h / 2 * k2, u, p)
+    k4 = model.ode(x + h * k3, u, p)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def rk4(model: LegModel, dt: float, substeps: int) -> ca.Function:
     """SX Function ``rk4(x, u, p) -> x_next``: ``substeps`` RK4 steps over dt (s)."""
     x, u, p = (ca.SX.sym(s, n) for s, n in (("x", model.nx), ("u", model.nu),
                                              ("p", model.np_)))
-    h = dt / substeps
     xk = x
     for _ in range(substeps):
-        k1 = model.ode(xk, u, p)
-        k2 = model.ode(xk + h / 2 * k1, u, p)
-        k3 = model.ode(xk + h / 2 * k2, u, p)
-        k4 = model.ode(xk + h * k3, u, p)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xk = _rk4_step(model, xk, u, p, dt / substeps)
     return ca.Function("rk4", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+
+
+def rk4_step(model: LegModel) -> ca.Function:
+    """SX Function ``rk4_step(x, u, p, h) -> x_next``: one RK4 step whose length h (s)
+    is an input (for intervals whose duration changes at run time)."""
+    x, u, p = (ca.SX.sym(s, n) for s, n in (("x", model.nx), ("u", model.nu),
+                                             ("p", model.np_)))
+    h = ca.SX.sym("h")
+    return ca.Function("rk4_step", [x, u, p, h], [_rk4_step(model, x, u, p, h)],
+                       ["x", "u", "p", "h"], ["x_next"])
 
 
 def _lagrange_basis(nodes: np.ndarray, j: int) -> np.poly1d:

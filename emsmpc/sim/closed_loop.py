@@ -78,6 +78,7 @@ class ClosedLoopTrace:
     latency_s: np.ndarray | None = None  # (K,) measurement-to-command time of each sample
     controller_info: dict[str, Any] = field(default_factory=dict)  # controller.info
     thresholds: np.ndarray | None = None  # (nu,) recruitment threshold u_thr per group
+    delay_estimate_s: np.ndarray | None = None  # (K,) the delay the controller compensated
 
     def threshold_array(self) -> np.ndarray:
         """(nu,) the recruitment thresholds, NaN where not recorded."""
@@ -93,6 +94,9 @@ class ClosedLoopTrace:
         out["latency_s"] = np.asarray(self.latency_s if self.latency_s is not None
                                       else np.zeros(len(self.status)))
         out["thresholds"] = self.threshold_array()
+        out["delay_estimate_s"] = np.asarray(self.delay_estimate_s if self.delay_estimate_s
+                                             is not None else np.full(len(self.status),
+                                                                      np.nan))
         out["status"] = np.array(self.status)
         out["fallback"] = np.array([f or "" for f in self.fallback])
         return out
@@ -197,6 +201,7 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
         "latency_s": _quantiles(_latency(trace)),
         "compute_per_sample_s": _quantiles(_latency(trace) + _prepared_early(trace)),
         "plant_delay_s": trace.plant_delay_s,
+        "delay_estimate_s": _delay_estimate(trace),
         "applied_latency_s": _quantiles(trace.applied_latency_s
                                         if trace.applied_latency_s is not None
                                         else np.zeros(0)),
@@ -210,6 +215,17 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
         "wall_time_s": trace.wall_time_s,
         "controller_info": dict(trace.controller_info),
     }
+
+
+def _delay_estimate(trace: ClosedLoopTrace) -> dict[str, float] | None:
+    """The compensated delay (s) at the end and its median over the second half of the
+    run, for a controller that estimates it online (else None)."""
+    est = trace.delay_estimate_s
+    if est is None or not trace.controller_info.get("delay_estimation"):
+        return None
+    est = np.asarray(est, dtype=float)
+    return {"final": float(est[-1]), "median_second_half": float(np.median(est[est.size // 2:])),
+            "configured": float(trace.controller_info.get("delay_s", math.nan))}
 
 
 def _latency(trace: ClosedLoopTrace) -> np.ndarray:
@@ -265,6 +281,7 @@ def closed_loop(
     t_s, qm, qdm, us = np.zeros(K), np.zeros((K, nq)), np.zeros((K, nq)), np.zeros((K, nu))
     solve, prep, feed = np.zeros(K), np.zeros(K), np.zeros(K)
     latency, applied, early = np.zeros(K), np.zeros(K), np.zeros(K, dtype=bool)
+    tau_hat = np.full(K, np.nan)
     prepare = getattr(controller, "prepare", None)
     prepared_for_next = False
     status: list[str] = []
@@ -279,6 +296,7 @@ def closed_loop(
         applied[k] = (cmd.latency_s if settings.compute_latency == "measured"
                       else float(settings.compute_latency))
         step = plant.step(cmd.u, latency_s=applied[k])
+        tau_hat[k] = getattr(controller, "delay_estimate_s", math.nan)
         # The real RTI split: what needs no measurement runs now, after the command
         # went out, before the next sample's measurement.
         prepared_for_next = prepare is not None and prepare((k + 1) * dt) > 0.0
@@ -313,7 +331,7 @@ def closed_loop(
         controller_info=dict(getattr(controller, "info", {})),
         sensing=getattr(plant.sensor, "kind", "joint"),
         plant_delay_s=plant.delay_steps * plant.output_dt,
-        applied_latency_s=applied, prep_early=early,
+        applied_latency_s=applied, prep_early=early, delay_estimate_s=tau_hat,
         thresholds=np.array([problem.model.muscles[g].u_thr for g in m.stimulated]),
     )
     trace.metrics = metrics(trace)

@@ -47,7 +47,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from emsmpc.models.muscle import MUSCLE_GROUPS, DeviceProfile, charge_per_phase_uC
+from emsmpc.models.muscle import DeviceProfile, charge_per_phase_uC
+from emsmpc.models.muscle import antagonist_pairs as muscle_antagonist_pairs
 from emsmpc.models.subject import JOINT_NAMES
 
 
@@ -98,19 +99,9 @@ def co_contraction_index(a1: np.ndarray, a2: np.ndarray, floor: float = 1e-6) ->
 
 
 def antagonist_pairs(group_names: tuple[str, ...] | list[str]) -> list[tuple[str, int, int]]:
-    """The agonist/antagonist pairs of :data:`~emsmpc.models.muscle.MUSCLE_GROUPS` whose
-    two groups are both in ``group_names``: (joint name, index of the group pushing +q,
-    index of the group pushing -q), indices into ``group_names``, in joint order."""
-    names = list(group_names)
-    out = []
-    for j, joint in enumerate(JOINT_NAMES):
-        plus = [g.name for g in MUSCLE_GROUPS if g.joint == j and g.sign > 0]
-        minus = [g.name for g in MUSCLE_GROUPS if g.joint == j and g.sign < 0]
-        for p in plus:
-            for m in minus:
-                if p in names and m in names:
-                    out.append((joint, names.index(p), names.index(m)))
-    return out
+    """:func:`emsmpc.models.muscle.antagonist_pairs` with the joint's name: (joint name,
+    index of the group pushing +q, index of the group pushing -q)."""
+    return [(JOINT_NAMES[j], a, b) for j, a, b in muscle_antagonist_pairs(group_names)]
 
 
 def charge_per_minute_uc(

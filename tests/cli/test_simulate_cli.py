@@ -152,6 +152,28 @@ def test_simulate_takes_the_plant_delay_the_controller_delay_and_a_latency(tmp_p
     assert metrics["latency_s"]["median"] > 0
 
 
+def test_simulate_estimates_the_delay_and_reports_how_bearable_it_was(tmp_path, capfd):
+    """--delay-estimation reports the estimate (summary, metrics.json, trace.npz);
+    --reciprocal shows in the comfort line; the hold is the default."""
+    out = tmp_path / "est"
+    assert run_cli(["simulate", "--delay", "0.05", "--controller-delay", "0.06",
+                    "--delay-estimation", "--reciprocal", "--duration", "2", "--quiet",
+                    "--out", str(out)]) == 0
+    stdout = capfd.readouterr().out
+    assert "estimated online from 60.0:" in stdout
+    assert ("comfort: piecewise recruitment curve; channels held at threshold for 2 s "
+            "after their last use; reciprocal inhibition") in stdout
+    metrics = strict_json(out / "metrics.json")
+    est = metrics["delay_estimate_s"]
+    assert est["configured"] == pytest.approx(0.06)
+    assert 0.036 <= est["final"] <= 0.084  # within the candidates 0.6-1.4 x 60 ms
+    with np.load(out / "trace.npz") as z:
+        assert z["delay_estimate_s"][0] == pytest.approx(0.06)
+    assert run_cli(["simulate", "--controller", "nmpc", "--reciprocal", "--duration", "1",
+                    "--out", str(tmp_path / "n")]) == 2
+    assert "--reciprocal is for --controller rti" in capfd.readouterr().err
+
+
 @pytest.mark.parametrize(("argv", "message"), [
     (["--latency", "soon"], "--latency must be a number of seconds >= 0 or 'measured'"),
     (["--delay", "0.5"], "--delay must be a finite number in [0, 0.25] s"),

@@ -1,12 +1,13 @@
-"""Stimulation a person can bear: the threshold hysteresis, the L1 and co-activation
-effort terms."""
+"""Stimulation a person can bear: the threshold hold, reciprocal bounds, the L1 and
+co-activation effort terms."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from emsmpc.controllers.comfort import ComfortSettings, ThresholdHysteresis
+from emsmpc.controllers import NmpcController, RtiController
+from emsmpc.controllers.comfort import ComfortSettings, ThresholdHold, reciprocal_bounds
 from emsmpc.errors import ConfigError
 from emsmpc.models.muscle import muscle_group
 from emsmpc.ocp import problems
@@ -15,23 +16,78 @@ from emsmpc.ocp.transcription import effort_matrix
 from emsmpc.sim.comfort import threshold_switches
 
 THR = np.array([0.154, 0.154])
+RANGE = np.array([0.308, 0.308])
 
 
-def test_hysteresis_bounds_the_switching_of_a_chattering_request():
-    """Requests hopping across the threshold every other sample (25 switches/s raw):
-    with 1 s dwell times the output switches at most 2 / (1 + 1) = 1 per second, is
-    always 0 or at/above the threshold, and a steady high request passes unchanged."""
+def _recruited(u: np.ndarray) -> np.ndarray:
+    """Veltink's piecewise curve on THR .. THR + RANGE (the plant's)."""
+    return np.clip((u - THR) / RANGE, 0.0, 1.0)
+
+
+def test_the_hold_stops_the_chattering_and_changes_no_recruitment():
+    """A request that recruits and stops every other sample (25 switches/s raw): held,
+    the channel is on from the first sample and stays at or above its threshold while it is used,
+    and every sample recruits exactly what was asked for."""
     dt = 0.02
-    h = ThresholdHysteresis(THR, dt, ComfortSettings(min_on_s=1.0, min_off_s=1.0))
-    t = np.arange(0.0, 10.0, dt)
-    req = np.where((np.arange(t.size) // 2) % 2 == 0, 0.2, 0.1)[:, None] * np.ones(2)
+    h = ThresholdHold(THR, dt, hold_s=2.0)
+    k = np.arange(500)
+    req = np.where((k // 2) % 2 == 0, 0.2, 0.0)[:, None] * np.ones(2)
     out = np.array([h.apply(r) for r in req])
     assert threshold_switches(req, THR, dt).max() > 20
-    assert threshold_switches(out, THR, dt).max() <= 1.0
-    assert np.all((out == 0) | (out >= THR - 1e-12))
+    assert threshold_switches(out, THR, dt).max() == 0.0  # on from sample 0, never off
+    np.testing.assert_array_equal(_recruited(out), _recruited(req))
+
+
+def test_an_unused_channel_turns_off_after_the_hold_and_on_at_once():
+    dt, hold = 0.02, 0.5
+    h = ThresholdHold(THR, dt, hold_s=hold)
+    seq = [np.array([0.3, 0.0])] + [np.zeros(2)] * 40 + [np.array([0.2, 0.0])]
+    out = np.array([h.apply(r) for r in seq])
+    on = out[:, 0] >= THR[0]
+    # On for the request and hold/dt - 1 samples more (the hold counts from it), then off.
+    assert on[: round(hold / dt)].all() and not on[round(hold / dt) : 41].any()
+    assert out[-1, 0] == pytest.approx(0.2)  # a new request turns it on at once
+    assert np.all(out[:, 1] == 0.0)  # a channel never asked for stays off
+
+
+def test_random_requests_switch_at_most_two_per_hold():
+    dt, hold = 0.02, 2.0
+    rng = np.random.default_rng(1)
+    req = np.where(rng.random((3000, 2)) < 0.3, 0.16 + 0.1 * rng.random((3000, 2)), 0.0)
+    h = ThresholdHold(THR, dt, hold_s=hold)
+    out = np.array([h.apply(r) for r in req])
+    np.testing.assert_array_equal(_recruited(out), _recruited(req))
+    assert threshold_switches(out, THR, dt).max() <= 2 / hold
+    # Sparse requests (one every ~3 s) do switch: the hold is not "always on".
+    sparse = np.zeros((3000, 2))
+    sparse[::150, 0] = 0.2
     h.reset()
-    steady = np.array([h.apply(np.array([0.3, 0.0])) for _ in range(50)])
-    assert np.allclose(steady[:, 0], 0.3) and np.allclose(steady[:, 1], 0.0)
+    out = np.array([h.apply(r) for r in sparse])
+    assert 0.2 < threshold_switches(out, THR, dt)[0] <= 2 / hold
+
+
+def test_reciprocal_bounds_keep_the_side_the_plan_used_more():
+    pairs = [(3, 0, 1)]  # (joint, +q group, -q group)
+    U = np.array([[0.3, 0.0, 0.0, 0.1],
+                  [0.0, 0.2, 0.0, 0.1 + 1e-6]])
+    off = reciprocal_bounds(U, pairs)
+    np.testing.assert_array_equal(off, [[False, True, False, False],
+                                        [True, False, False, False]])
+    assert not reciprocal_bounds(np.ones((3, 2)), []).any()
+
+
+def test_comfort_settings_are_checked():
+    with pytest.raises(ConfigError, match="hold_s"):
+        ComfortSettings(hold_s=-1.0)
+    k1 = problems.k1()
+    with pytest.raises(ConfigError, match="needs the piecewise response curve"):
+        RtiController(k1, recruitment="smooth", comfort=ComfortSettings())
+    with pytest.raises(ConfigError, match="recruitment must be one of"):
+        RtiController(k1, recruitment="direct")
+    with pytest.raises(ConfigError, match=r"comfort\.reciprocal needs"):
+        NmpcController(k1, comfort=ComfortSettings(reciprocal=True))
+    # The smooth curve keeps working without a hold ("auto" switches it off).
+    assert RtiController(k1, recruitment="smooth").comfort is None
 
 
 def test_effort_matrix_couples_antagonists_only_and_stays_convex():

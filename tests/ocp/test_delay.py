@@ -6,9 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from emsmpc.controllers.base import Measurement
+from emsmpc.controllers.delay_estimation import DelayEstimation, OnlineDelayEstimator
 from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.rti import RtiController
-from emsmpc.ocp.delay import DelayPredictor, applied_over_last_sample, delay_split, in_flight
+from emsmpc.ocp.delay import (
+    DelayPredictor,
+    applied_over_last_sample,
+    delay_split,
+    in_flight,
+    in_flight_durations,
+)
 from emsmpc.ocp.integrators import default_substeps
 from emsmpc.sim.plant import Plant
 
@@ -69,6 +77,70 @@ def test_the_prediction_through_the_commands_in_flight_matches_the_delayed_plant
     # the prediction is off by far more
     wrong = pred(samples[k], np.zeros((pred.n_in_flight, m.nu)), m.p_nominal)
     assert np.abs(wrong[2:] - want[2:]).max() > 0.02
+
+
+def test_segments_of_run_time_durations_are_the_fixed_prediction():
+    """The predictor whose delay is an input (an online estimate) gives the fixed one's
+    prediction for every delay up to its maximum, and the filter whose fraction is an
+    input the fixed filter's update."""
+    from emsmpc.ocp import problems
+
+    k1 = problems.k1()
+    m = k1.model.variant(recruitment="piecewise")
+    x = m.state(q=[np.radians(60.0)], qd=[0.3], a=0.2)
+    var = DelayPredictor(m, k1.dt, 0.05, 2, max_delay_s=0.14)
+    for delay in (0.013, 0.04, 0.05, 0.1, 0.14):
+        fixed = DelayPredictor(m, k1.dt, delay, 2)
+        n, f = delay_split(delay, k1.dt)
+        fl = in_flight(list(COMMANDS), n, f)
+        want = fixed(x, fl, m.p_nominal)
+        got = var(x, fl, m.p_nominal, delay)
+        # The same RK4 steps except where the fixed predictor takes fewer on a fraction.
+        assert np.abs(got - want).max() < (1e-12 if f == 0 else 1e-5), delay
+    assert np.array_equal(in_flight_durations(0.05, 0.02, 4), [0.0, 0.01, 0.02, 0.02])
+    with pytest.raises(ValueError, match="needs 4 segments"):
+        in_flight_durations(0.07, 0.02, 3)
+    fixed_ekf = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1,
+                               delay_fraction=0.5)
+    var_ekf = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1,
+                             variable_delay=True)
+    meas = Measurement(0.02, x[:1] + 0.01, x[1:2])
+    U = COMMANDS[:2]
+    for e in (fixed_ekf, var_ekf):
+        e.reset(x)
+    a = fixed_ekf.update(U, meas)
+    b = var_ekf.update(U, meas, delay_fraction=0.5)
+    np.testing.assert_allclose(b.x_hat, a.x_hat, atol=1e-9)
+    np.testing.assert_allclose(var_ekf.P, fixed_ekf.P, atol=1e-9)
+    with pytest.raises(Exception, match="build it with variable_delay=True"):
+        fixed_ekf.update(U, meas, delay_fraction=0.25)
+
+
+def test_the_bank_of_predictors_finds_the_delay_of_a_plant_equal_to_its_model(k1):
+    """Open loop on the K1 model as its own plant, 70 ms late, the estimator told 50 ms
+    and fed the exact state: after 3 s of varied commands the estimate is within 3 ms
+    of 70 (candidates 10 to 90 ms: spread 0.8), and the best candidate is the nearest."""
+    m = k1.model.variant(recruitment="piecewise", fatigue=False)
+    plant = Plant(m, dt=k1.dt, delay_s=0.07)
+    x0 = m.state(q=[np.radians(70.0)], qd=[0.0], a=0.0)
+    plant.reset(x0)
+    est = OnlineDelayEstimator(m, k1.dt, 0.05, 1, np.array([0.01, 0.1]),
+                               DelayEstimation(spread=0.8, smoothing_s=0.0, warmup_s=0.5))
+    est.reset(x0)
+    rng = np.random.default_rng(3)
+    hist = [np.zeros(2)] * est.max_history
+    x_prev = x0
+    for k in range(150):
+        u = np.where(rng.random(2) < 0.5, 0.2 + 0.3 * rng.random(2), 0.0) if k % 10 == 0 \
+            else hist[-1]
+        step = plant.step(u)
+        hist.append(u)
+        y = step.x[-1][:2]
+        # The posterior a perfect estimator would have: the plant's own state.
+        est.update(x_prev, m.p_nominal, hist, y)
+        x_prev = step.x[-1]
+    assert abs(est.estimate_s - 0.07) < 0.003, est.estimate_s
+    assert int(np.argmin(est.scores)) == int(np.argmin(np.abs(est.candidates_s - 0.07)))
 
 
 def test_the_estimator_driven_by_the_delayed_input_follows_the_delayed_plant(k1):
@@ -156,9 +228,21 @@ def test_delay_options_are_checked(k1):
         problems.k1(delay_s=0.3)
     with pytest.raises(Exception, match=r"delay_s must be a finite number in \[0, 0.25\] s"):
         RtiController(k1, delay_s=-0.01)
-    ekf = DisturbanceEKF.from_problem(k1)
+    ctrl = RtiController(k1)
+    ekf = DisturbanceEKF.from_problem(k1, model=ctrl.response)
     with pytest.raises(Exception, match="does not match delay_s"):
         RtiController(k1, delay_s=0.05, estimator=ekf)
+    with pytest.raises(Exception, match="the estimator's model recruits by the smooth"):
+        RtiController(k1, estimator=DisturbanceEKF.from_problem(k1))
+    with pytest.raises(Exception, match="delay_estimation needs a configured delay_s > 0"):
+        RtiController(k1, delay_estimation=True)
+    with pytest.raises(Exception, match="delay_estimation needs an estimator built with"):
+        RtiController(k1, delay_s=0.05, delay_estimation=True, estimator=DisturbanceEKF
+                      .from_problem(k1, model=ctrl.response, delay_fraction=0.5))
+    with pytest.raises(Exception, match="candidates must be odd"):
+        DelayEstimation(candidates=4)
+    with pytest.raises(Exception, match=r"spread must be in \(0, 1\)"):
+        DelayEstimation(spread=1.5)
 
 
 def test_the_gap_sensitivity_of_a_condensed_collocation_qp_is_first_order_exact():

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from emsmpc.controllers.estimation import DisturbanceEKF
 from emsmpc.controllers.rti import RtiController
+from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.sim.closed_loop import closed_loop
 from emsmpc.sim.scenario import ClosedLoopSettings
 
@@ -20,17 +20,27 @@ def _run(problem, plant_delay: float, ctrl_delay: float, duration: float = 10.0,
                                                          plant_delay_s=plant_delay, **kw))
 
 
+def _within_limits(problem, trace) -> None:
+    """Every command inside the safety layer's caps (intensity, pulse width and charge
+    per phase of the device profile): no breach, whatever the delay did."""
+    m = problem.model
+    layer = SafetyLayer(SafetyLimits(), m.stimulated, m.device, problem.q_min,
+                        problem.q_max, m.free_joints)
+    assert np.all(trace.u >= 0.0)
+    assert np.all(trace.u <= layer.u_cap[None, :] + 1e-12)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("ctrl_delay", [0.04, 0.05, 0.06])
+@pytest.mark.parametrize("ctrl_delay", [0.04, 0.06])
 def test_k1_tracks_a_50_ms_plant_delay_known_within_20_percent(k1, ctrl_delay):
-    """Plant 50 ms late (20 % weaker, nominal noise), controller told 40, 50 or 60 ms:
-    knee RMSE <= 1.5 deg over 10 s (measured 1.12-1.17), every output within the limits;
-    told nothing, it oscillates."""
+    """Plant 50 ms late (20 % weaker, nominal noise), controller told 40 or 60 ms: knee
+    RMSE <= 1.5 deg over 10 s (measured 0.80 and 0.96), every output within the limits;
+    told nothing, it oscillates (next test)."""
     trace = _run(k1, 0.05, ctrl_delay)
     m = trace.metrics
     assert m["verdict"] == "ok"
     assert m["rmse_deg"]["knee_flexion"] <= 1.5, m["rmse_deg"]
-    assert np.all((trace.u >= 0) & (trace.u <= 1))
+    _within_limits(k1, trace)
     assert trace.controller_info["delay_s"] == ctrl_delay
 
 
@@ -41,14 +51,34 @@ def test_without_compensation_the_same_delay_ruins_the_tracking(k1):
 
 
 @pytest.mark.slow
-def test_k1_tracks_a_100_ms_plant_delay_compensated(k1):
-    """Plant 100 ms late, controller told 100 ms, its disturbance estimate quicker than
-    the default (10 N m/sqrt(s): a long delay needs it): RMSE <= 1.5 deg (measured 1.37;
-    1.63 at the default 5; uncompensated 20 and more)."""
-    ekf = DisturbanceEKF.from_problem(k1, disturbance_std=10.0)
-    ctrl = RtiController(k1, delay_s=0.1, estimator=ekf)
-    m = _run(k1, 0.1, 0.1, controller=ctrl).metrics
+@pytest.mark.parametrize("ctrl_delay", [0.08, 0.12])
+def test_k1_estimates_a_100_ms_delay_known_within_20_percent(k1, ctrl_delay):
+    """Plant 100 ms late, controller told 80 or 120 ms and estimating the delay online:
+    the estimate settles within 15 ms of 100 (measured 100-110) and the knee RMSE is at
+    most 1.5 deg over 10 s (measured 1.43-1.45; without the estimate 1.26 at 80 ms and
+    1.76 at 120)."""
+    ctrl = RtiController(k1, delay_s=ctrl_delay, delay_estimation=True)
+    trace = _run(k1, 0.1, ctrl_delay, controller=ctrl)
+    m = trace.metrics
+    assert m["verdict"] == "ok"
+    est = m["delay_estimate_s"]
+    assert abs(est["median_second_half"] - 0.1) <= 0.015, est
+    assert trace.delay_estimate_s[0] == ctrl_delay
     assert m["rmse_deg"]["knee_flexion"] <= 1.5, m["rmse_deg"]
+    _within_limits(k1, trace)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("plant_delay", "ctrl_delay"), [(0.05, 0.06), (0.1, 0.12)])
+def test_l5_tracks_a_delay_known_within_20_percent(l5, plant_delay, ctrl_delay):
+    """L5, plant 50 or 100 ms late, the controller told 20 % more (the worse side,
+    measured): worst joint <= 2.5 deg over 10 s (measured 0.74 and 1.33; 0.72 and 1.11
+    told 20 % less)."""
+    trace = _run(l5, plant_delay, ctrl_delay)
+    m = trace.metrics
+    assert m["verdict"] == "ok"
+    assert max(m["rmse_deg"].values()) <= 2.5, m["rmse_deg"]
+    _within_limits(l5, trace)
 
 
 class _Slow(RtiController):

@@ -200,6 +200,9 @@ class RtiQp:
                 rows = tr.xc_idx[j * m.nx : j * m.nx + m.nq]
                 lbw[rows], ubw[rows] = -np.inf, np.inf
         self._lbw, self._ubw = lbw[self.kept], ubw[self.kept]
+        # Where each stage control u_k sits among the kept variables, (nu, N).
+        self._u_pos = np.searchsorted(self.kept, tr.u_idx)
+        assert np.array_equal(self.kept[self._u_pos], tr.u_idx)
         structure = QpStructure(H_kept, J_pattern, self._stage_structure() if qp == "hpipm"
                                 else None)
         self.structure = structure
@@ -300,12 +303,14 @@ class RtiQp:
         return PreparedQp(w.copy(), g, J_values, q, M, x0, time.perf_counter() - t0, p, S)
 
     def feedback(self, prepared: PreparedQp, x0: np.ndarray,
-                 p: np.ndarray | None = None) -> QpStep:
+                 p: np.ndarray | None = None, u_upper: np.ndarray | None = None) -> QpStep:
         """The feedback phase: the prepared QP with the initial state x0 (nx,) (only the
         initial-state rows x_0 - x0 change, linearly) and, when given, the model
         parameters p (np,) that arrived since the preparation (the disturbance estimate:
         the gap rows move by their sensitivity times the change, to first order),
-        solved."""
+        solved. ``u_upper`` (nu, N), when given, lowers the stage controls' upper bounds
+        for this QP only (the lower of it and the transcription's); a bound below a
+        control's lower bound is raised to it."""
         t0 = time.perf_counter()
         g = prepared.g.copy()
         g[self._init_rows] += prepared.x0 - np.asarray(x0, float)
@@ -315,8 +320,14 @@ class RtiQp:
                 g[self._condenser.gap_rows_c] += np.einsum(
                     "kij,j->ki", prepared.gap_sensitivity, dp)
         w_v = prepared.w[self.kept]
+        ubw = self._ubw
+        if u_upper is not None:
+            ubw = ubw.copy()
+            pos = self._u_pos.ravel()
+            ubw[pos] = np.maximum(np.minimum(ubw[pos], np.asarray(u_upper, float).ravel()),
+                                  self._lbw[pos])
         lo = np.concatenate([self._lbg - g, self._lbw - w_v])
-        hi = np.concatenate([self._ubg - g, self._ubw - w_v])
+        hi = np.concatenate([self._ubg - g, ubw - w_v])
         J_values, q, M = prepared.J_values, prepared.q, prepared.M
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(J_values))
                 and np.all(np.isfinite(q)) and np.all(lo <= hi)):

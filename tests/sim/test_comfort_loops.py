@@ -1,0 +1,56 @@
+"""How bearable the closed loop's stimulation is: the threshold hold and reciprocal
+inhibition on K1 and L5 (plant 20 % weaker, nominal noise)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from emsmpc.controllers.comfort import ComfortSettings
+from emsmpc.controllers.rti import RtiController
+from emsmpc.sim.closed_loop import closed_loop
+from emsmpc.sim.scenario import ClosedLoopSettings
+
+
+def _run(problem, duration: float, **kw):
+    ctrl = RtiController(problem, **kw)
+    return closed_loop(problem, ctrl, ClosedLoopSettings(duration=duration))
+
+
+@pytest.mark.slow
+def test_the_hold_stops_k1_switching_without_touching_the_motion(k1):
+    """The same loop with and without the hold: the plant moves identically (the held
+    channels sit at their threshold, where the muscle recruits nothing), but the
+    switching falls from several per second to at most 0.5 per second per channel
+    (measured 14 -> 0.1), and the knee tracks within 0.74 deg (measured 0.48)."""
+    held = _run(k1, 10.0)
+    free = _run(k1, 10.0, comfort=None)
+    np.testing.assert_allclose(held.q, free.q, atol=1e-9)
+    assert free.metrics["switches_per_s_max"] > 2.0
+    assert held.metrics["switches_per_s_max"] <= 0.5
+    assert held.metrics["rmse_deg"]["knee_flexion"] <= 0.74
+    # The price: the held channels' threshold charge.
+    assert (held.metrics["charge_uc_per_min_total"]
+            > free.metrics["charge_uc_per_min_total"])
+
+
+@pytest.mark.slow
+def test_reciprocal_inhibition_halves_k1_co_contraction(k1):
+    """One side of the knee pair per stage: the co-contraction index falls at least
+    two-fold (measured 0.081 -> 0.030) at the same tracking (within 0.2 deg)."""
+    base = _run(k1, 10.0).metrics
+    recip = _run(k1, 10.0, comfort=ComfortSettings(reciprocal=True)).metrics
+    assert recip["co_contraction_mean"] <= 0.5 * base["co_contraction_mean"]
+    assert (recip["rmse_deg"]["knee_flexion"]
+            <= base["rmse_deg"]["knee_flexion"] + 0.2)
+    assert recip["switches_per_s_max"] <= 0.5
+
+
+@pytest.mark.slow
+def test_l5_switches_at_most_half_a_time_per_second(l5):
+    """L5 over 6 s: every channel switches at most 0.5 times per second (measured 0.17;
+    15.7 with the smooth curve and no hold) while the worst joint stays within 0.9 deg
+    (measured 0.48)."""
+    m = _run(l5, 6.0).metrics
+    assert m["switches_per_s_max"] <= 0.5, m["switches_per_s"]
+    assert max(m["rmse_deg"].values()) <= 0.9, m["rmse_deg"]
