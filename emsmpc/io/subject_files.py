@@ -46,6 +46,10 @@ radians on loading::
     T_rec_s = 50.0                # -> T_rec, s, > 0
     fit_min = 0.2                 # [0, 1)
 
+    [emg.vastus_lateralis]        # optional, one table per EMG channel (its label in
+    group = "knee_extensors"      #   the recording); group: a muscle group name
+    mvc = 4.2e-4                  # > 0, the envelope at MVC in the recording's unit
+
     [seat]                        # optional; any of:
     stiffness_N_per_m = 5.0e4     # -> stiffness, > 0
     damping_Ns_per_m = 300.0      # -> damping, >= 0
@@ -98,6 +102,7 @@ TOML_SECTIONS: tuple[str, ...] = (
     "muscles",
     "electrodes",
     "seat",
+    "emg",
 )
 """Top-level tables a subject file may contain; add new sections here."""
 
@@ -248,6 +253,10 @@ def _from_mapping(
         _table(data.get("seat", {}), "seat", where), "seat", SEAT_FILE_KEYS, where
     )
 
+    # [emg.<channel>] tables: names, keys and values are checked by Subject.
+    emg = {name: _table(spec, f"emg.{name}", where)
+           for name, spec in _table(data.get("emg", {}), "emg", where).items()}
+
     return Subject(
         mass=table["body_mass_kg"],
         height=table["height_m"],
@@ -260,6 +269,7 @@ def _from_mapping(
         muscles=muscles,
         electrodes=electrodes,
         seat=seat,
+        emg=emg,
     )
 
 

@@ -25,7 +25,7 @@ from emsmpc.models.numeric import NumericFunction
 from emsmpc.models.passive import PassiveParameters
 from emsmpc.models.posture import Posture
 from emsmpc.models.seat import SeatParameters
-from emsmpc.models.subject import JOINT_NAMES, Subject
+from emsmpc.models.subject import JOINT_NAMES, EmgChannel, Subject
 
 __all__ = [
     "JOINT_NAMES",
@@ -34,6 +34,7 @@ __all__ = [
     "BiasMethod",
     "DHRow",
     "DeviceProfile",
+    "EmgChannel",
     "KinematicChain",
     "LegModel",
     "LinkInertia",

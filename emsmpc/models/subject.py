@@ -23,6 +23,13 @@ unless they are overridden too, the COM and the inertia follow it (COM =
 com_fraction * L, I = m (r L)^2, L the de Leva length). An overridden COM or
 inertia is used as given.
 
+EMG channels
+------------
+``Subject.emg`` lists the EMG channels of a recording (:class:`EmgChannel`: the
+channel's name as the recording spells it, the muscle group it records and its MVC
+value, the linear envelope at a maximum voluntary contraction in the recording's unit),
+each channel at most once, in the order given.
+
 Muscles and electrodes
 ----------------------
 The muscle defaults are :func:`~emsmpc.models.muscle.default_muscle_parameters`
@@ -62,6 +69,7 @@ from emsmpc.models.muscle import (
 from emsmpc.models.seat import SeatParameters
 
 __all__ = [
+    "EMG_CHANNEL_KEYS",
     "INERTIA_KEYS",
     "JOINT_NAMES",
     "MAX_BODY_MASS_KG",
@@ -77,6 +85,7 @@ __all__ = [
     "SEAT_FILE_KEYS",
     "SEAT_OVERRIDE_KEYS",
     "SEAT_TOML_KEYS",
+    "EmgChannel",
     "FileKey",
     "Subject",
 ]
@@ -113,6 +122,23 @@ OVERRIDE_FILE_NAMES = {
     "inertia_transverse": "inertia_kgm2[2] (transverse)",
 }
 _OVERRIDE_UNITS = {"mass": "kg", "length": "m", "com": "m"}
+
+
+@dataclass(frozen=True)
+class EmgChannel:
+    """One EMG channel of a recording and the muscle group it records.
+
+    Attributes:
+        name: the channel's label in the recording (a CSV/.sto column, a C3D analog label).
+        group: a muscle group of :data:`~emsmpc.models.muscle.MUSCLE_GROUP_NAMES`.
+        mvc: > 0, the channel's linear envelope (high-passed, rectified, low-passed) at a
+            maximum voluntary contraction, in the recording's unit (V in the files emsmpc
+            writes): the excitation is the envelope divided by it.
+    """
+
+    name: str
+    group: str
+    mvc: float
 
 
 class FileKey(NamedTuple):
@@ -161,6 +187,8 @@ SEAT_TOML_KEYS: Mapping[str, str] = MappingProxyType({k.file: k.field for k in S
 """``[seat]`` file key -> :class:`SeatParameters` field it overrides."""
 SEAT_OVERRIDE_KEYS: tuple[str, ...] = tuple(k.field for k in SEAT_FILE_KEYS)
 """Keys of ``Subject.seat``: overridable SeatParameters fields (SI)."""
+EMG_CHANNEL_KEYS: tuple[str, ...] = ("group", "mvc")
+"""Keys of a subject file's ``[emg.<channel>]`` table (both required)."""
 MUSCLES_ALL: str = "all"
 """Key of ``Subject.muscles`` (table ``[muscles.all]``) whose overrides apply to every group."""
 MUSCLE_TABLES: tuple[str, ...] = (MUSCLES_ALL, *MUSCLE_GROUP_NAMES)
@@ -281,6 +309,10 @@ class Subject:
         specified (the problem decides). Stored in the canonical
         ``MUSCLE_GROUP_NAMES`` order, which is the order of the controls,
         whatever order was given.
+    emg : tuple[EmgChannel, ...]
+        The EMG channels of a recording (name, group, MVC), each name at most once, in
+        the order given; empty: no EMG. Mappings ``{"group": ..., "mvc": ...}`` (a
+        subject file's ``[emg.<channel>]`` tables) are accepted per channel name.
     seat : Mapping[str, object]
         Values replacing :class:`~emsmpc.models.seat.SeatParameters` defaults:
         any of ``SEAT_OVERRIDE_KEYS`` (N/m, N s/m, m; ``point_fractions`` a
@@ -306,6 +338,7 @@ class Subject:
     muscles: Mapping[str, Mapping[str, float]] = field(default_factory=_empty_mapping)
     electrodes: tuple[str, ...] | None = None
     seat: Mapping[str, Any] = field(default_factory=_empty_mapping)
+    emg: tuple[EmgChannel, ...] = ()
 
     def __post_init__(self) -> None:
         source = self.source
@@ -341,6 +374,7 @@ class Subject:
         set_(self, "muscles", self._checked_muscles())
         set_(self, "electrodes", self._checked_electrodes())
         set_(self, "seat", self._checked_seat())
+        set_(self, "emg", self._checked_emg())
         # Ranges and relations between fields are the parameter classes' to check.
         self.muscle_parameters()
         self.seat_parameters()
@@ -505,6 +539,60 @@ class Subject:
         # Canonical order: the controls follow MUSCLE_GROUP_NAMES, not the file.
         return tuple(g for g in MUSCLE_GROUP_NAMES if g in seen)
 
+    def _checked_emg(self) -> tuple[EmgChannel, ...]:
+        where = describe_source(self.source)
+        given = self.emg
+        if isinstance(given, Mapping):  # name -> {"group": ..., "mvc": ...} or EmgChannel
+            items = []
+            for name, spec in given.items():
+                if isinstance(spec, EmgChannel):
+                    items.append(spec)
+                    continue
+                if not isinstance(spec, Mapping):
+                    raise SubjectError(
+                        f"emg.{name} must be a table with group and mvc, got {spec!r}{where}"
+                    )
+                unknown = [k for k in spec if k not in EMG_CHANNEL_KEYS]
+                if unknown:
+                    raise SubjectError(
+                        f"emg.{name}.{unknown[0]} is not a known key; allowed: "
+                        f"{', '.join(EMG_CHANNEL_KEYS)}{where}"
+                    )
+                for key in EMG_CHANNEL_KEYS:
+                    if key not in spec:
+                        raise SubjectError(f"emg.{name}.{key} is missing (required){where}")
+                items.append(EmgChannel(name, spec["group"], spec["mvc"]))
+            given = tuple(items)
+        if isinstance(given, (str, bytes)) or not _is_list_like(given):
+            raise SubjectError(
+                f"emg must be a sequence of EmgChannel (or a table per channel), got "
+                f"{given!r}{where}"
+            )
+        checked: list[EmgChannel] = []
+        seen: set[str] = set()
+        for ch in given:
+            if not isinstance(ch, EmgChannel):
+                raise SubjectError(f"emg entries must be EmgChannel, got {ch!r}{where}")
+            if not isinstance(ch.name, str) or not ch.name.strip() or "," in ch.name:
+                raise SubjectError(
+                    f"emg channel names must be non-empty texts without commas, got "
+                    f"{ch.name!r}{where}"
+                )
+            if ch.name in seen:
+                raise SubjectError(
+                    f"emg.{ch.name} is given twice; each channel at most once{where}"
+                )
+            seen.add(ch.name)
+            if ch.group not in MUSCLE_GROUP_NAMES:
+                raise SubjectError(
+                    f"emg.{ch.name}.group must be one of {', '.join(MUSCLE_GROUP_NAMES)}, got "
+                    f"{ch.group!r}{where}"
+                )
+            mvc = positive(ch.mvc, f"emg.{ch.name}.mvc", "(the recording's unit)",
+                           error=SubjectError, source=self.source)
+            checked.append(EmgChannel(ch.name, ch.group, mvc))
+        return tuple(checked)
+
     def _checked_seat(self) -> Mapping[str, Any]:
         where = describe_source(self.source)
         seat = self.seat
@@ -567,6 +655,7 @@ class Subject:
                 tuple((g, tuple(v.items())) for g, v in self.muscles.items()),
                 self.electrodes,
                 tuple(self.seat.items()),
+                self.emg,
             )
         )
 
@@ -586,6 +675,7 @@ class Subject:
                 {g: dict(v) for g, v in self.muscles.items()},
                 self.electrodes,
                 dict(self.seat),
+                self.emg,
             ),
         )
 
