@@ -9,8 +9,44 @@ Uses the model's forward kinematics, never a controller; files are read in
   from a static trial, the sensor-to-OpenSim rotation and the heading correction.
 - :class:`ImuInverseKinematics`: the per-frame weighted orientation fit (compiled CasADi).
 - :class:`ImuJointAngles`: one frame at a time, for streams and file replay.
+
+EMG -> excitation -> activation, CEINMS-style (:mod:`emsmpc.sensing.emg`):
+
+- :func:`process_emg`: a whole recording (zero-phase envelope) -> :class:`EmgResult`.
+- :class:`EmgActivation`: a stream, causal, ``update(t, samples, pulses) ->``
+  :class:`EmgEstimate` (volitional activation per muscle group).
+- the stages: :class:`PulseArtefactFilter` (blanking, pulse-interval templates),
+  :class:`OnlineEnvelope` / :func:`envelope_offline`, :class:`ActivationDynamics` /
+  :func:`activation_offline` (CEINMS's recursion and shape, :class:`ActivationParameters`).
 """
 
+from emsmpc.sensing.emg import (
+    EmgActivation,
+    EmgBlock,
+    EmgEstimate,
+    EmgResult,
+    EmgSettings,
+    process_emg,
+)
+from emsmpc.sensing.emg_activation import (
+    ActivationDynamics,
+    ActivationParameters,
+    ActivationSamples,
+    activation_offline,
+    activation_shape,
+)
+from emsmpc.sensing.emg_artefacts import (
+    ArtefactSettings,
+    PulseArtefactFilter,
+    pulse_train,
+    pulses_from_commands,
+)
+from emsmpc.sensing.emg_filters import (
+    MIN_SAMPLE_RATE_HZ,
+    EnvelopeSettings,
+    OnlineEnvelope,
+    envelope_offline,
+)
 from emsmpc.sensing.imu_ik import IkResult, ImuInverseKinematics
 from emsmpc.sensing.imu_setup import (
     DEFAULT_BASE_IMU,
@@ -32,15 +68,34 @@ __all__ = [
     "DEFAULT_BASE_IMU",
     "DEFAULT_HEADING_AXIS",
     "DEFAULT_SENSOR_TO_OPENSIM",
+    "MIN_SAMPLE_RATE_HZ",
     "QUATERNION_NORM_TOLERANCE",
     "SEATED_POSE_DEG",
+    "ActivationDynamics",
+    "ActivationParameters",
+    "ActivationSamples",
+    "ArtefactSettings",
+    "EmgActivation",
+    "EmgBlock",
+    "EmgEstimate",
+    "EmgResult",
+    "EmgSettings",
+    "EnvelopeSettings",
     "IkResult",
     "ImuCalibration",
     "ImuFrame",
     "ImuInverseKinematics",
     "ImuJointAngles",
     "Measurement",
+    "OnlineEnvelope",
+    "PulseArtefactFilter",
+    "activation_offline",
+    "activation_shape",
     "calibrate",
+    "envelope_offline",
+    "process_emg",
+    "pulse_train",
+    "pulses_from_commands",
     "quaternions_from_rotations",
     "rotations_from_quaternions",
     "segment_rotations",

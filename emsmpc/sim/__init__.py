@@ -5,6 +5,7 @@
 """
 
 from emsmpc.sim.closed_loop import ClosedLoopTrace, closed_loop, metrics
+from emsmpc.sim.emg_sensors import SyntheticEmg, SyntheticEmgSettings
 from emsmpc.sim.imu_sensors import ImuMeasurement, ImuSensorModel
 from emsmpc.sim.plant import Plant, PlantStep
 from emsmpc.sim.scenario import (
@@ -32,6 +33,8 @@ __all__ = [
     "NoiseCase",
     "Plant",
     "PlantStep",
+    "SyntheticEmg",
+    "SyntheticEmgSettings",
     "closed_loop",
     "metrics",
 ]
