@@ -15,6 +15,7 @@
                     [--out DIR] [--quiet]
     emsmpc ik --orientations FILE.sto [--calibration FILE.sto] [--side r|l]
               [--subject FILE] [--pose-deg A,B,C,D,E] [--out DIR]
+    emsmpc emg --file FILE --subject FILE [--pulses FILE.csv] [--out DIR]
     emsmpc demo [--out DIR] [--duration S] [--exercise FILE] [--subject FILE]
 
 Exit codes: 0 success; 1 the job ran but did not succeed (solver failed, exercise not
@@ -487,6 +488,46 @@ def _ik(args: argparse.Namespace) -> int:
     return 0
 
 
+def _emg(args: argparse.Namespace) -> int:
+    """``emsmpc emg``: a recording -> excitations, activations, a plot and a summary."""
+    from emsmpc.io.emg_files import (
+        emg_summary_text,
+        read_emg,
+        read_pulses,
+        write_emg_results,
+    )
+    from emsmpc.io.subject_files import load_subject
+    from emsmpc.sensing.emg import process_emg
+
+    subject = load_subject(args.subject)
+    if not subject.emg:
+        raise ConfigError(f"subject file {args.subject} has no [emg] table: it names the "
+                          "recording's channels, their muscle groups and MVC values")
+    recording = read_emg(args.file)
+    samples = recording.select(subject.emg)
+    pulses = read_pulses(args.pulses) if args.pulses else None
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
+    res = process_emg(recording.time, samples, subject.emg, pulses=pulses)
+    text = emg_summary_text(res, str(args.file))
+    print(text)
+    paths = write_emg_results(out, res)
+    (out / "summary.txt").write_text(text + "\n")
+    paths.append(out / "summary.txt")
+    try:
+        from emsmpc.io.emg_plots import plot_emg
+
+        paths.append(plot_emg(res, out / "emg.png", f"EMG {args.file}"))
+    except ModuleNotFoundError as exc:  # matplotlib is an optional extra
+        print(f"emsmpc emg: warning: plot not written: {exc}", file=sys.stderr)
+    for path in paths:
+        print(f"{path} written")
+    return 0
+
+
 #: What ``emsmpc bench`` runs by default, in this order (638 s measured on 2 cores); the
 #: other scripts of benchmarks/ run when named (offline_solve alone took 498 s).
 BENCH_DEFAULT = ("phases", "mpc_step", "scaling", "peers", "headline")
@@ -728,6 +769,28 @@ def build_parser() -> argparse.ArgumentParser:
                    help="directory for the files (default: %(default)s)")
     k.add_argument("--quiet", action="store_true", help="no progress lines")
     k.set_defaults(func=_ik)
+
+    e = sub.add_parser(
+        "emg",
+        help="EMG as CEINMS processes it: excitations and activations of a recording "
+        "(CSV, OpenSim .sto/.mot, C3D), stimulation artefacts removed",
+        description="Reads the recording's channels named in the subject file's [emg] "
+        "table (channel -> muscle group, MVC), removes the artefacts and M-waves of the "
+        "pulses in --pulses (blanking, pulse-interval templates), and computes the "
+        "volitional excitation (high-pass 30 Hz, rectification, low-pass 6 Hz, / MVC; "
+        "zero phase) and the activation (CEINMS's activation dynamics). Writes "
+        "excitations.csv, activations.csv, summary.txt and emg.png to --out.",
+    )
+    e.add_argument("--file", required=True, metavar="FILE",
+                   help="the recording: .csv (time_s + channels), .sto/.mot, or .c3d "
+                   "(analog channels; needs the c3d extra)")
+    e.add_argument("--subject", required=True, metavar="FILE",
+                   help="subject TOML file with an [emg] table")
+    e.add_argument("--pulses", metavar="FILE",
+                   help="stimulation pulses: a CSV with columns time_s, group")
+    e.add_argument("--out", metavar="DIR", default="emsmpc-out/emg",
+                   help="directory for the files (default: %(default)s)")
+    e.set_defaults(func=_emg)
 
     dm = sub.add_parser(
         "demo",

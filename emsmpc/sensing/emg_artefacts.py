@@ -18,7 +18,10 @@ of methods; see docs/emg.md.) Per channel, for the interval that starts at each 
 2. **blanking**: the samples within ``blank_s`` of the pulse (the artefact, too large
    and too variable to subtract) are held at the last value before the pulse and marked
    as not counting (mask 0); the envelope skips them
-   (:mod:`emsmpc.sensing.emg_filters`).
+   (:mod:`emsmpc.sensing.emg_filters`). The first interval of a pulse train, which has
+   no template yet, is blanked up to ``template_s`` (its evoked part is unknown).
+   Offsets beyond every earlier interval's length (the train has stopped) pass
+   unchanged.
 
 Only past intervals enter the template, so the filter is causal and runs sample by
 sample or in blocks with the same result (:class:`PulseArtefactFilter`). A pulse acts
@@ -178,6 +181,8 @@ class PulseArtefactFilter:
             evoked[idx] = mean
             clean[idx] = (x[inside] - mean) * scale
         blank = t < self._pulse + self.settings.blank_s - _TIME_TOLERANCE_S
+        if self.settings.template_pulses > 0 and not np.any(self._row_len):
+            blank |= inside  # the first interval: no template yet, its evoked part unknown
         clean[blank] = self._hold
         mask = np.where(blank, 0.0, 1.0)
         return CleanedSamples(clean, mask, evoked)

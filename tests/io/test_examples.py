@@ -41,6 +41,15 @@ IMU_FILES: dict[str, str] = {
     "imu/seated_static.sto": "--calibration examples/imu/seated_static.sto",
     "imu/make_recording.py": "python examples/imu/make_recording.py",
 }
+#: The EMG example (a synthetic recording, its pulses, the subject with the [emg] table,
+#: the script that made them) and how each is used; ``emsmpc emg`` on it is tested in
+#: tests/cli/test_emg_cli.py.
+EMG_FILES: dict[str, str] = {
+    "emg/recording.csv": "emsmpc emg --file examples/emg/recording.csv",
+    "emg/subject.toml": "--subject examples/emg/subject.toml",
+    "emg/pulses.csv": "--pulses examples/emg/pulses.csv",
+    "emg/make_recording.py": "python examples/emg/make_recording.py",
+}
 #: Files under examples/ that are documentation, not examples.
 DOCUMENTS: tuple[str, ...] = ("README.md",)
 #: The folders of the two kinds of example.
@@ -85,7 +94,8 @@ def _shipped() -> list[str]:
 
 def test_every_file_under_examples_is_in_the_table():
     unlisted = [f for f in _shipped()
-                if f not in MEANT_FOR and f not in DOCUMENTS and f not in IMU_FILES]
+                if f not in MEANT_FOR and f not in DOCUMENTS and f not in IMU_FILES
+                and f not in EMG_FILES]
     assert not unlisted, (
         f"examples/ ships {unlisted} without saying which problems they are meant for: add "
         "them to MEANT_FOR in tests/io/test_examples.py (and to examples/README.md)"
@@ -115,9 +125,10 @@ def _command(problem: str, exercise: str | None, subject: str | None) -> str:
     return " ".join(words)
 
 
-def test_readme_describes_the_imu_files_and_how_to_use_them():
+@pytest.mark.parametrize("files", [IMU_FILES, EMG_FILES], ids=["imu", "emg"])
+def test_readme_describes_the_sensor_files_and_how_to_use_them(files):
     text = (EXAMPLES / "README.md").read_text()
-    for name, command in IMU_FILES.items():
+    for name, command in files.items():
         assert name in set(_shipped()), name
         assert f"`{name}`" in text, f"examples/README.md does not describe {name}"
         assert command in text, f"examples/README.md does not show {command!r}"

@@ -102,7 +102,8 @@ def test_template_subtraction_cancels_a_repeating_waveform_exactly():
     assert np.max(np.abs(out.cleaned[20:])) < 1e-12
     np.testing.assert_allclose(out.evoked[20:], x[20:], atol=1e-12)
     assert np.all(out.mask[20:22] == 0) and np.all(out.mask[22:40] == 1)
-    np.testing.assert_allclose(out.cleaned[2:20], x[2:20])  # no template yet: unchanged
+    # The first interval has no template: blanked whole, held at the value before it.
+    assert np.all(out.mask[:20] == 0) and np.all(out.cleaned[:20] == 0.0)
     assert f.pulses_seen == 10
 
 
