@@ -178,26 +178,19 @@ def _group_matrix(channels: Sequence[EmgChannel], groups: Sequence[str]) -> np.n
     return W / W.sum(axis=0, keepdims=True)
 
 
-def _artefact_filters(channels: Sequence[EmgChannel], fs: float, settings: ArtefactSettings,
-                      pulses: Mapping[str, np.ndarray]) -> list[PulseArtefactFilter | None]:
-    out: list[PulseArtefactFilter | None] = []
-    for ch in channels:
-        if ch.group in pulses:
-            f = PulseArtefactFilter(fs, settings)
-            f.add_pulses(pulses[ch.group])
-            out.append(f)
-        else:
-            out.append(None)
-    return out
+def _group_filter(channels: Sequence[EmgChannel], group: str, fs: float,
+                  settings: ArtefactSettings) -> tuple[np.ndarray, PulseArtefactFilter]:
+    """(the group's channel columns, one artefact filter for them all)."""
+    cols = np.array([c for c, ch in enumerate(channels) if ch.group == group])
+    return cols, PulseArtefactFilter(fs, settings, n_channels=cols.size)
 
 
-def _clean(filters: Sequence[PulseArtefactFilter | None], t: np.ndarray,
+def _clean(filters: Mapping[str, tuple[np.ndarray, PulseArtefactFilter]], t: np.ndarray,
            x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     cleaned, mask, evoked = x.copy(), np.ones_like(x), np.zeros_like(x)
-    for c, f in enumerate(filters):
-        if f is not None:
-            part = f.process(t, x[:, c])
-            cleaned[:, c], mask[:, c], evoked[:, c] = part.cleaned, part.mask, part.evoked
+    for cols, f in filters.values():
+        part = f.process(t, x[:, cols])
+        cleaned[:, cols], mask[:, cols], evoked[:, cols] = part.cleaned, part.mask, part.evoked
     return cleaned, mask, evoked
 
 
@@ -236,7 +229,10 @@ def process_emg(
     fs = check_sample_rate(sampling_rate(tt), "the sampling rate")
     groups = channel_groups(chans)
     used = _checked_pulses(pulses, groups)
-    cleaned, mask, evoked = _clean(_artefact_filters(chans, fs, s.artefacts, used), tt, x)
+    filters = {g: _group_filter(chans, g, fs, s.artefacts) for g in used}
+    for g, (_, f) in filters.items():
+        f.add_pulses(used[g])
+    cleaned, mask, evoked = _clean(filters, tt, x)
     mvc = np.array([c.mvc for c in chans])
     exc = envelope_offline(cleaned, fs, mvc, s.envelope, mask)
     evoked_exc = envelope_offline(evoked, fs, mvc, s.envelope, mask, upper=None)
@@ -325,11 +321,13 @@ class EmgActivation:
         m = len(self.channels)
         self._W = _group_matrix(self.channels, self.groups)
         mvc = np.array([c.mvc for c in self.channels])
-        self._envelope = OnlineEnvelope(self.fs_hz, m, mvc, self.settings.envelope)
-        self._evoked_envelope = OnlineEnvelope(self.fs_hz, m, mvc, self.settings.envelope,
-                                               upper=None)
+        # One envelope for the volitional (columns :m, clipped at 1) and the evoked
+        # (columns m:, not clipped) parts: one filter call per stage.
+        self._envelope = OnlineEnvelope(self.fs_hz, 2 * m, np.concatenate([mvc, mvc]),
+                                        self.settings.envelope,
+                                        upper=np.concatenate([np.ones(m), np.full(m, np.inf)]))
         self._activation = ActivationDynamics(self.settings.activation, m)
-        self._filters: list[PulseArtefactFilter | None] = [None] * m
+        self._filters: dict[str, tuple[np.ndarray, PulseArtefactFilter]] = {}
         self._last_t = -math.inf
         G = len(self.groups)
         self.last = EmgEstimate(math.nan, self.groups, np.full(G, math.nan), np.zeros(m),
@@ -342,12 +340,10 @@ class EmgActivation:
         """Announce stimulation pulses, group -> times (s), before their samples arrive
         (groups without an EMG channel are ignored)."""
         for group, times in _checked_pulses(pulses, self.groups).items():
-            for c, ch in enumerate(self.channels):
-                if ch.group != group:
-                    continue
-                if self._filters[c] is None:
-                    self._filters[c] = PulseArtefactFilter(self.fs_hz, self.settings.artefacts)
-                self._filters[c].add_pulses(times)  # type: ignore[union-attr]
+            if group not in self._filters:
+                self._filters[group] = _group_filter(self.channels, group, self.fs_hz,
+                                                     self.settings.artefacts)
+            self._filters[group][1].add_pulses(times)
 
     def _times(self, t: float | np.ndarray, n: int) -> np.ndarray:
         tt = np.asarray(t, dtype=float)
@@ -391,8 +387,9 @@ class EmgActivation:
         if pulses:
             self.add_pulses(pulses)
         cleaned, mask, evoked = _clean(self._filters, tt, x)
-        exc = self._envelope.process(cleaned, mask)
-        evoked_exc = self._evoked_envelope.process(evoked, mask)
+        m = len(self.channels)
+        both = self._envelope.process(np.hstack([cleaned, evoked]), np.hstack([mask, mask]))
+        exc, evoked_exc = both[:, :m], both[:, m:]
         act = self._activation.push(tt, exc)
         self._last_t = float(tt[-1])
         ga = act.a @ self._W

@@ -96,19 +96,23 @@ class CleanedSamples:
 
 
 class PulseArtefactFilter:
-    """The artefact stage of one channel (module docstring).
+    """The artefact stage of the k channels that share one pulse train (module
+    docstring); each channel gets its own template.
 
     Args:
         fs_hz: Hz, the EMG's sampling rate.
         settings: the windows and the template length (default :class:`ArtefactSettings`).
+        n_channels: k, the channels filtered together (samples (n,) for k = 1, else (n, k)).
     """
 
-    def __init__(self, fs_hz: float, settings: ArtefactSettings | None = None) -> None:
+    def __init__(self, fs_hz: float, settings: ArtefactSettings | None = None,
+                 n_channels: int = 1) -> None:
         self.settings = settings or ArtefactSettings()
         self.fs_hz = check_sample_rate(fs_hz)
+        self.n_channels = integer(n_channels, "n_channels", low=1)
         self._length = max(1, round(self.settings.template_s * self.fs_hz))
         n = self.settings.template_pulses
-        self._rows = np.zeros((n, self._length))
+        self._rows = np.zeros((n, self._length, self.n_channels))
         self._row_len = np.zeros(n, dtype=int)
         self.reset()
 
@@ -117,12 +121,12 @@ class PulseArtefactFilter:
         self._rows[:] = 0.0
         self._row_len[:] = 0
         self._head = 0
-        self._current = np.zeros(self._length)
+        self._current = np.zeros((self._length, self.n_channels))
         self._offset = 0          # samples since the current interval's pulse
         self._pulse: float | None = None  # the current interval's pulse time
         self._pending: list[float] = []
-        self._hold = 0.0          # the cleaned value blanked samples are held at
-        self._last_clean = 0.0
+        self._hold = np.zeros(self.n_channels)  # the value blanked samples are held at
+        self._last_clean = np.zeros(self.n_channels)
         self._last_t = -math.inf
         self.pulses_seen = 0
 
@@ -152,7 +156,7 @@ class PulseArtefactFilter:
             self._rows[self._head] = self._current
             self._row_len[self._head] = min(self._offset, self._length)
             self._head = (self._head + 1) % n
-        self._current = np.zeros(self._length)
+        self._current = np.zeros((self._length, self.n_channels))
         self._offset = 0
         self._pulse = pulse
         self._hold = self._last_clean
@@ -160,41 +164,44 @@ class PulseArtefactFilter:
 
     def _segment(self, t: np.ndarray, x: np.ndarray) -> CleanedSamples:
         """Samples of one interval (or before the first pulse)."""
-        n = x.size
+        n = x.shape[0]
         if self._pulse is None:
-            return CleanedSamples(x.copy(), np.ones(n), np.zeros(n))
+            return CleanedSamples(x.copy(), np.ones_like(x), np.zeros_like(x))
         o = self._offset + np.arange(n)
         inside = o < self._length
         oi = o[inside]
         self._current[oi] = x[inside]
         self._offset += n
-        evoked = np.zeros(n)
+        evoked = np.zeros_like(x)
         clean = x.copy()
         if self.settings.template_pulses > 0 and oi.size:
             valid = self._row_len[:, None] > oi[None, :]
             count = valid.sum(axis=0)
-            sums = (self._rows[:, oi] * valid).sum(axis=0)
-            have = count > 0
-            mean = np.where(have, sums / np.maximum(count, 1), 0.0)
-            scale = np.where(have, 1.0 / np.sqrt(1.0 + 1.0 / np.maximum(count, 1)), 1.0)
-            idx = np.flatnonzero(inside)
-            evoked[idx] = mean
-            clean[idx] = (x[inside] - mean) * scale
+            sums = np.einsum("rok,ro->ok", self._rows[:, oi], valid)
+            have = (count > 0)[:, None]
+            c = np.maximum(count, 1)[:, None]
+            mean = np.where(have, sums / c, 0.0)
+            scale = np.where(have, 1.0 / np.sqrt(1.0 + 1.0 / c), 1.0)
+            evoked[inside] = mean
+            clean[inside] = (x[inside] - mean) * scale
         blank = t < self._pulse + self.settings.blank_s - _TIME_TOLERANCE_S
         if self.settings.template_pulses > 0 and not np.any(self._row_len):
             blank |= inside  # the first interval: no template yet, its evoked part unknown
         clean[blank] = self._hold
-        mask = np.where(blank, 0.0, 1.0)
+        mask = np.repeat(np.where(blank, 0.0, 1.0)[:, None], self.n_channels, axis=1)
         return CleanedSamples(clean, mask, evoked)
 
     def process(self, t: np.ndarray, x: np.ndarray) -> CleanedSamples:
-        """The next n samples x (n,) at times t (n,) s (increasing, after the previous
-        call's): cleaned, mask and evoked, each (n,)."""
+        """The next n samples x ((n,) for one channel, else (n, k)) at times t (n,) s
+        (increasing, after the previous call's): cleaned, mask and evoked, each shaped
+        like x."""
         tt = np.asarray(t, dtype=float).reshape(-1)
-        xx = np.asarray(x, dtype=float).reshape(-1)
-        if tt.shape != xx.shape:
-            raise ConfigError(f"t and x must have the same shape (n,), got {tt.shape} and "
-                              f"{xx.shape}")
+        given = np.asarray(x, dtype=float)
+        if given.shape not in ((tt.size,), (tt.size, self.n_channels)) or (
+                given.ndim == 1 and self.n_channels != 1):
+            raise ConfigError(f"x must have shape ({tt.size}, {self.n_channels}) (or "
+                              f"({tt.size},) for one channel) like t, got {given.shape}")
+        xx = given.reshape(tt.size, self.n_channels)
         parts: list[CleanedSamples] = []
         start = 0
         while start < tt.size:
@@ -211,17 +218,21 @@ class PulseArtefactFilter:
             else:
                 stop = tt.size
             part = self._segment(tt[start:stop], xx[start:stop])
-            self._last_clean = float(part.cleaned[-1])
+            self._last_clean = part.cleaned[-1].copy()
             parts.append(part)
             start = stop
         if tt.size:
             self._last_t = float(tt[-1])
+        shape = given.shape
         if not parts:
-            z = np.zeros(0)
+            z = np.zeros(shape)
             return CleanedSamples(z, z.copy(), z.copy())
-        return CleanedSamples(np.concatenate([p.cleaned for p in parts]),
-                              np.concatenate([p.mask for p in parts]),
-                              np.concatenate([p.evoked for p in parts]))
+        if len(parts) == 1:
+            p = parts[0]
+            return CleanedSamples(p.cleaned.reshape(shape), p.mask.reshape(shape),
+                                  p.evoked.reshape(shape))
+        return CleanedSamples(*(np.concatenate([getattr(p, k) for p in parts]).reshape(shape)
+                                for k in ("cleaned", "mask", "evoked")))
 
 
 def pulse_train(t_start: float, t_end: float, frequency_hz: float) -> np.ndarray:

@@ -177,7 +177,8 @@ class OnlineEnvelope:
         n_channels: m, the number of channels.
         mvc: (m,) or one number, the envelope at MVC in the recording's unit.
         settings: the filters (default :class:`EnvelopeSettings`).
-        upper: the excitation is clipped to [0, upper] (None: to [0, inf)).
+        upper: the excitation is clipped to [0, upper] (None: to [0, inf)); one number
+            or (m,).
 
     The filters start at rest (zero input so far): the envelope rises from 0 over the
     first ~0.1 s. :meth:`process` carries every filter state across calls.
@@ -189,7 +190,7 @@ class OnlineEnvelope:
         n_channels: int,
         mvc: np.ndarray | float = 1.0,
         settings: EnvelopeSettings | None = None,
-        upper: float | None = 1.0,
+        upper: float | np.ndarray | None = 1.0,
     ) -> None:
         self.settings = settings or EnvelopeSettings()
         self.upper = upper
@@ -204,20 +205,22 @@ class OnlineEnvelope:
         """Filters back at rest (the mask's low-pass at its steady state for 'all kept')."""
         m = self.n_channels
         self._zi_hp = np.zeros((self._hp.shape[0], 2, m))
-        self._zi_rect = np.zeros((self._lp.shape[0], 2, m))
-        self._zi_mask = signal.sosfilt_zi(self._lp)[:, :, None] * np.ones((1, 1, m))
+        # One low-pass call for LP(|x| m) (columns :m, at rest) and LP(m) (columns m:).
+        self._zi_lp = np.concatenate(
+            [np.zeros((self._lp.shape[0], 2, m)),
+             signal.sosfilt_zi(self._lp)[:, :, None] * np.ones((1, 1, m))], axis=2)
 
     def process(self, x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """(n, m) excitation in [0, 1] of the next n samples x (n, m), raw, in the
         recording's unit; mask (n, m): 1 counts, 0 blanked (None: all count)."""
         arr = _checked_samples(x, self.n_channels, "x")
         hp, self._zi_hp = signal.sosfilt(self._hp, arr, axis=0, zi=self._zi_hp)
-        rect = np.abs(hp)
         w = (np.ones_like(arr) if mask is None
              else _checked_samples(mask, self.n_channels, "mask"))
-        num, self._zi_rect = signal.sosfilt(self._lp, rect * w, axis=0, zi=self._zi_rect)
-        den, self._zi_mask = signal.sosfilt(self._lp, w, axis=0, zi=self._zi_mask)
-        env = num / np.maximum(den, self.settings.mask_floor)
+        both, self._zi_lp = signal.sosfilt(self._lp, np.hstack([np.abs(hp) * w, w]), axis=0,
+                                           zi=self._zi_lp)
+        m = self.n_channels
+        env = both[:, :m] / np.maximum(both[:, m:], self.settings.mask_floor)
         return np.clip(env / self.mvc, 0.0, self.upper)
 
 
