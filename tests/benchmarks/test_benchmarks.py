@@ -131,3 +131,12 @@ def test_ik_rate_quick(tmp_path):
     for r in data["ours"].values():
         assert r["ms"]["median"] > 0 and r["ms"]["n"] == data["frames"] - 20
     assert (tmp_path / "ik_rate_quick.md").read_text().startswith("# IMU inverse kinematics")
+
+
+def test_emg_rate_quick(tmp_path):
+    data = run_quick("emg_rate", tmp_path)
+    assert [r["block"] for r in data["blocks"]] == [1, 10, 40, 200]
+    for r in data["blocks"]:
+        assert r["call_ms"]["n"] > 0 and r["call_ms"]["median"] > 0
+    assert data["offline_us_per_sample"] > 0
+    assert (tmp_path / "emg_rate_quick.md").read_text().startswith("# Online EMG path")
