@@ -9,6 +9,7 @@ The main tasks without deep imports::
     ctrl = em.RtiController(problem)                             # the MPC loop
     trace = em.closed_loop(problem, ctrl)                        # against the test plant
     angles = em.ImuJointAngles(leg, calibration)                 # IMUs -> Measurement
+    emg = em.EmgActivation(subject.emg, fs_hz)                   # EMG -> activation
 
 Data flows one way: ``models`` -> ``ocp`` -> ``sensing`` -> ``controllers`` -> ``sim`` ->
 ``io`` / CLI / benchmarks; each subpackage's ``__init__`` lists its public names.
@@ -41,7 +42,7 @@ from emsmpc.ocp import (
     optimize,
     problems,
 )
-from emsmpc.sensing import ImuCalibration, ImuJointAngles, calibrate
+from emsmpc.sensing import EmgActivation, ImuCalibration, ImuJointAngles, calibrate
 from emsmpc.sim import ClosedLoopSettings, ClosedLoopTrace, Plant, closed_loop
 
 __version__ = "0.1.0"
@@ -53,6 +54,7 @@ __all__ = [
     "ConfigError",
     "DeviceProfile",
     "DisturbanceEKF",
+    "EmgActivation",
     "EmsmpcError",
     "FallbackReason",
     "ImuCalibration",

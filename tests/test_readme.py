@@ -73,6 +73,7 @@ def test_readme_subject_file_loads(tmp_path):
     s = load_subject(path)
     assert s.name == "s01" and set(s.electrodes) == {"knee_extensors", "knee_flexors"}
     assert s.muscle_parameters()["knee_extensors"].T_max_able == 180.0
+    assert [(c.name, c.group) for c in s.emg] == [("vastus_lateralis", "knee_extensors")]
 
 
 def test_readme_command_lines_parse():

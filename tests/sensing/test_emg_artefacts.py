@@ -45,8 +45,8 @@ def _rms(e, a, t):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_blanking_and_templates_recover_the_volitional_excitation(seed):
     """Stated bound: RMS error of the volitional excitation 0.035 (3.5 % of MVC; the
-    same pipeline on the artefact-free EMG gives 0.018-0.020, with the defaults under
-    stimulation 0.023-0.026 measured); without the artefact stage the error is 0.80."""
+    same pipeline on the artefact-free EMG gives 0.018-0.020; with the defaults under
+    stimulation 0.020-0.028 measured); without the artefact stage the error is 0.80."""
     t, x, a_v, pulses = stimulated_recording(seed)
     artefact = np.max(np.abs(x)) / (a_v.mean() * MVC * np.sqrt(np.pi / 2))
     assert artefact > 100  # the artefact is over 100 times the EMG's RMS

@@ -89,7 +89,7 @@ def test_filter_states_survive_block_boundaries():
 
 def test_online_agrees_with_offline_after_the_lag():
     """After the transient (1 s), the causal envelope shifted back by the low-pass's group
-    delay is within 0.02 RMS of the zero-phase one (measured 0.010); unshifted it lags."""
+    delay is within 0.02 RMS of the zero-phase one (measured 0.007); unshifted it lags."""
     t, x, a = modulated_noise(seconds=8.0)
     off = envelope_offline(x, FS, mvc=1e-3)[:, 0]
     on = OnlineEnvelope(FS, 1, 1e-3).process(x)[:, 0]
