@@ -177,3 +177,12 @@ def time_fault(t: np.ndarray) -> tuple[str, int] | None:
     if np.any(step <= 0):
         return "not increasing", int(np.argmax(step <= 0)) + 1
     return None
+
+
+def first_non_finite(x: np.ndarray) -> tuple[int, int] | None:
+    """(row, column) of the first NaN or inf of x (K, m) in row order, or None."""
+    bad = ~np.isfinite(x)
+    if not np.any(bad):
+        return None
+    k, c = (int(i) for i in np.argwhere(bad)[0])
+    return k, c

@@ -24,7 +24,6 @@ stimulation pulse, e.g. ``0.020,knee_extensors``.
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -32,9 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
+from emsmpc.checks import first_non_finite
 from emsmpc.errors import ConfigError
 from emsmpc.io.opensim import OPENSIM_SUFFIXES, read_storage
-from emsmpc.io.reference_files import CSV_TIME_COLUMNS, check_file_times, describe_file
+from emsmpc.io.reference_files import (
+    CSV_TIME_COLUMNS,
+    check_file_times,
+    describe_file,
+    read_csv_table,
+)
 from emsmpc.models.muscle import MUSCLE_GROUP_NAMES
 from emsmpc.models.subject import EmgChannel
 from emsmpc.sensing.emg import SAMPLING_JITTER, EmgResult
@@ -97,9 +102,9 @@ def _check_recording(path: Path, t: np.ndarray, labels: Sequence[str], x: np.nda
         if bad.size:
             raise ConfigError(f"time in {name} is not finite and strictly increasing at "
                               f"sample {lines[bad[0]]}")
-    bad = ~np.isfinite(x)
-    if np.any(bad):
-        k, c = (int(i) for i in np.argwhere(bad)[0])
+    bad = first_non_finite(x)
+    if bad is not None:
+        k, c = bad
         raise ConfigError(f"{name} {where} {lines[k]}, channel {labels[c]}: the sample is "
                           f"{x[k, c]}; every sample must be finite")
     dt = np.diff(t)
@@ -121,18 +126,6 @@ def _check_recording(path: Path, t: np.ndarray, labels: Sequence[str], x: np.nda
     return fs
 
 
-def _read_csv_rows(path: Path, what: str) -> list[tuple[int, list[str]]]:
-    try:
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = list(enumerate(csv.reader(f), start=1))
-    except FileNotFoundError:
-        raise ConfigError(f"{what} {describe_file(path)} does not exist") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ConfigError(f"cannot read {what} {describe_file(path)}: {exc}") from None
-    return [(i, r) for i, r in rows if any(c.strip() for c in r)
-            and not r[0].strip().startswith("#")]
-
-
 def _cell(path: Path, text: str, line: int, column: str) -> float:
     try:
         return float(text)
@@ -142,15 +135,7 @@ def _cell(path: Path, text: str, line: int, column: str) -> float:
 
 
 def _read_csv(path: Path) -> EmgRecording:
-    rows = _read_csv_rows(path, "EMG recording")
-    if not rows:
-        raise ConfigError(f"{describe_file(path)} has no header row")
-    header_line, header = rows[0]
-    names = [c.strip() for c in header]
-    dup = sorted({c for c in names if names.count(c) > 1})
-    if dup:
-        raise ConfigError(f"{describe_file(path)} line {header_line} names the column(s) "
-                          f"{dup} twice")
+    header_line, names, rows = read_csv_table(path, "EMG recording")
     time_cols = [c for c in CSV_TIME_COLUMNS if c in names]
     if len(time_cols) != 1:
         raise ConfigError(f"{describe_file(path)} line {header_line} needs exactly one time "
@@ -161,7 +146,7 @@ def _read_csv(path: Path) -> EmgRecording:
     if not labels:
         raise ConfigError(f"{describe_file(path)} line {header_line} has no channel column")
     t, x, lines = [], [], []
-    for line, row in rows[1:]:
+    for line, row in rows:
         if len(row) != len(names):
             raise ConfigError(f"{describe_file(path)} line {line} has {len(row)} cells, the "
                               f"header {len(names)}")
@@ -240,17 +225,13 @@ def read_emg(path: str | Path) -> EmgRecording:
 def read_pulses(path: str | Path) -> dict[str, np.ndarray]:
     """group -> (P,) s, sorted, from a pulse file (columns ``time_s``, ``group``)."""
     path = Path(path)
-    rows = _read_csv_rows(path, "pulse file")
-    if not rows:
-        raise ConfigError(f"{describe_file(path)} has no header row")
-    header_line, header = rows[0]
-    names = [c.strip() for c in header]
+    header_line, names, rows = read_csv_table(path, "pulse file")
     if sorted(names) != ["group", "time_s"]:
         raise ConfigError(f"{describe_file(path)} line {header_line}: a pulse file has the "
                           f"columns time_s and group, got {names}")
     ti, gi = names.index("time_s"), names.index("group")
     out: dict[str, list[float]] = {}
-    for line, row in rows[1:]:
+    for line, row in rows:
         if len(row) != 2:
             raise ConfigError(f"{describe_file(path)} line {line} has {len(row)} cells, not 2")
         group = row[gi].strip()

@@ -144,6 +144,32 @@ def _number(path: Path, text: str, line: int, label: str) -> float:
         ) from None
 
 
+def read_csv_table(path: Path, what: str) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
+    """(header line, column names, data rows as (line, cells)) of a CSV file whose blank
+    lines and lines starting with ``#`` are skipped; ConfigError naming ``what`` the file
+    is (e.g. "reference") when it is missing or unreadable, and the file and line when it
+    has no header or names a column twice."""
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            rows = [(i, row) for i, row in enumerate(csv.reader(f), start=1)]
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {describe_file(path)} does not exist") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ConfigError(f"cannot read {what} {describe_file(path)}: {exc}") from None
+    rows = [(i, r) for i, r in rows
+            if any(c.strip() for c in r) and not r[0].strip().startswith("#")]
+    if not rows:
+        raise ConfigError(f"{describe_file(path)} has no header row")
+    header_line, header = rows[0]
+    names = [c.strip() for c in header]
+    dup = sorted({c for c in names if names.count(c) > 1})
+    if dup:
+        raise ConfigError(
+            f"{describe_file(path)} line {header_line} names the column(s) {dup} twice"
+        )
+    return header_line, names, rows[1:]
+
+
 def load_csv_reference(
     path: str | Path, joint_names: Sequence[str], *, repeat: bool = False
 ) -> SampledReference:
@@ -159,24 +185,7 @@ def load_csv_reference(
     """
     path = Path(path)
     wanted = checked_joint_names(joint_names)
-    try:
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = [(i, row) for i, row in enumerate(csv.reader(f), start=1)]
-    except FileNotFoundError:
-        raise ConfigError(f"reference {describe_file(path)} does not exist") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ConfigError(f"cannot read reference {describe_file(path)}: {exc}") from None
-    rows = [(i, r) for i, r in rows
-            if any(c.strip() for c in r) and not r[0].strip().startswith("#")]
-    if not rows:
-        raise ConfigError(f"{describe_file(path)} has no header row")
-    header_line, header = rows[0]
-    names = [c.strip() for c in header]
-    dup = sorted({c for c in names if names.count(c) > 1})
-    if dup:
-        raise ConfigError(
-            f"{describe_file(path)} line {header_line} names the column(s) {dup} twice"
-        )
+    _, names, rows = read_csv_table(path, "reference")
     time_cols = [c for c in CSV_TIME_COLUMNS if c in names]
     if len(time_cols) != 1:
         found = "none" if not time_cols else f"both {time_cols}"
@@ -207,7 +216,7 @@ def load_csv_reference(
         )
     index = {c: names.index(c) for c in [time_cols[0], *(col for _, col, _ in picked)]}
     t_vals, q_vals, lines = [], [], []
-    for line, row in rows[1:]:
+    for line, row in rows:
         if len(row) != len(names):
             raise ConfigError(
                 f"{describe_file(path)} line {line} has {len(row)} cells, the header "

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from emsmpc.checks import time_fault
+from emsmpc.checks import first_non_finite, time_fault
 from emsmpc.errors import ConfigError
 from emsmpc.models.muscle import MUSCLE_GROUP_NAMES
 from emsmpc.models.subject import EmgChannel
@@ -221,9 +221,9 @@ def process_emg(
     if x.shape != (tt.size, len(chans)):
         raise ConfigError(f"samples must have shape (K, m) = {(tt.size, len(chans))}, got "
                           f"{x.shape}")
-    bad = ~np.isfinite(x)
-    if np.any(bad):
-        k, c = (int(i) for i in np.argwhere(bad)[0])
+    bad = first_non_finite(x)
+    if bad is not None:
+        k, c = bad
         raise ConfigError(f"sample {k} (t = {tt[k]:.6g} s) of channel {chans[c].name} is "
                           f"{x[k, c]}; every sample must be finite")
     fs = check_sample_rate(sampling_rate(tt), "the sampling rate")
@@ -364,9 +364,9 @@ class EmgActivation:
             raise ConfigError(f"samples must have shape (n, {m}) (or ({m},) for one sample), "
                               f"got {np.shape(samples)}")
         tt = self._times(t, x.shape[0])
-        bad = ~np.isfinite(x)
-        if np.any(bad):
-            k, c = (int(i) for i in np.argwhere(bad)[0])
+        bad = first_non_finite(x)
+        if bad is not None:
+            k, c = bad
             raise ConfigError(f"sample at t = {tt[k]:.6g} s of channel {self.channels[c].name} "
                               f"is {x[k, c]}")
         fault = time_fault(np.concatenate([[self._last_t], tt]) if math.isfinite(self._last_t)
