@@ -35,7 +35,7 @@ def write(tmp_path: Path, text: str, name: str = "s01.toml") -> Path:
 
 def test_sections():
     assert TOML_SECTIONS == (
-        "subject", "segments", "range_of_motion_deg", "muscles", "electrodes", "seat"
+        "subject", "segments", "range_of_motion_deg", "muscles", "electrodes", "seat", "emg"
     )
 
 
