@@ -32,7 +32,8 @@ from emsmpc.sim import ClosedLoopSettings, closed_loop
 COMFORT_CASES = [
     ("smooth curve, no hold (the old output map)", {"recruitment": "smooth"}, {}),
     ("piecewise curve, no hold", {"comfort": None}, {}),
-    ("piecewise + hold 2 s (default)", {}, {}),
+    ("piecewise + hold 2 s, onset 0", {"comfort": ComfortSettings(onset=0.0)}, {}),
+    ("piecewise + hold 2 s, onset 5 % (default)", {}, {}),
     ("+ reciprocal inhibition", {"comfort": ComfortSettings(reciprocal=True)}, {}),
     ("+ L1 = 1 (charge cost)", {}, {"L1": 1.0}),
     ("+ reciprocal + L1 = 1", {"comfort": ComfortSettings(reciprocal=True)}, {"L1": 1.0}),

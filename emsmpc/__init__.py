@@ -16,7 +16,9 @@ Data flows one way: ``models`` -> ``ocp`` -> ``sensing`` -> ``controllers`` -> `
 """
 
 from emsmpc.controllers import (
+    ComfortSettings,
     Command,
+    DelayEstimation,
     DisturbanceEKF,
     FallbackReason,
     Measurement,
@@ -50,8 +52,10 @@ __version__ = "0.1.0"
 __all__ = [
     "ClosedLoopSettings",
     "ClosedLoopTrace",
+    "ComfortSettings",
     "Command",
     "ConfigError",
+    "DelayEstimation",
     "DeviceProfile",
     "DisturbanceEKF",
     "EmgActivation",

@@ -11,6 +11,7 @@
                     [--solver ipopt|fatrop|sqp] [--noise nominal|imu]
                     [--sensing joint|imu] [--delay S] [--controller-delay S]
                     [--latency S|measured] [--delay-estimation] [--reciprocal]
+                    [--volitional GROUP:LEVEL[:WHEN] ...] [--emg]
                     [--duration S] [--seed N]
                     [--exercise FILE [--knee-sign ...]] [--subject FILE]
                     [--out DIR] [--quiet]
@@ -367,8 +368,10 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     ctrl_delay = (check_delay(ctrl_delay, "--controller-delay") if ctrl_delay is not None
                   else check_delay(plant_delay + (latency if isinstance(latency, float)
                                                   else 0.0), "--delay + --latency"))
+    volitional = tuple(_volitional_option(v) for v in getattr(args, "volitional", None) or ())
     settings = ClosedLoopSettings(duration=duration, noise=case, sensing=sensing,
-                                  plant_delay_s=plant_delay, compute_latency=latency)
+                                  plant_delay_s=plant_delay, compute_latency=latency,
+                                  volitional=volitional, emg=getattr(args, "emg", False))
     sensor_std = (settings.imu.estimator_std if sensing == "imu"
                   else (case.q_std, case.qd_std))
     try:
@@ -431,6 +434,22 @@ def _latency_option(text: str) -> float | str:
     except ValueError:
         raise ConfigError(f"--latency must be a number of seconds >= 0 or 'measured', got "
                           f"{text!r}") from None
+
+
+def _volitional_option(text: str):
+    """--volitional GROUP:LEVEL[:concentric|always] -> a VolitionalActivity."""
+    from emsmpc.sim.volitional import VolitionalActivity
+
+    parts = str(text).split(":")
+    if len(parts) not in (2, 3):
+        raise ConfigError(f"--volitional must be GROUP:LEVEL[:concentric|always], got "
+                          f"{text!r}")
+    try:
+        level = float(parts[1])
+    except ValueError:
+        raise ConfigError(f"--volitional level must be a number in [0, 1], got "
+                          f"{parts[1]!r}") from None
+    return VolitionalActivity(parts[0], level, *parts[2:])
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -735,6 +754,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--reciprocal", action="store_true",
                    help="rti: at most one group of each antagonist pair per stage "
                    "(reciprocal inhibition: less co-contraction)")
+    s.add_argument("--volitional", action="append", metavar="GROUP:LEVEL[:WHEN]",
+                   help="the subject's own activation of a stimulated group, e.g. "
+                   "knee_extensors:0.1 (while the reference moves the joint its way; "
+                   "':always' for throughout); repeatable")
+    s.add_argument("--emg", action="store_true",
+                   help="measure the volitional activation by EMG (synthetic EMG with the "
+                   "stimulation's artefacts, processed online) and give it to the "
+                   "controller's prediction")
     s.add_argument("--latency", default="0", metavar="S|measured",
                    help="when a command reaches the plant after its sample starts: a fixed "
                    "compute latency in s, or measured (each command's own measurement-to-"

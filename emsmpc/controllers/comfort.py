@@ -9,10 +9,12 @@ Threshold hold (:class:`ThresholdHold`)
     keeps a channel that was in use *at* its threshold instead of dropping it to 0:
     recruitment there is still zero (the calibrated piecewise curve, r(u_thr) = 0), so
     the muscle does exactly what the plan asked for, but the current does not jump. A
-    channel turns ON as soon as a request recruits (u > u_thr) and OFF only after no
-    request has recruited for ``hold_s``; so it switches at most 2 / hold_s times per
-    second when it is used at all. The price is charge: a held channel delivers the
-    threshold charge every pulse (measured in the closed-loop summary).
+    channel turns ON when a request recruits at least ``onset`` of its range and OFF
+    only after no such request has come for ``hold_s``; so it switches at most
+    2 / hold_s times per second when it is used at all. While ON every request passes
+    (never below u_thr); while OFF, requests recruiting less than ``onset`` are not
+    sent (with onset = 0 the motion is exactly the plan's). The price is charge: a held
+    channel delivers the threshold charge every pulse (in the closed-loop summary).
 
     The hold is exact only when the controller's output map and estimator use the
     piecewise curve (``recruitment="piecewise"``): with the smooth curve u_thr already
@@ -36,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from emsmpc.checks import non_negative
+from emsmpc.errors import ConfigError
 
 #: Recruitment below which a stage's use of a group counts as none (reciprocal bounds).
 RECIPROCAL_TOLERANCE = 1e-4
@@ -48,15 +51,23 @@ class ComfortSettings:
     Attributes:
         hold_s: s, >= 0, how long a channel stays at its threshold after its last
             recruiting request (0: no hold, the request passes through).
+        onset: recruitment in [0, 1): the least a request must recruit to switch an
+            unused channel on or to restart its hold; smaller requests to a channel that
+            is off are not sent (0: any recruiting request). The default 0.05 keeps
+            channels the plan barely uses off (measured on L5: charge 195 -> 147
+            mC/min at 0.47 -> 0.51 deg worst-joint RMSE).
         reciprocal: bound one group of each antagonist pair to zero per stage
             (RTI controllers only).
     """
 
     hold_s: float = 2.0
+    onset: float = 0.05
     reciprocal: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hold_s", non_negative(self.hold_s, "hold_s", "s"))
+        if not (isinstance(self.onset, int | float) and 0.0 <= self.onset < 1.0):
+            raise ConfigError(f"onset must be a recruitment in [0, 1), got {self.onset!r}")
         if not isinstance(self.reciprocal, bool):
             raise TypeError(f"reciprocal must be True or False, got {self.reciprocal!r}")
 
@@ -68,10 +79,15 @@ class ThresholdHold:
         thresholds: (nu,) u_thr per channel, intensities in [0, 1].
         dt: s, sample time (one :meth:`apply` per sample).
         hold_s: s, how long an unused channel stays at its threshold.
+        onset_levels: (nu,) the intensity a request must exceed to switch a channel on
+            or restart its hold (default the thresholds: any recruiting request).
     """
 
-    def __init__(self, thresholds: np.ndarray, dt: float, hold_s: float) -> None:
+    def __init__(self, thresholds: np.ndarray, dt: float, hold_s: float,
+                 onset_levels: np.ndarray | None = None) -> None:
         self.thr = np.asarray(thresholds, dtype=float).reshape(-1)
+        self.onset = self.thr if onset_levels is None else np.maximum(
+            np.asarray(onset_levels, dtype=float).reshape(-1), self.thr)
         self.dt = float(dt)
         self.hold_s = float(hold_s)
         self.reset()
@@ -84,10 +100,10 @@ class ThresholdHold:
         """The output (nu,) for the requests u (nu,) of this sample (advances by dt):
         the request where it recruits, u_thr on a held channel, 0 on one that is off."""
         u = np.asarray(u, dtype=float).reshape(-1)
-        recruits = u > self.thr
-        self._idle = np.where(recruits, 0.0, self._idle + self.dt)
+        strong = u > self.onset
+        self._idle = np.where(strong, 0.0, self._idle + self.dt)
         # The idle time counts this sample: a hold of k samples keeps k - 1 more.
-        self.on = recruits | (self.on & (self._idle < self.hold_s - 1e-9))
+        self.on = strong | (self.on & (self._idle < self.hold_s - 1e-9))
         return np.where(self.on, np.maximum(u, self.thr), 0.0)
 
 

@@ -12,12 +12,13 @@ with the discrete model (one sample dt, the intensity u held)
     x+ = F(x, u, p(d)),   d+ = d + w_d,      y = [q; qd] + v,
 
 where F is the model's ODE over dt by explicit RK4 (:func:`emsmpc.ocp.transcription.rk4`)
-and p(d) = [dstrength, d] the model's parameter vector with the estimated disturbance in
-its tau_dist slots. Activations are predicted from the applied stimulation by the
-model's own activation dynamics; the q, qd corrections then move d until the model,
-driven by the estimated disturbance, reproduces the measured motion, so d absorbs the
-torque mismatch (offset-free MPC: the controller passes :attr:`DisturbanceEKF.p` to the
-prediction model's ``p``, no rebuild).
+and p(d) = [dstrength, d, a_vol] the model's parameter vector with the estimated
+disturbance in its tau_dist slots and the volitional activation the filter is told (EMG,
+:meth:`DisturbanceEKF.set_volitional`; 0 otherwise). Activations are predicted from
+the applied stimulation by the model's own activation dynamics; the q, qd corrections
+then move d until the model, driven by the estimated disturbance, reproduces the
+measured motion, so d absorbs the torque mismatch (offset-free MPC: the controller
+passes :attr:`DisturbanceEKF.p` to the prediction model's ``p``, no rebuild).
 
 Noise units: the process noises are random walks given per square root of time, so the
 tuning does not depend on dt: over one sample the increment of d has standard deviation
@@ -166,7 +167,7 @@ class DisturbanceEKF:
     Attributes:
         transition: Function ``(z, U, s) -> (z_next, A)`` ("exact") or
             ``(z_next, J_start, J_end)`` ("averaged"); U (nu, 2) the two inputs of the
-            sample (the same twice without a delay), s = dstrength (n_stim,).
+            sample (the same twice without a delay), s = [dstrength, a_vol] (2 n_stim,).
         substeps, jacobian_mode, nz, build_time_s.
     """
 
@@ -228,6 +229,7 @@ class DisturbanceEKF:
         prior[nx:] = d0
         self._P0_default = np.diag(prior**2)
 
+        self._a_vol = np.zeros(ns)
         if strength_scale is None:
             self._dstrength = np.zeros(ns)
         else:
@@ -278,8 +280,10 @@ class DisturbanceEKF:
         nx = m.nx
         z = ca.MX.sym("z", self.nz)
         U = ca.MX.sym("U", m.nu, 2)
-        s = ca.MX.sym("s", m.n_stim)
-        p = ca.vertcat(s, z[nx:])
+        # s = [dstrength (n_stim), a_vol (n_stim)]: the parameters the filter is told.
+        ns = m.n_stim
+        s = ca.MX.sym("s", 2 * ns)
+        p = ca.vertcat(s[:ns], z[nx:], s[ns:])
         fs = ca.MX.sym("f")
         if self.variable_delay:
             xk = segment_rk4(m, 2, M)(z[:nx], U, ca.vertcat(fs * self.dt, (1 - fs) * self.dt),
@@ -301,8 +305,10 @@ class DisturbanceEKF:
                 "ekf_transition", ins, [z_next, ca.jacobian(z_next, z)],
                 names, ["z_next", "A"],
             )
-        zs, us, ss = ca.SX.sym("z", self.nz), ca.SX.sym("u", m.nu), ca.SX.sym("s", m.n_stim)
-        zdot = ca.vertcat(m.ode(zs[:nx], us, ca.vertcat(ss, zs[nx:])), ca.SX.zeros(self.nq))
+        zs, us, ss = (ca.SX.sym("z", self.nz), ca.SX.sym("u", m.nu),
+                      ca.SX.sym("s", 2 * ns))
+        zdot = ca.vertcat(m.ode(zs[:nx], us, ca.vertcat(ss[:ns], zs[nx:], ss[ns:])),
+                          ca.SX.zeros(self.nq))
         jac = ca.Function("ekf_jc", [zs, us, ss], [ca.jacobian(zdot, zs)])
         return ca.Function(
             "ekf_transition", ins,
@@ -355,8 +361,27 @@ class DisturbanceEKF:
 
     @property
     def p(self) -> np.ndarray:
-        """(np_,) the model's parameter vector with the disturbance estimate."""
-        return np.concatenate([self._dstrength, self._z[self.nx :]])
+        """(np_,) the model's parameter vector with the disturbance estimate and the
+        volitional activation the filter was told (:meth:`set_volitional`)."""
+        return np.concatenate([self._dstrength, self._z[self.nx :], self._a_vol])
+
+    @property
+    def a_vol(self) -> np.ndarray:
+        """(n_stim,) the volitional activation per group the prediction adds."""
+        return self._a_vol.copy()
+
+    def set_volitional(self, a_vol: np.ndarray | None) -> None:
+        """The person's own activation per stimulated group (n_stim,), e.g. from EMG,
+        added to the stimulated one from the next prediction on; None or NaN entries:
+        0 (no volitional activity assumed). Values are clipped to [0, 1]."""
+        if a_vol is None:
+            self._a_vol = np.zeros(self.model.n_stim)
+            return
+        v = np.asarray(a_vol, dtype=float).ravel()
+        if v.shape != (self.model.n_stim,):
+            raise ConfigError(f"a_vol must have {self.model.n_stim} entries "
+                              f"({self.model.stimulated}), got shape {v.shape}")
+        self._a_vol = np.clip(np.nan_to_num(v, nan=0.0), 0.0, 1.0)
 
     @property
     def P(self) -> np.ndarray:
@@ -432,12 +457,12 @@ class DisturbanceEKF:
             u = np.clip(np.nan_to_num(u, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
         if self.variable_delay:
             f = self.delay_fraction if delay_fraction is None else float(delay_fraction)
-            out = self.transition(self._z, u.T, self._dstrength, f)
+            out = self.transition(self._z, u.T, self._known(), f)
         elif delay_fraction is not None and abs(delay_fraction - self.delay_fraction) > 1e-9:
             raise ConfigError(f"this filter was built for delay_fraction "
                               f"{self.delay_fraction:g}; build it with variable_delay=True")
         else:
-            out = self.transition(self._z, u.T, self._dstrength)
+            out = self.transition(self._z, u.T, self._known())
         z_next = np.array(out[0], dtype=float).ravel()
         if self.jacobian_mode == "exact":
             A = np.array(out[1], dtype=float)
@@ -451,6 +476,10 @@ class DisturbanceEKF:
         self._z = np.clip(z_next, self._z_min, self._z_max)
         self._P = 0.5 * (P_next + P_next.T)
         return message
+
+    def _known(self) -> np.ndarray:
+        """[dstrength, a_vol]: the transition's parameter input s."""
+        return np.concatenate([self._dstrength, self._a_vol])
 
     def _averaged_transition(self, J0: np.ndarray, J1: np.ndarray) -> np.ndarray:
         """R(h J)^M: RK4's own transition matrix for the averaged Jacobian."""

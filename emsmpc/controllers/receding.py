@@ -228,8 +228,10 @@ class RecedingHorizonController:
         self.comfort_settings = self._comfort_settings(comfort, m)
         self.comfort = None
         if self.comfort_settings is not None and self.comfort_settings.hold_s > 0:
-            self.comfort = ThresholdHold(np.array([m.muscles[g].u_thr for g in m.stimulated]),
-                                         problem.dt, self.comfort_settings.hold_s)
+            thr = np.array([m.muscles[g].u_thr for g in m.stimulated])
+            ramp = np.array([m.muscles[g].u_sat for g in m.stimulated]) - thr
+            self.comfort = ThresholdHold(thr, problem.dt, self.comfort_settings.hold_s,
+                                         thr + self.comfort_settings.onset * ramp)
         self.reciprocal = (self.comfort_settings is not None
                            and self.comfort_settings.reciprocal)
         self._pairs = antagonist_pairs(m.stimulated)
@@ -389,6 +391,7 @@ class RecedingHorizonController:
                                 reason, 0.0, f"measurement rejected: {reason.value}",
                                 measurement)
         x_prev, p_prev = self.estimator.x, self.estimator.p
+        self._take_volitional(measurement)
         est = self.estimator.update(self.felt(), measurement, fraction)
         next_delay = self._estimate_delay((x_prev, p_prev, measurement))
         p_hat = est.p_hat if self.offset_free else self.problem.model.p_nominal
@@ -436,6 +439,17 @@ class RecedingHorizonController:
         else:
             why = FallbackReason.SOLVER_FAILED
         return self._finish(u, status, why, elapsed, message, measurement, plan)
+
+    def _take_volitional(self, measurement: Measurement) -> None:
+        """An EMG-derived volitional activation in the measurement goes to the estimator
+        (and so to the prediction, through p); a malformed one is ignored (the last
+        stays), a NaN entry counts as none."""
+        v = getattr(measurement, "volitional", None)
+        if v is None:
+            return
+        v = np.asarray(v, dtype=float).ravel()
+        if v.shape == (self.response.n_stim,):
+            self.estimator.set_volitional(v)
 
     def _estimate_delay(self, data: tuple | None) -> float:
         """The online delay estimate after this sample (the compensated delay without

@@ -204,6 +204,12 @@ def _comfort_lines(trace: ClosedLoopTrace) -> list[str]:
         else:
             lines.append(f"threshold switches (on/off across u_thr, per s): worst {worst} "
                          f"{rate:.2f}/s" + (f" ({rest})" if rest else ""))
+    vol = m.get("volitional")
+    if vol:
+        parts = ", ".join(f"{g} mean {v['mean']:.3f}" + (
+            f" (EMG estimate {v['emg_mean']:.3f}, RMS error {v['emg_rms_error']:.3f})"
+            if v.get("emg_mean") is not None else "") for g, v in vol.items())
+        lines.append(f"the subject's own activation: {parts}")
     info = m.get("controller_info", {})
     if "recruitment" in info:
         hold = float(info.get("hold_s", 0.0))

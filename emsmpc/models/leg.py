@@ -4,21 +4,25 @@
 groups, locked joints), everything between stimulation and motion:
 
     u (n_stim) --recruitment--> r --activation--> a --torque--> tau_muscle
-    tau = tau_muscle + tau_passive(q, qd) + tau_seat(q, qd) + tau_dist
+    tau = tau_muscle(a + a_vol) + tau_passive(q, qd) + tau_seat(q, qd) + tau_dist
     D(q) qdd + C(q, qd) qd + g(q) = tau
 
 States, controls and parameters (SI, rad)::
 
     x = [q_f (n_q), qd_f (n_q), a (n_stim), fit (n_stim, only with fatigue)]
     u = stimulation intensity of each stimulated group, in [0, 1]
-    p = [dstrength (n_stim), tau_dist (n_q)]
+    p = [dstrength (n_stim), tau_dist (n_q), a_vol (n_stim)]
 
 ``q_f`` are the free joints (chain order); locked joints sit at fixed angles with zero
 velocity. Stimulated groups appear in the canonical :data:`MUSCLE_GROUP_NAMES` order,
 whatever order they were given in. ``dstrength_k`` is the relative change of group
 k's strength (torque multiplier 1 + dstrength: -0.2 is a 20 % weaker muscle) and
 ``tau_dist`` an additive torque (N m) on each free joint, so a plant's mismatch or a
-controller's disturbance estimate changes numbers, not the Function. The nominal p is
+controller's disturbance estimate changes numbers, not the Function. ``a_vol_k`` is the
+person's own (volitional) activation of group k, in [0, 1], added to the stimulated
+activation before the torque (the sum capped at 1): the motor units the nervous system
+recruits on top of those the stimulator does (a subject who helps, or resists through
+the antagonist; measured by EMG). The nominal p is
 all zeros, which is also the Function's default value of ``p``.
 
 Locking: with joints L locked (qd_L = qdd_L = 0) the free joints F obey
@@ -173,7 +177,7 @@ class LegModel:
         self.n_stim = len(self.stimulated)
         self.nu = self.n_stim
         self.nx = 2 * self.nq + self.n_stim * (2 if self.fatigue else 1)
-        self.np_ = self.n_stim + self.nq
+        self.np_ = 2 * self.n_stim + self.nq
         self.p_nominal = np.zeros(self.np_)
         self.q_min = self.limb.q_min[self._free_idx]
         self.q_max = self.limb.q_max[self._free_idx]
@@ -271,6 +275,7 @@ class LegModel:
         u = tuple(self.stimulated)
         p = [f"dstrength_{g}" for g in self.stimulated]
         p += [f"tau_dist_{j}" for j in self.free_joints]
+        p += [f"a_vol_{g}" for g in self.stimulated]
         return tuple(x), u, tuple(p)
 
     def _seat_plane_height(self) -> float:
@@ -309,7 +314,8 @@ class LegModel:
         a = x[2 * nq : 2 * nq + ns]
         fit = x[2 * nq + ns :] if self.fatigue else ca.SX.ones(ns)
         strength = 1.0 + p[:ns]
-        tau_dist = p[ns:]
+        tau_dist = p[ns : ns + nq]
+        a_vol = p[ns + nq :]
         q, qd = self.full_q(q_f, qd_f)
         chain, gravity = self.limb.chain, self.limb.gravity
 
@@ -324,7 +330,8 @@ class LegModel:
         for k, g in enumerate(self.stimulated):
             prm = self.muscles[g]
             j = prm.joint
-            tau_m[j] += strength[k] * muscle_torque(a[k], q[j], qd[j], prm, fit[k])
+            active = ca.fmin(a[k] + a_vol[k], 1.0)
+            tau_m[j] += strength[k] * muscle_torque(active, q[j], qd[j], prm, fit[k])
             adot.append(activation_rate(a[k], recruit(u[k], prm), prm))
             if self.fatigue:
                 fitdot.append(fitness_rate(fit[k], a[k], prm, lam))
@@ -450,14 +457,23 @@ class LegModel:
         self,
         strength_scale: Sequence[float] | float = 1.0,
         tau_dist: Sequence[float] | float = 0.0,
+        a_vol: Sequence[float] | float = 0.0,
     ) -> np.ndarray:
         """(np_,) parameter vector from a strength multiplier per stimulated group
-        (1 nominal, 0.8 = 20 % weaker) and a disturbance torque per free joint (N m)."""
+        (1 nominal, 0.8 = 20 % weaker), a disturbance torque per free joint (N m) and a
+        volitional activation per stimulated group (in [0, 1])."""
         scale = np.broadcast_to(np.asarray(strength_scale, float), self.n_stim)
         if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
             raise ModelError(f"strength_scale must be finite and > 0, got {strength_scale!r}")
         dist = np.broadcast_to(np.asarray(tau_dist, float), self.nq)
-        return np.concatenate([scale - 1.0, dist])
+        vol = np.broadcast_to(np.asarray(a_vol, float), self.n_stim)
+        if np.any(~np.isfinite(vol)) or np.any((vol < 0) | (vol > 1)):
+            raise ModelError(f"a_vol must be activations in [0, 1], got {a_vol!r}")
+        return np.concatenate([scale - 1.0, dist, vol])
+
+    def volitional_slice(self) -> slice:
+        """Where a_vol sits in p."""
+        return slice(self.n_stim + self.nq, self.np_)
 
     @property
     def x_min(self) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""What sensing hands a controller: one time-stamped reading of the free joints."""
+"""What sensing hands a controller: one time-stamped reading of the free joints (and,
+with EMG, the volitional activation of the stimulated groups)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,16 @@ import numpy as np
 class Measurement:
     """What a controller receives: the time stamp t (s) of the reading, q (nq,) rad and
     qd (nq,) rad/s of the free joints. NaN entries mark an invalid reading (a sensor
-    fault): controllers ramp their output down on it."""
+    fault): controllers ramp their output down on it.
+
+    ``volitional`` (n_stim,), when an EMG path runs: the person's own activation of each
+    stimulated group (in [0, 1], the model's ``stimulated`` order; NaN where unknown),
+    which the controller's prediction adds to the stimulated one. None: no EMG."""
 
     t: float
     q: np.ndarray
     qd: np.ndarray
+    volitional: np.ndarray | None = None
 
 
 __all__ = ["Measurement"]

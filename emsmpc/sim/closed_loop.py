@@ -30,6 +30,7 @@ from emsmpc.sim.comfort import (
 )
 from emsmpc.sim.plant import Plant
 from emsmpc.sim.scenario import ClosedLoopSettings, NoiseCase, noise_case
+from emsmpc.sim.volitional import EmgInTheLoop, volitional_profile
 
 
 @dataclass
@@ -79,6 +80,8 @@ class ClosedLoopTrace:
     controller_info: dict[str, Any] = field(default_factory=dict)  # controller.info
     thresholds: np.ndarray | None = None  # (nu,) recruitment threshold u_thr per group
     delay_estimate_s: np.ndarray | None = None  # (K,) the delay the controller compensated
+    a_vol: np.ndarray | None = None  # (K, nu) the subject's own activation per group
+    volitional_measured: np.ndarray | None = None  # (K, nu) what the EMG path gave
 
     def threshold_array(self) -> np.ndarray:
         """(nu,) the recruitment thresholds, NaN where not recorded."""
@@ -94,6 +97,9 @@ class ClosedLoopTrace:
         out["latency_s"] = np.asarray(self.latency_s if self.latency_s is not None
                                       else np.zeros(len(self.status)))
         out["thresholds"] = self.threshold_array()
+        for name in ("a_vol", "volitional_measured"):
+            if getattr(self, name) is not None:
+                out[name] = np.asarray(getattr(self, name))
         out["delay_estimate_s"] = np.asarray(self.delay_estimate_s if self.delay_estimate_s
                                              is not None else np.full(len(self.status),
                                                                       np.nan))
@@ -202,6 +208,7 @@ def metrics(trace: ClosedLoopTrace, settle_s: float = 0.0) -> dict[str, Any]:
         "compute_per_sample_s": _quantiles(_latency(trace) + _prepared_early(trace)),
         "plant_delay_s": trace.plant_delay_s,
         "delay_estimate_s": _delay_estimate(trace),
+        "volitional": _volitional(trace),
         "applied_latency_s": _quantiles(trace.applied_latency_s
                                         if trace.applied_latency_s is not None
                                         else np.zeros(0)),
@@ -226,6 +233,28 @@ def _delay_estimate(trace: ClosedLoopTrace) -> dict[str, float] | None:
     est = np.asarray(est, dtype=float)
     return {"final": float(est[-1]), "median_second_half": float(np.median(est[est.size // 2:])),
             "configured": float(trace.controller_info.get("delay_s", math.nan))}
+
+
+def _volitional(trace: ClosedLoopTrace) -> dict[str, dict[str, float | None]] | None:
+    """Per group with a volitional activity: its mean activation and, with the EMG path,
+    the mean of the EMG estimate and its RMS error (samples with an estimate)."""
+    if trace.a_vol is None:
+        return None
+    out: dict[str, dict[str, float | None]] = {}
+    for k, g in enumerate(trace.group_names):
+        a = trace.a_vol[:, k]
+        if not np.any(a > 0):
+            continue
+        row: dict[str, float | None] = {"mean": float(np.mean(a)), "emg_mean": None,
+                                        "emg_rms_error": None}
+        if trace.volitional_measured is not None:
+            est = trace.volitional_measured[:, k]
+            ok = np.isfinite(est)
+            if ok.any():
+                row["emg_mean"] = float(np.mean(est[ok]))
+                row["emg_rms_error"] = float(np.sqrt(np.mean((est[ok] - a[ok]) ** 2)))
+        out[g] = row
+    return out
 
 
 def _latency(trace: ClosedLoopTrace) -> np.ndarray:
@@ -282,6 +311,12 @@ def closed_loop(
     solve, prep, feed = np.zeros(K), np.zeros(K), np.zeros(K)
     latency, applied, early = np.zeros(K), np.zeros(K), np.zeros(K, dtype=bool)
     tau_hat = np.full(K, np.nan)
+    # The subject's own activity, and the EMG path that measures it.
+    e_vol, a_vol = volitional_profile(problem, settings.volitional, dt * np.arange(K))
+    emg = (EmgInTheLoop(m, problem.model.device.frequency_hz, seed=seed)
+           if settings.emg else None)
+    vol_meas = np.full((K, m.n_stim), np.nan) if emg is not None else None
+    v_now = None
     prepare = getattr(controller, "prepare", None)
     prepared_for_next = False
     status: list[str] = []
@@ -290,12 +325,20 @@ def closed_loop(
     for k in range(K):
         t = k * dt
         meas = plant.measure()
+        if v_now is not None:
+            meas = replace(meas, volitional=v_now)
+            vol_meas[k] = v_now
         cmd = controller.step(t, meas)
         early[k] = prepared_for_next
         latency[k] = cmd.latency_s
         applied[k] = (cmd.latency_s if settings.compute_latency == "measured"
                       else float(settings.compute_latency))
+        if settings.volitional:
+            plant.set_volitional(a_vol[k])
         step = plant.step(cmd.u, latency_s=applied[k])
+        if emg is not None:
+            v_now = emg.sample(t, dt, step.t, step.x[:, m.slices()["a"]], step.u_applied,
+                               e_vol[k])
         tau_hat[k] = getattr(controller, "delay_estimate_s", math.nan)
         # The real RTI split: what needs no measurement runs now, after the command
         # went out, before the next sample's measurement.
@@ -332,6 +375,7 @@ def closed_loop(
         sensing=getattr(plant.sensor, "kind", "joint"),
         plant_delay_s=plant.delay_steps * plant.output_dt,
         applied_latency_s=applied, prep_early=early, delay_estimate_s=tau_hat,
+        a_vol=a_vol if settings.volitional else None, volitional_measured=vol_meas,
         thresholds=np.array([problem.model.muscles[g].u_thr for g in m.stimulated]),
     )
     trace.metrics = metrics(trace)

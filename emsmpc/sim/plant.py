@@ -181,6 +181,16 @@ class Plant:
             return Measurement(self.t, self.q, self.qd)
         return self.sensor.measure(self.t, self.q, self.qd)
 
+    def set_volitional(self, a_vol: np.ndarray) -> None:
+        """The subject's own activation per stimulated group (n_stim,) in [0, 1], from
+        the next step on (the model's a_vol parameters)."""
+        v = np.asarray(a_vol, dtype=float).ravel()
+        m = self.model
+        if v.shape != (m.n_stim,) or not np.all(np.isfinite(v)) or np.any((v < 0) | (v > 1)):
+            raise PlantError(f"a_vol must be {m.n_stim} activations in [0, 1] "
+                             f"({m.stimulated}), got {a_vol!r}")
+        self.p[m.volitional_slice()] = v
+
     # -- stepping ----------------------------------------------------------------------
 
     def step(self, u: np.ndarray, latency_s: float = 0.0) -> PlantStep:

@@ -184,6 +184,10 @@ class ClosedLoopSettings:
         compute_latency: when a command reaches the plant after its sample starts: 0.0
             (at once, as if computing took no time), a number of seconds (a fixed
             latency), or "measured" (each command's own measurement-to-command time).
+        volitional: the subject's own activity
+            (:class:`~emsmpc.sim.volitional.VolitionalActivity`, any number).
+        emg: give the controller the volitional activation an EMG path measures
+            (synthetic EMG with pulse artefacts through the online EMG processing).
     """
 
     duration: float = 20.0
@@ -196,9 +200,14 @@ class ClosedLoopSettings:
     imu: ImuNoise = ImuNoise()
     plant_delay_s: float | None = None
     compute_latency: float | str = 0.0
+    volitional: tuple = ()
+    emg: bool = False
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        set_(self, "volitional", tuple(self.volitional))
+        if not isinstance(self.emg, bool):
+            raise ConfigError(f"emg must be True or False, got {self.emg!r}")
         if self.plant_delay_s is not None:
             set_(self, "plant_delay_s", non_negative(self.plant_delay_s, "plant_delay_s", "s"))
         if self.compute_latency != "measured":

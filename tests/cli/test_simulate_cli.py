@@ -174,6 +174,23 @@ def test_simulate_estimates_the_delay_and_reports_how_bearable_it_was(tmp_path, 
     assert "--reciprocal is for --controller rti" in capfd.readouterr().err
 
 
+def test_simulate_with_a_helping_subject_measured_by_emg(tmp_path, capfd):
+    out = tmp_path / "vol"
+    assert run_cli(["simulate", "--volitional", "knee_extensors:0.1", "--emg", "--duration",
+                    "2", "--quiet", "--out", str(out)]) == 0
+    assert "the subject's own activation: knee_extensors mean" in capfd.readouterr().out
+    vol = strict_json(out / "metrics.json")["volitional"]["knee_extensors"]
+    assert 0 < vol["mean"] <= 0.1 and vol["emg_rms_error"] < 0.05
+    with np.load(out / "trace.npz") as z:
+        assert z["a_vol"].shape == z["volitional_measured"].shape == (100, 2)
+    for bad, message in ((["--volitional", "knee_extensors"], "--volitional must be"),
+                         (["--volitional", "knee_extensors:lots"], "--volitional level"),
+                         (["--volitional", "hip_flexors:0.1"], "is not stimulated in K1")):
+        assert run_cli(["simulate", "--duration", "1", "--out", str(tmp_path / "b"),
+                        *bad]) == 2
+        assert message in capfd.readouterr().err
+
+
 @pytest.mark.parametrize(("argv", "message"), [
     (["--latency", "soon"], "--latency must be a number of seconds >= 0 or 'measured'"),
     (["--delay", "0.5"], "--delay must be a finite number in [0, 0.25] s"),

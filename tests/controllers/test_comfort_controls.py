@@ -50,6 +50,18 @@ def test_an_unused_channel_turns_off_after_the_hold_and_on_at_once():
     assert np.all(out[:, 1] == 0.0)  # a channel never asked for stays off
 
 
+def test_weak_requests_neither_wake_a_channel_nor_keep_it_held():
+    """onset at u = 0.17: 0.16 to an idle channel is not sent; 0.2 switches it on; then
+    0.16 passes but does not restart the hold, which ends 0.5 s after the 0.2."""
+    dt = 0.02
+    h = ThresholdHold(THR, dt, hold_s=0.5, onset_levels=np.full(2, 0.17))
+    weak, strong = np.array([0.16, 0.0]), np.array([0.2, 0.0])
+    assert h.apply(weak)[0] == 0.0
+    assert h.apply(strong)[0] == pytest.approx(0.2)
+    out = np.array([h.apply(weak)[0] for _ in range(40)])
+    assert np.allclose(out[:24], 0.16) and np.all(out[24:] == 0.0)
+
+
 def test_random_requests_switch_at_most_two_per_hold():
     dt, hold = 0.02, 2.0
     rng = np.random.default_rng(1)

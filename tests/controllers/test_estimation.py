@@ -177,7 +177,7 @@ def test_exact_jacobian_matches_finite_differences_and_averaged_is_close(k1):
     exact = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1, jacobian="exact")
     avg = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1, jacobian="averaged")
     z = np.concatenate([m.state(q=[math.radians(60.0)], qd=[0.5], a=0.2), [1.5]])
-    u, s = np.array([0.0, 0.3]), np.zeros(m.n_stim)
+    u, s = np.array([0.0, 0.3]), np.zeros(2 * m.n_stim)  # [dstrength, a_vol]
     u = np.column_stack([u, u])  # held over the whole sample (no delay)
     z_next, A = (np.array(v, dtype=float) for v in exact.transition(z, u, s))
     fd = np.zeros_like(A)

@@ -41,8 +41,8 @@ def _random_x(m: LegModel, rng: np.random.Generator) -> np.ndarray:
 
 
 def test_sizes_names_and_default_p(k1_model, l5_model):
-    assert (k1_model.nx, k1_model.nu, k1_model.np_) == (4, 2, 3)
-    assert (l5_model.nx, l5_model.nu, l5_model.np_) == (20, 10, 15)
+    assert (k1_model.nx, k1_model.nu, k1_model.np_) == (4, 2, 5)
+    assert (l5_model.nx, l5_model.nu, l5_model.np_) == (20, 10, 25)
     assert l5_model.u_names == MUSCLE_GROUP_NAMES
     assert k1_model.u_names == ("knee_flexors", "knee_extensors")
     assert k1_model.ode.name_in() == ["x", "u", "p"]

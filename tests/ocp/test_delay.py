@@ -178,7 +178,7 @@ def test_rti_prepare_then_feedback_is_the_step_with_the_new_state(k1):
     x_b[:2] += [0.05, 0.1]
     p_a = k1.model.p_nominal.copy()
     p_b = p_a.copy()
-    p_b[-1] = 2.0  # N m of disturbance torque on the knee
+    p_b[k1.model.n_stim + k1.model.nq - 1] = 2.0  # N m of disturbance torque on the knee
     P_a = tr.parameters(x_a, q_ref, qd_ref, u, p_a)
     qp.reset()
     direct = qp.step(w, tr.parameters(x_b, q_ref, qd_ref, u, p_a))
@@ -259,7 +259,8 @@ def test_the_gap_sensitivity_of_a_condensed_collocation_qp_is_first_order_exact(
     w = ctrl._w
     prep = qp.prepare(w, P)
     dp = np.zeros_like(prep.p)
-    dp[-l5.model.nq:] = 0.2  # N m on every joint
+    ns, nq = l5.model.n_stim, l5.model.nq
+    dp[ns : ns + nq] = 0.2  # N m on every joint
     P2 = P.copy()
     P2[tr.p_layout["p"]] = prep.p + dp
     moved = qp.prepare(w, P2).g

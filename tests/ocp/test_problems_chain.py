@@ -29,7 +29,8 @@ def _arr(v) -> np.ndarray:
 
 def _random_points(problem: Problem, count: int, seed: int = RNG_SEED):
     """(x, u, p) triples: q uniform in the RoM, qd ~ N(0, 1) rad/s, activations and u
-    uniform in [0, 1], p (strength change, disturbance torque) small and random."""
+    uniform in [0, 1], p (strength change, disturbance torque, volitional activation)
+    small and random."""
     m = problem.model
     rng = np.random.default_rng(seed)
     out = []
@@ -37,7 +38,8 @@ def _random_points(problem: Problem, count: int, seed: int = RNG_SEED):
         q = rng.uniform(m.q_min, m.q_max)
         x = m.state(q, rng.normal(0.0, 1.0, m.nq), rng.uniform(0.0, 1.0, m.n_stim))
         u = rng.uniform(0.0, 1.0, m.nu)
-        p = np.concatenate([rng.uniform(-0.3, 0.1, m.n_stim), rng.normal(0.0, 2.0, m.nq)])
+        p = np.concatenate([rng.uniform(-0.3, 0.1, m.n_stim), rng.normal(0.0, 2.0, m.nq),
+                            rng.uniform(0.0, 0.2, m.n_stim)])
         out.append((x, u, p))
     return out
 

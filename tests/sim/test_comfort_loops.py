@@ -19,25 +19,30 @@ def _run(problem, duration: float, **kw):
 
 @pytest.mark.slow
 def test_the_hold_stops_k1_switching_without_touching_the_motion(k1):
-    """The same loop with and without the hold: the plant moves identically (the held
-    channels sit at their threshold, where the muscle recruits nothing), but the
-    switching falls from several per second to at most 0.5 per second per channel
-    (measured 14 -> 0.1), and the knee tracks within 0.74 deg (measured 0.48)."""
-    held = _run(k1, 10.0)
+    """The same loop with and without the hold (onset 0: every request sent): the plant
+    moves identically (the held channels sit at their threshold, where the muscle
+    recruits nothing), but the switching falls from several per second to at most 0.5
+    per second per channel (measured 7.8 -> 0.1), and the knee tracks within 0.74 deg
+    (measured 0.48). The price is the held channels' threshold charge, which the
+    default onset (5 % of the range) cuts back (measured 43.3 -> 37.2 mC/min, 0.49
+    deg)."""
+    held = _run(k1, 10.0, comfort=ComfortSettings(onset=0.0))
     free = _run(k1, 10.0, comfort=None)
+    default = _run(k1, 10.0)
     np.testing.assert_allclose(held.q, free.q, atol=1e-9)
     assert free.metrics["switches_per_s_max"] > 2.0
-    assert held.metrics["switches_per_s_max"] <= 0.5
-    assert held.metrics["rmse_deg"]["knee_flexion"] <= 0.74
-    # The price: the held channels' threshold charge.
-    assert (held.metrics["charge_uc_per_min_total"]
-            > free.metrics["charge_uc_per_min_total"])
+    for trace in (held, default):
+        assert trace.metrics["switches_per_s_max"] <= 0.5
+        assert trace.metrics["rmse_deg"]["knee_flexion"] <= 0.74
+    charge = [t.metrics["charge_uc_per_min_total"] for t in (free, default, held)]
+    assert charge[0] < charge[1] < charge[2]
 
 
 @pytest.mark.slow
 def test_reciprocal_inhibition_halves_k1_co_contraction(k1):
     """One side of the knee pair per stage: the co-contraction index falls at least
-    two-fold (measured 0.081 -> 0.030) at the same tracking (within 0.2 deg)."""
+    two-fold (measured 0.070 -> 0.029) at the same tracking (within 0.2 deg: 0.49 ->
+    0.53)."""
     base = _run(k1, 10.0).metrics
     recip = _run(k1, 10.0, comfort=ComfortSettings(reciprocal=True)).metrics
     assert recip["co_contraction_mean"] <= 0.5 * base["co_contraction_mean"]
@@ -48,9 +53,9 @@ def test_reciprocal_inhibition_halves_k1_co_contraction(k1):
 
 @pytest.mark.slow
 def test_l5_switches_at_most_half_a_time_per_second(l5):
-    """L5 over 6 s: every channel switches at most 0.5 times per second (measured 0.17;
-    15.7 with the smooth curve and no hold) while the worst joint stays within 0.9 deg
-    (measured 0.48)."""
-    m = _run(l5, 6.0).metrics
+    """L5 over 10 s: every channel switches at most 0.5 times per second (measured 0.4;
+    16 with the smooth curve and no hold) while the worst joint stays within 0.9 deg
+    (measured 0.49)."""
+    m = _run(l5, 10.0).metrics
     assert m["switches_per_s_max"] <= 0.5, m["switches_per_s"]
     assert max(m["rmse_deg"].values()) <= 0.9, m["rmse_deg"]

@@ -34,7 +34,7 @@ def _within_limits(problem, trace) -> None:
 @pytest.mark.parametrize("ctrl_delay", [0.04, 0.06])
 def test_k1_tracks_a_50_ms_plant_delay_known_within_20_percent(k1, ctrl_delay):
     """Plant 50 ms late (20 % weaker, nominal noise), controller told 40 or 60 ms: knee
-    RMSE <= 1.5 deg over 10 s (measured 0.80 and 0.96), every output within the limits;
+    RMSE <= 1.5 deg over 10 s (measured 0.81 and 0.97), every output within the limits;
     told nothing, it oscillates (next test)."""
     trace = _run(k1, 0.05, ctrl_delay)
     m = trace.metrics
@@ -55,8 +55,8 @@ def test_without_compensation_the_same_delay_ruins_the_tracking(k1):
 def test_k1_estimates_a_100_ms_delay_known_within_20_percent(k1, ctrl_delay):
     """Plant 100 ms late, controller told 80 or 120 ms and estimating the delay online:
     the estimate settles within 15 ms of 100 (measured 100-110) and the knee RMSE is at
-    most 1.5 deg over 10 s (measured 1.43-1.45; without the estimate 1.26 at 80 ms and
-    1.76 at 120)."""
+    most 1.5 deg over 10 s (measured 1.45-1.46; without the estimate 1.27 at 80 ms and
+    1.78 at 120)."""
     ctrl = RtiController(k1, delay_s=ctrl_delay, delay_estimation=True)
     trace = _run(k1, 0.1, ctrl_delay, controller=ctrl)
     m = trace.metrics
@@ -72,7 +72,7 @@ def test_k1_estimates_a_100_ms_delay_known_within_20_percent(k1, ctrl_delay):
 @pytest.mark.parametrize(("plant_delay", "ctrl_delay"), [(0.05, 0.06), (0.1, 0.12)])
 def test_l5_tracks_a_delay_known_within_20_percent(l5, plant_delay, ctrl_delay):
     """L5, plant 50 or 100 ms late, the controller told 20 % more (the worse side,
-    measured): worst joint <= 2.5 deg over 10 s (measured 0.74 and 1.33; 0.72 and 1.11
+    measured): worst joint <= 2.5 deg over 10 s (measured 0.83 and 1.32; 0.77 and 1.10
     told 20 % less)."""
     trace = _run(l5, plant_delay, ctrl_delay)
     m = trace.metrics

@@ -106,12 +106,12 @@ def test_non_finite_initial_state_names_the_state(k1_model):
 
 
 def test_bad_parameter_vector_is_a_config_error(k1_model):
-    with pytest.raises(ConfigError, match=r"plant parameters must be 3 finite numbers"):
+    with pytest.raises(ConfigError, match=r"plant parameters must be 5 finite numbers"):
         Plant(k1_model, np.zeros(2))
-    with pytest.raises(ConfigError, match=r"plant parameters must be 3 finite numbers"):
+    with pytest.raises(ConfigError, match=r"plant parameters must be 5 finite numbers"):
         Plant(k1_model, np.zeros(4))
-    with pytest.raises(ConfigError, match=r"plant parameters must be 3 finite numbers"):
-        Plant(k1_model, np.array([0.0, math.nan, 0.0]))
+    with pytest.raises(ConfigError, match=r"plant parameters must be 5 finite numbers"):
+        Plant(k1_model, np.array([0.0, math.nan, 0.0, 0.0, 0.0]))
 
 
 def test_bad_grid_settings_are_config_errors(k1_model):
@@ -545,7 +545,7 @@ def test_from_problem_plant_uses_piecewise_recruitment(k1_problem):
 def test_from_problem_wires_mismatch_noise_and_delay(k1_problem):
     plant = Plant.from_problem(k1_problem, noise="imu", seed=4, fatigue=False)
     assert not plant.model.fatigue and plant.model.nx == 4
-    np.testing.assert_allclose(plant.p, [-0.2, -0.2, 0.0], atol=1e-15)  # strength x 0.8
+    np.testing.assert_allclose(plant.p, [-0.2, -0.2, 0.0, 0.0, 0.0], atol=1e-15)  # x 0.8
     assert plant.delay_steps == 25  # IMU case: 25 ms at 1 ms output
     assert plant.sensor.noise is IMU_NOISE
     assert (plant.dt, plant.output_dt) == (k1_problem.dt, 1e-3)
