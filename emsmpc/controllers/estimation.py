@@ -155,6 +155,8 @@ class DisturbanceEKF:
         disturbance_std: N m/sqrt(s), random-walk intensity of d; larger tracks a
             changing mismatch faster, noisier.
         initial_disturbance_std: N m, prior std of d at :meth:`reset`.
+        activation_std: the noise std of an EMG-derived evoked activation per group
+            (``Measurement.evoked``), used when a measurement carries one.
         strength_scale: the strength multiplier per stimulated group the controller
             believes in (scalar or (n_stim,)); None = nominal (1).
         jacobian: "auto", "exact" or "averaged" (module docstring).
@@ -185,6 +187,7 @@ class DisturbanceEKF:
         process_std_fit: float = 0.01,
         disturbance_std: float = DEFAULT_DISTURBANCE_STD,
         initial_disturbance_std: float = 5.0,
+        activation_std: float | np.ndarray = 0.05,
         strength_scale: float | np.ndarray | None = None,
         jacobian: str = "auto",
         delay_fraction: float = 0.0,
@@ -230,6 +233,7 @@ class DisturbanceEKF:
         self._P0_default = np.diag(prior**2)
 
         self._a_vol = np.zeros(ns)
+        self._a_std = _positive_std("activation_std", activation_std, ns)
         if strength_scale is None:
             self._dstrength = np.zeros(ns)
         else:
@@ -418,9 +422,17 @@ class DisturbanceEKF:
             return self._result(
                 False, "invalid_measurement", t0, t_meas, _join(message, text)
             )
-        H, z, P = self.H, self._z, self._P
+        H, z, P, R = self.H, self._z, self._P, self.R
+        rows = self._evoked_rows(measurement)
+        if rows is not None:
+            # EMG's evoked activation measures the stimulated activation states directly.
+            idx, values = rows
+            a0 = self._sl["a"].start
+            H = np.vstack([H, np.eye(self.nz)[a0 + idx]])
+            y = np.concatenate([y, values])
+            R = np.diag(np.concatenate([np.diag(R), self._a_std[idx] ** 2]))
         innovation = y - H @ z
-        S = H @ P @ H.T + self.R
+        S = H @ P @ H.T + R
         try:
             PHt = P @ H.T
             K = np.linalg.solve(S, PHt.T).T
@@ -432,7 +444,7 @@ class DisturbanceEKF:
             )
         z_new = z + K @ innovation
         IKH = self._eye - K @ H
-        P_new = IKH @ P @ IKH.T + K @ self.R @ K.T  # Joseph form
+        P_new = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form
         if not (np.all(np.isfinite(z_new)) and np.all(np.isfinite(P_new))):
             return self._result(
                 False, "correction_failed", t0, t_meas,
@@ -440,7 +452,7 @@ class DisturbanceEKF:
             )
         self._z = np.clip(z_new, self._z_min, self._z_max)
         self._P = 0.5 * (P_new + P_new.T)
-        return self._result(True, None, t0, t_meas, message, innovation, nis)
+        return self._result(True, None, t0, t_meas, message, innovation[: 2 * self.nq], nis)
 
     def _predict(self, u_applied: np.ndarray, delay_fraction: float | None = None) -> str:
         """One prediction step; returns a note when something was sanitised."""
@@ -487,6 +499,18 @@ class DisturbanceEKF:
         W2 = W @ W
         R = self._eye + W + W2 @ (0.5 * self._eye + W / 6.0 + W2 / 24.0)
         return np.linalg.matrix_power(R, self.substeps)
+
+    def _evoked_rows(self, measurement: Measurement) -> tuple[np.ndarray, np.ndarray] | None:
+        """(group indices, values) of the finite entries of ``measurement.evoked`` (the
+        stimulated activation per group from EMG's M-waves), or None."""
+        ev = getattr(measurement, "evoked", None)
+        if ev is None:
+            return None
+        ev = np.asarray(ev, dtype=float).ravel()
+        if ev.shape != (self.model.n_stim,):
+            return None
+        idx = np.flatnonzero(np.isfinite(ev))
+        return (idx, np.clip(ev[idx], 0.0, 1.0)) if idx.size else None
 
     def _measurement_vector(self, measurement: Measurement) -> np.ndarray | None:
         try:

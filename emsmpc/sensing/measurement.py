@@ -16,12 +16,16 @@ class Measurement:
 
     ``volitional`` (n_stim,), when an EMG path runs: the person's own activation of each
     stimulated group (in [0, 1], the model's ``stimulated`` order; NaN where unknown),
-    which the controller's prediction adds to the stimulated one. None: no EMG."""
+    which the controller's prediction adds to the stimulated one. ``evoked`` (n_stim,):
+    the stimulated activation of each group as EMG's M-waves measure it (calibrated to
+    activation; NaN where unknown), a measurement of the estimator's activation states.
+    None: no EMG."""
 
     t: float
     q: np.ndarray
     qd: np.ndarray
     volitional: np.ndarray | None = None
+    evoked: np.ndarray | None = None
 
 
 __all__ = ["Measurement"]

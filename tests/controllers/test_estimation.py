@@ -238,3 +238,41 @@ def test_l5_at_rest_stays_on_the_truth(l5, capsys):
             f"median {1e3 * np.median(times):.2f} ms, max {1e3 * np.max(times):.2f} ms; "
             f"worst q error {math.degrees(worst):.2f} deg"
         )
+
+
+def test_an_evoked_activation_measurement_corrects_the_activation_states(k1):
+    """The stimulator delivers more than commanded (the plant gets u + 0.05, a third more
+    recruitment than the filter's model predicts); plant otherwise equal to the model,
+    small q, qd noise. Without EMG the filter's activation stays near what the command
+    recruits (the motion's mismatch goes to the disturbance torque); fed the evoked
+    activation by EMG (noise 0.03, the std it is told) it follows the plant's: after 1 s
+    its error is below 0.02 and below a third of the error without it (measured with
+    the activation's random walk at 0.3 /sqrt(s); at the default 0.02 the filter trusts
+    its activation model so much that the measurement moves it little: 0.13 against
+    0.16). NaN entries are skipped, and the returned innovation stays the q, qd one."""
+    m = k1.model.variant(recruitment="piecewise", fatigue=False)
+    ext = m.stimulated.index("knee_extensors")
+    u = np.zeros(m.nu)
+    u[ext] = 0.154 + 0.15 * 0.308  # recruits 0.15 by the model's curve
+    u_plant = u.copy()
+    u_plant[ext] += 0.05  # 0.31 recruited in the plant
+    x0 = m.state(q=[math.radians(60.0)], qd=[0.0], a=0.0)
+    errors = {}
+    for with_emg in (False, True):
+        rng = np.random.default_rng(0)
+        plant = Plant(m, dt=k1.dt)
+        plant.reset(x0)
+        ekf = DisturbanceEKF(m, k1.dt, q_std=1e-3, qd_std=1e-2, substeps=1,
+                             activation_std=0.03, process_std_a=0.3)
+        ekf.reset(x0)
+        for _ in range(50):
+            plant.step(u_plant)
+            a_true = plant.x[m.slices()["a"]]
+            evoked = np.array([np.nan, a_true[ext] + 0.03 * rng.standard_normal()])
+            q = plant.x[:1] + 1e-3 * rng.standard_normal(1)
+            qd = plant.x[1:2] + 1e-2 * rng.standard_normal(1)
+            est = ekf.update(u, Measurement(plant.t, q, qd,
+                                            evoked=evoked if with_emg else None))
+        assert est.innovation.shape == (2,)
+        errors[with_emg] = abs(est.x_hat[m.slices()["a"]][ext] - a_true[ext])
+    assert errors[True] < 0.02 and errors[True] < errors[False] / 3, errors
