@@ -1,6 +1,31 @@
 """Devices: stimulators that turn a controller's :class:`~emsmpc.controllers.base.Command`
-into current in the electrodes (:mod:`emsmpc.devices.base` holds the protocol)."""
+into current in the electrodes (:mod:`emsmpc.devices.base` holds the protocol,
+:mod:`emsmpc.devices.backend` the shared base class, :mod:`emsmpc.devices.limits` the
+per-send checks and the channel map, :mod:`emsmpc.devices.simulated` a recording
+stimulator, :mod:`emsmpc.devices.rehastim2` the RehaStim2 over ScienceMode2; the last
+needs the optional extra ``device``)."""
 
-from emsmpc.devices.base import DeviceError, SendResult, Stimulator, StimulatorConfig
+from emsmpc.devices.backend import StimulatorBase
+from emsmpc.devices.base import (
+    DeviceConfigError,
+    DeviceError,
+    SendResult,
+    Stimulator,
+    StimulatorConfig,
+)
+from emsmpc.devices.limits import check_command, config_from_subject, validate_config
+from emsmpc.devices.simulated import SendRecord, SimulatedStimulator
 
-__all__ = ["DeviceError", "SendResult", "Stimulator", "StimulatorConfig"]
+__all__ = [
+    "DeviceConfigError",
+    "DeviceError",
+    "SendRecord",
+    "SendResult",
+    "SimulatedStimulator",
+    "Stimulator",
+    "StimulatorBase",
+    "StimulatorConfig",
+    "check_command",
+    "config_from_subject",
+    "validate_config",
+]

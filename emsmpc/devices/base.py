@@ -15,12 +15,17 @@ from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 from emsmpc.controllers.base import Command
-from emsmpc.errors import EmsmpcError
+from emsmpc.errors import ConfigError, EmsmpcError
 
 
 class DeviceError(EmsmpcError):
     """The stimulator refused a command, answered with an error, timed out or is gone.
     The message names the device, what was sent and what came back."""
+
+
+class DeviceConfigError(DeviceError, ConfigError):
+    """A stimulator configuration does not fit the subject, the device or its profile
+    (groups without channels, channels out of range or repeated, frequency, mode)."""
 
 
 @dataclass(frozen=True)
@@ -94,4 +99,4 @@ class Stimulator(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
 
-__all__ = ["DeviceError", "SendResult", "Stimulator", "StimulatorConfig"]
+__all__ = ["DeviceConfigError", "DeviceError", "SendResult", "Stimulator", "StimulatorConfig"]
