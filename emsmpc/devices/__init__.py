@@ -14,11 +14,13 @@ from emsmpc.devices.base import (
     StimulatorConfig,
 )
 from emsmpc.devices.limits import check_command, config_from_subject, validate_config
+from emsmpc.devices.rehastim2 import RehaStim2
 from emsmpc.devices.simulated import SendRecord, SimulatedStimulator
 
 __all__ = [
     "DeviceConfigError",
     "DeviceError",
+    "RehaStim2",
     "SendRecord",
     "SendResult",
     "SimulatedStimulator",

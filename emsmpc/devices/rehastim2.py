@@ -148,6 +148,23 @@ def decode_frame(raw: bytes) -> Frame:
     return Frame(out[0], out[1], bytes(out[2:]))
 
 
+def _frame_end(buf: bytes | bytearray) -> int:
+    """Index of the stop byte of the frame starting at buf[0], or -1 if not there yet.
+
+    The byte after a stuffing byte is taken literally: the always-stuffed checksum or
+    length can be 0x0F or 0xF0 once XORed (e.g. checksum 0x5A is sent as 0x81 0x0F).
+    """
+    k = 1
+    while k < len(buf):
+        if buf[k] == STUFFING_BYTE:
+            k += 2
+            continue
+        if buf[k] == STOP_BYTE:
+            return k
+        k += 1
+    return -1
+
+
 def _signed(b: int) -> int:
     return b - 256 if b > 127 else b
 
@@ -194,7 +211,7 @@ def _link_class() -> type:
                 if start > 0:
                     del self.buffer[:start]
                     start = 0
-                end = self.buffer.find(bytes([STOP_BYTE]), 1) if start == 0 else -1
+                end = _frame_end(self.buffer) if start == 0 else -1
                 if end > 0:
                     raw = bytes(self.buffer[: end + 1])
                     del self.buffer[: end + 1]

@@ -191,8 +191,10 @@ class FakeRehaStim2:
                 if s < 0:
                     buf.clear()
                     break
-                e = buf.find(bytes([STOP]), s + 1)
-                if e < 0:
+                e = s + 1  # the stop byte: the first 0x0F not right after a 0x81
+                while e < len(buf) and buf[e] != STOP:
+                    e += 2 if buf[e] == STUFF else 1
+                if e >= len(buf):
                     del buf[:s]
                     break
                 raw = bytes(buf[s : e + 1])

@@ -249,3 +249,25 @@ def test_pulse_width_below_firmware_minimum_is_sent_as_zero_current():
         assert res.notes
         f = [f for f in fake.frames if f.command == START][-1]
         assert f.data == bytes([0, 0, 200, 40, 0, 0, 16, 0])
+
+
+def test_escaped_checksum_equal_to_the_stop_byte_is_not_a_stop():
+    from emsmpc.devices.rehastim2 import _frame_end
+
+    # a payload whose checksum 0x5A is sent as 0x81 0x0F
+    d = next(d for d in range(256) if d not in (0xF0, 0x0F, 0x81, 0x55, 0x0A)
+             and crc8(bytes([3, 33, d])) == 0x5A)
+    raw = encode(3, 33, [d])
+    assert raw[2] == 0x0F
+    assert _frame_end(raw + encode(4, 33, [0])) == len(raw) - 1
+    assert decode_frame(raw).data == bytes([d])
+
+
+def test_long_run_wraps_packet_numbers_with_every_frame_valid():
+    rng = np.random.default_rng(3)
+    with FakeRehaStim2() as fake, stim_on(fake) as stim:
+        stim.configure(CONFIG)
+        for k in range(300):  # packet numbers wrap at 256; random bytes hit every escape
+            stim.send(cmd(*rng.uniform(0, 1, 2)), t=0.02 * k)
+        assert fake.updates_acked == 300
+        assert all(f.checksum_ok for f in fake.frames)
