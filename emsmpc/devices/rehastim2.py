@@ -48,8 +48,9 @@ DeviceError), and the free-running watchdog thread, which it does not start. Ins
 stall guard thread sends StopChannelListMode when no update was sent for
 ``stall_timeout_s`` (default 0.25 s, 12 periods at 50 Hz) while stimulating, and the next
 send then raises a DeviceError (configure again to restart). If even that cannot reach the
-device, its own watchdog stops it once the watchdog frames stop (pysciencemode's 0.8 s
-refresh suggests a timeout around 1 s; not measured here). Every ack-less or failed send
+device, the device's own watchdog is the last resort once frames stop (what it does and
+after how long is not in pysciencemode's source; its 0.8 s refresh suggests about 1 s;
+not verified on hardware). Every ack-less or failed send
 is followed by a Stop (by :class:`~emsmpc.devices.backend.StimulatorBase`).
 
 Device units are quantised down (floor) to whole mA and us, so what is sent never exceeds
