@@ -44,7 +44,9 @@ sends: ``init_channel``, ``start_stimulation(upd_list_channels=...)``, ``end_sti
 ``send_generic_packet``, ``_init_ack``, its ``Channel`` objects and its ack decoders. It
 replaces two things: the ack reader (a deadline, frames checked for start byte, stuffing,
 length and checksum, every ack's result checked, StimulationError turned into a
-DeviceError), and the free-running watchdog thread, which it does not start. Instead a
+DeviceError; what is waiting before a command is drained first, so a stale ack is
+never taken for the command's own and a StimulationError reported between updates refuses
+the next one), and the free-running watchdog thread, which it does not start. Instead a
 stall guard thread sends StopChannelListMode when no update was sent for
 ``stall_timeout_s`` (default 0.25 s, 12 periods at 50 Hz) while stimulating, and the next
 send then raises a DeviceError (configure again to restart). If even that cannot reach the
@@ -236,6 +238,30 @@ def _link_class() -> type:
                 else:  # poll: never block past the deadline (the port's timeout is 0.1 s)
                     time.sleep(0.0002)
 
+        def drain(self) -> list[Frame]:
+            """Read what is waiting, without waiting: the complete frames (stale acks,
+            unsolicited StimulationError). Called before every command so that its ack
+            is the one read after it."""
+            try:
+                waiting = self.port.in_waiting
+                if waiting:
+                    self.buffer += self.port.read(waiting)
+            except self.serial_errors as exc:
+                raise DeviceError(f"RehaStim2: lost connection while reading: {exc}") from None
+            frames = []
+            while True:
+                start = self.buffer.find(bytes([START_BYTE]))
+                if start < 0:
+                    self.buffer.clear()
+                    return frames
+                del self.buffer[:start]
+                end = _frame_end(self.buffer)
+                if end < 0:
+                    return frames
+                raw = bytes(self.buffer[: end + 1])
+                del self.buffer[: end + 1]
+                frames.append(decode_frame(raw))
+
         def _get_last_ack(self, init: bool = False) -> bytes:
             frame = self.read_frame(self.ack_timeout_s, ACKS)
             self.last_frame = frame
@@ -313,6 +339,21 @@ class RehaStim2(StimulatorBase):
             # serial.SerialException is an OSError (IOError) subclass
             raise DeviceError(f"RehaStim2: {what} failed: {exc}") from None
 
+    def _link_drain(self) -> list[Frame]:
+        return self._link.drain()
+
+    def _raise_reported(self, frames: list[Frame]) -> None:
+        """DeviceError for a StimulationError the device sent between commands."""
+        from pysciencemode.acks import rehastim_error
+
+        for f in frames:
+            if f.command == CMD_STIM_ERROR:
+                code = _signed(f.data[0]) if f.data else 0
+                raise DeviceError(
+                    f"RehaStim2: the device reported StimulationError {code}: "
+                    f"{rehastim_error(code)}; nothing sent"
+                )
+
     def _expect(self, what: str, command: int, ok: str, decoder: Any) -> None:
         frame = self._link.last_frame
         if frame is None:
@@ -376,6 +417,7 @@ class RehaStim2(StimulatorBase):
         with self._lock:
             self._stimulating = False
             self.stalled_s = None
+            self._raise_reported(self._link_drain())
             self._link.last_frame = None
             self._io("InitChannelListMode", self._link.init_channel, interval, channels)
             self._expect("InitChannelListMode", CMD_INIT_ACK_LIST, "Stimulation initialized",
@@ -401,6 +443,7 @@ class RehaStim2(StimulatorBase):
                     f"RehaStim2: stimulation was stopped by the stall guard after "
                     f"{self.stalled_s:.3f} s without a send; configure again to restart"
                 )
+            self._raise_reported(self._link_drain())
             for ch, i in zip(self._channels, self._order, strict=True):
                 ch.set_amplitude(int(amps[i]))
                 ch.set_pulse_width(int(widths[i]))
@@ -429,6 +472,10 @@ class RehaStim2(StimulatorBase):
             return
         with self._lock:
             self._stimulating = False
+            try:  # a reported error must not keep Stop from being sent
+                self._link_drain()
+            except DeviceError:
+                pass
             self._link.last_frame = None
             self._io("StopChannelListMode", self._link.end_stimulation)
             self._expect("StopChannelListMode", CMD_STOP_ACK, "Stimulation stopped",

@@ -89,6 +89,9 @@ class FakeRehaStim2:
         error_after: after this many acknowledged updates, answer the next with a
             StimulationError -2 (electrode error).
         send_init: send the Init packet on start (a device that is off does not).
+        duplicate_acks: acknowledge every update twice (a stale ack for the next read).
+        report_error_after: after acknowledging this many updates, send an unsolicited
+            StimulationError -1 (emergency switch).
 
     Attributes:
         path: the pty path to open as the serial port.
@@ -102,12 +105,16 @@ class FakeRehaStim2:
         silent_after: int | None = None,
         error_after: int | None = None,
         send_init: bool = True,
+        duplicate_acks: bool = False,
+        report_error_after: int | None = None,
     ) -> None:
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
         self.path = os.ttyname(self.slave)
         self.nack_after, self.silent_after, self.error_after = nack_after, silent_after, error_after
         self.send_init = send_init
+        self.duplicate_acks = duplicate_acks
+        self.report_error_after = report_error_after
         self.frames: list[Received] = []
         self.received = bytearray()
         self.updates_acked = 0
@@ -160,6 +167,12 @@ class FakeRehaStim2:
             else:
                 self.updates_acked += 1
                 self.reply(f.packet_number, 33, [0])
+                if self.duplicate_acks:
+                    self.reply(f.packet_number, 33, [0])
+                if self.report_error_after is not None and self.updates_acked == (
+                    self.report_error_after
+                ):
+                    self.reply(0, 38, [0xFF])  # -1: emergency switch, unsolicited
         elif f.command == 34:
             self.reply(f.packet_number, 35, [0])
         elif f.command == 2:

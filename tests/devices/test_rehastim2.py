@@ -271,3 +271,27 @@ def test_long_run_wraps_packet_numbers_with_every_frame_valid():
             stim.send(cmd(*rng.uniform(0, 1, 2)), t=0.02 * k)
         assert fake.updates_acked == 300
         assert all(f.checksum_ok for f in fake.frames)
+
+
+def test_a_stale_ack_is_not_taken_for_the_next_one():
+    # every update acked twice, then silence: the third update must time out, not be
+    # "acknowledged" by the duplicate of the second
+    with FakeRehaStim2(duplicate_acks=True, silent_after=2) as fake, stim_on(fake) as stim:
+        stim.configure(CONFIG)
+        stim.send(cmd(0.2, 0.2), t=0.0)
+        stim.send(cmd(0.2, 0.2), t=0.02)
+        time.sleep(0.02)  # the duplicate arrives before the next update
+        with pytest.raises(DeviceError, match="timeout"):
+            stim.send(cmd(0.2, 0.2), t=0.04)
+
+
+def test_an_error_reported_between_updates_refuses_the_next_and_stops():
+    with FakeRehaStim2(report_error_after=1) as fake, stim_on(fake) as stim:
+        stim.configure(CONFIG)
+        stim.send(cmd(0.2, 0.2), t=0.0)
+        time.sleep(0.02)
+        n_updates = fake.count(START)
+        with pytest.raises(DeviceError, match="Emergency switch"):
+            stim.send(cmd(0.2, 0.2), t=0.02)
+        assert fake.count(START) == n_updates  # the update was not sent
+        assert fake.wait_count(STOP, 1)
