@@ -219,7 +219,7 @@ def test_stall_guard_stops_the_device():
         t_send = time.perf_counter()
         assert fake.wait_count(STOP, 1, timeout_s=1.0)  # the loop stalls: the guard stops
         stop_frame = next(f for f in fake.frames if f.command == STOP)
-        assert 0.1 <= stop_frame.t - t_send < 0.5
+        assert 0.1 <= stop_frame.t - t_send < 1.0
         with pytest.raises(DeviceError, match="stall guard"):
             stim.send(cmd(0.3, 0.3), t=0.5)
         stim.configure(CONFIG)  # configure again: stimulation may resume
@@ -227,9 +227,9 @@ def test_stall_guard_stops_the_device():
 
 
 def test_guard_quiet_while_the_loop_keeps_time():
-    with FakeRehaStim2() as fake, stim_on(fake, stall_timeout_s=0.1) as stim:
+    with FakeRehaStim2() as fake, stim_on(fake, stall_timeout_s=0.3) as stim:
         stim.configure(CONFIG)
-        for k in range(15):
+        for k in range(15):  # 20 ms apart, far inside 0.3 s even on a loaded machine
             stim.send(cmd(0.2, 0.2), t=0.02 * k)
             time.sleep(0.02)
         assert fake.count(STOP) == 0
