@@ -391,11 +391,12 @@ class Runner:
                     meas = self.source.read(ts)
                     truth = self._truth()
                     age = self.source.age(ts)
-                    if meas is None or not age <= self.settings.max_sensor_age_s:
-                        what = "the recording ran out" if self.source.finished else (
+                    ended = self.source.finished and not self.source.fresh
+                    if meas is None or ended or not age <= self.settings.max_sensor_age_s:
+                        what = "the recording ran out" if ended else (
                             f"no fresh reading for {age:.3g} s")
-                        raise _StopError(StopReason.SOURCE_ENDED if self.source.finished
-                                    else StopReason.STALE_SENSOR,
+                        raise _StopError(StopReason.SOURCE_ENDED if ended
+                                         else StopReason.STALE_SENSOR,
                                     f"{self.source.name}: {what} (max "
                                     f"{self.settings.max_sensor_age_s:g} s) at t = {ts:.2f} s")
                     try:
