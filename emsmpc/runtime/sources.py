@@ -249,7 +249,10 @@ class UdpSource(_Base):
             if q.size != self.nq:
                 self.rejected += 1
                 continue
-            restarted = seq < self.seq and self.age(t) > 1.0
+            # A sender that restarted counts from 0 again: taken when it is the first
+            # datagram of this read and nothing newer came for a second.
+            restarted = (newest is None and self._last is not None and seq < self.seq
+                         and self.age(t) > 1.0)
             if seq > self.seq or restarted:
                 self.seq, newest = seq, (ts, q, qd)
         if newest is None:
