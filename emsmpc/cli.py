@@ -19,6 +19,11 @@
               [--subject FILE] [--pose-deg A,B,C,D,E] [--out DIR]
     emsmpc emg --file FILE --subject FILE [--pulses FILE.csv] [--out DIR]
     emsmpc demo [--out DIR] [--duration S] [--exercise FILE] [--subject FILE]
+    emsmpc run [--problem K1|L5] [--source sim|replay FILE|udp PORT] [--device sim|rehastim2]
+               [--port DEV] [--channels C1,C2,...] [--duration S] [--virtual-clock]
+               [--max-misses N] [--max-sensor-age S] [--subject FILE] [--exercise FILE]
+               [--out DIR] [--quiet]
+    emsmpc replay LOG [--out DIR]
 
 Exit codes: 0 success; 1 the job ran but did not succeed (solver failed, exercise not
 reachable, a closed loop dominated by fallbacks); 2 bad input (one line on stderr).
@@ -472,6 +477,204 @@ def _demo(args: argparse.Namespace) -> int:
     return _run_closed_loop(run, Path(args.out), "demo")
 
 
+def _session_source(tokens: Sequence[str], problem, settings, seed: int):
+    """--source sim | replay FILE | udp PORT -> a runtime Source. A replay file is a
+    trace.npz of ``emsmpc simulate`` (its measured t_s, q_meas, qd_meas) or a session
+    log (.jsonl) of ``emsmpc run``; it must be for the problem's free joints."""
+    from emsmpc.runtime import ReplaySource, SimulatedPlantSource, UdpSource
+
+    kind = tokens[0] if tokens else ""
+    nq = problem.model.nq
+    if kind == "sim" and len(tokens) == 1:
+        return SimulatedPlantSource(problem, settings, seed=seed)
+    if kind == "replay" and len(tokens) == 2:
+        path = Path(tokens[1])
+        if path.suffix == ".jsonl":
+            from emsmpc.io.session_log import read_session_log
+
+            trace = read_session_log(path).trace
+            t, q, qd, joints = trace.t_s, trace.q_meas, trace.qd_meas, trace.joint_names
+        else:
+            from emsmpc.io.closed_loop_files import read_trace_npz
+
+            try:
+                arrays = read_trace_npz(path)
+            except (OSError, ValueError, KeyError) as exc:
+                raise ConfigError(f"--source replay {path}: not a readable trace.npz: "
+                                  f"{exc}") from None
+            t, q, qd = arrays["t_s"], arrays["q_meas"], arrays["qd_meas"]
+            joints = tuple(arrays["joint_names"].tolist())
+        if tuple(joints) != tuple(problem.model.free_joints):
+            raise ConfigError(f"--source replay {path} records joints {list(joints)}; "
+                              f"{problem.name} needs {list(problem.model.free_joints)}")
+        return ReplaySource(t, q, qd, name=f"replay {path.name}")
+    if kind == "udp" and len(tokens) == 2:
+        port = integer(_int_or_text(tokens[1]), "--source udp PORT", low=0, high=65535)
+        return UdpSource(port, nq)
+    raise ConfigError(f"--source must be 'sim', 'replay FILE' or 'udp PORT', got "
+                      f"{' '.join(tokens)!r}")
+
+
+def _int_or_text(text: str):
+    try:
+        return int(text)
+    except ValueError:
+        return text
+
+
+def _stimulator(name: str, port: str | None, device):
+    """--device sim (the loopback stimulator) or rehastim2 (if emsmpc.devices has it)."""
+    if name == "sim":
+        from emsmpc.runtime.loopback import LoopbackStimulator
+
+        return LoopbackStimulator(device)
+    if name == "rehastim2":
+        import emsmpc.devices as devices
+
+        backend = getattr(devices, "RehaStim2", None)
+        if backend is None:
+            raise ConfigError("--device rehastim2 is not available: this installation's "
+                              "emsmpc.devices has no RehaStim2 backend; use --device sim")
+        if not port:
+            raise ConfigError("--device rehastim2 needs --port (e.g. /dev/ttyUSB0)")
+        return backend(port=port)
+    raise ConfigError(f"--device must be one of ['rehastim2', 'sim'], got {name!r}")
+
+
+def _write_session(log_path: Path, out: Path, command: str, extra: dict | None = None
+                   ) -> tuple[list[Path], object]:
+    """Read a session log, write trace.npz, metrics.json, summary.txt and the plots to
+    ``out``; print the summary and the session's stop reason. Returns (paths, log)."""
+    from emsmpc.io.closed_loop_files import trace_summary_text, write_trace
+    from emsmpc.io.closed_loop_plots import plot_trace
+    from emsmpc.io.session_log import read_session_log
+
+    log = read_session_log(log_path)
+    trace = log.trace
+    sess = trace.metrics["session"]
+    print(trace_summary_text(trace))
+    off = sess["send_offset_s"]
+    jitter = ("n/a" if off["median"] is None else
+              f"median {1e3 * off['median']:.2f}, p99 {1e3 * off['p99']:.2f}, max "
+              f"{1e3 * off['max']:.2f}")
+    print(f"session: {sess['steps']} steps, {sess['ramp_steps']} ramp steps, "
+          f"{sess['misses']} deadline misses; command sent after its deadline (ms): "
+          f"{jitter}; stop: {sess['stop_reason'] or 'none recorded'} ({sess['message']})"
+          + (f"; {log.dropped_lines} partial line dropped" if log.dropped_lines else ""))
+    paths = list(write_trace(trace, out, extra={"session_log": str(log_path),
+                                                **(extra or {})}).values())
+    try:
+        paths += plot_trace(trace, out)
+    except ModuleNotFoundError as exc:  # matplotlib is an optional extra
+        print(f"emsmpc {command}: warning: plots not written: {exc}", file=sys.stderr)
+    return paths, log
+
+
+def _run(args: argparse.Namespace) -> int:
+    """``emsmpc run``: the real-time runner with a source, a stimulator and a clock."""
+    import time
+
+    from emsmpc.ocp.problems import samples_for
+    from emsmpc.runtime import (
+        LOG_NAME,
+        MonotonicClock,
+        ProgressPrinter,
+        Runner,
+        RunnerSettings,
+        StartupError,
+        StopReason,
+        VirtualClock,
+    )
+    from emsmpc.sim.scenario import (
+        MAX_DURATION_S,
+        MAX_DURATION_WHY,
+        NOISE_CASES,
+        ClosedLoopSettings,
+    )
+
+    problem = _build_problem(args.problem, args.subject, args.exercise, args.knee_sign)
+    K = samples_for(args.duration, problem.dt, "--duration", MAX_DURATION_S, MAX_DURATION_WHY)
+    duration = K * problem.dt
+    case = NOISE_CASES[args.noise]
+    integer(args.seed, "--seed", low=0)
+    electrodes = None
+    if args.subject:
+        from emsmpc.io.subject_files import load_subject
+
+        electrodes = load_subject(args.subject).electrodes
+    channels = None
+    if args.channels:
+        try:
+            channels = tuple(int(c) for c in args.channels.split(","))
+        except ValueError:
+            raise ConfigError(f"--channels must be comma-separated integers, got "
+                              f"{args.channels!r}") from None
+    settings = RunnerSettings(duration_s=duration, max_sensor_age_s=args.max_sensor_age,
+                              max_consecutive_misses=integer(args.max_misses, "--max-misses",
+                                                             low=1))
+    out = Path(args.out or f"emsmpc-out/run-{problem.name}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
+    source = _session_source(args.source, problem, ClosedLoopSettings(noise=case), args.seed)
+    stimulator = _stimulator(args.device, args.port, problem.model.device)
+    quiet = args.quiet
+    if not quiet:
+        print(problem.description)
+        print(f"building the {args.controller} controller ...", flush=True)
+    controller = _build_controller(problem, args.controller, args.qp, None,
+                                   (case.q_std, case.qd_std))
+    clock = VirtualClock() if args.virtual_clock else MonotonicClock()
+    log_path = out / LOG_NAME
+    progress = None if quiet else ProgressPrinter(problem.model.free_joints,
+                                                  problem.model.stimulated, duration,
+                                                  problem.dt)
+    runner = Runner(problem, controller, stimulator, source, clock, log_path, settings,
+                    electrodes=electrodes, channels=channels, progress=progress,
+                    meta={"subject_file": args.subject, "exercise_file": args.exercise,
+                          "virtual_clock": bool(args.virtual_clock)})
+    if not quiet:
+        print(f"running {duration:g} s: source {source.name}, device {stimulator.name}, "
+              f"{'virtual' if args.virtual_clock else 'real-time'} clock; log {log_path}; "
+              "Ctrl-C ramps the stimulation to zero and stops", flush=True)
+    t0 = time.perf_counter()
+    try:
+        result = runner.run()
+    except StartupError as exc:
+        print(f"emsmpc run: start-up check failed, no current flowed: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        source.close()
+    _flush_c_stdout()
+    if not quiet:
+        print(f"session over after {time.perf_counter() - t0:.1f} s wall time")
+    paths, _ = _write_session(log_path, out, "run")
+    for path in [log_path, *paths]:
+        print(f"{path} written")
+    ok = (StopReason.COMPLETED, StopReason.INTERRUPTED, StopReason.SIGTERM,
+          StopReason.SOURCE_ENDED)
+    if result.stop_reason not in ok:
+        print(f"emsmpc run: stopped early ({result.stop_reason.value}): {result.message}; "
+              "exit code 1", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    """``emsmpc replay LOG``: a session log re-plotted with the trace tools."""
+    log_path = Path(args.log)
+    out = Path(args.out or log_path.parent / "replay")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
+    paths, _ = _write_session(log_path, out, "replay")
+    for path in paths:
+        print(f"{path} written")
+    return 0
+
+
 def _angles_deg(text: str, count: int, option: str) -> np.ndarray:
     """Comma-separated degrees -> rad, or ConfigError naming the option."""
     try:
@@ -777,6 +980,67 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true",
                    help="print only the summary and the paths, no progress lines")
     s.set_defaults(func=_simulate)
+
+    r = sub.add_parser(
+        "run",
+        help="the real-time runner: a controller drives a stimulator from a sensor source "
+        "at 50 Hz on absolute deadlines; writes the session log, trace and plots",
+        description="Runs a session: start-up check (the device answers and accepts the "
+        "channels, the sensors are fresh, the subject's electrodes are the controller's "
+        "groups), then every sample: read the source, step the controller, send the command, "
+        "log. Stops with a ramp to zero on Ctrl-C, SIGTERM, a device error, stale sensors or "
+        "repeated deadline misses. Writes session.jsonl as it goes (one JSON line per step), "
+        "then trace.npz, metrics.json, summary.txt and the plots to --out. Exit code 0 when "
+        "the session ran to its end (or was stopped by Ctrl-C, SIGTERM, or the end of a "
+        "replay), 1 when it stopped on a fault or the start-up check refused it, 2 on bad "
+        "input.",
+    )
+    r.add_argument("--problem", default="K1", metavar="K1|L5",
+                   help="the reference problem (default: %(default)s)")
+    r.add_argument("--source", nargs="+", default=["sim"], metavar="sim|replay FILE|udp PORT",
+                   help="sim: the simulated mismatched plant, driven by what was sent; "
+                   "replay FILE: a trace.npz of emsmpc simulate or a session.jsonl; udp PORT: "
+                   "datagrams on 127.0.0.1 (docs/runtime.md) (default: sim)")
+    r.add_argument("--device", default="sim", metavar="sim|rehastim2",
+                   help="sim: a loopback stimulator that records the sends; rehastim2: the "
+                   "RehaStim2 backend of emsmpc.devices, if installed (default: %(default)s)")
+    r.add_argument("--port", metavar="DEV", help="the stimulator's serial port, e.g. /dev/ttyUSB0")
+    r.add_argument("--channels", metavar="C1,C2,...",
+                   help="device channel of each stimulated group, in the problem's order "
+                   "(default: 1, 2, ...)")
+    r.add_argument("--controller", default="rti", choices=["rti", "nmpc"],
+                   help="the controller (default: %(default)s)")
+    r.add_argument("--qp", metavar="osqp|NAME", help="rti's QP solver (default: osqp)")
+    r.add_argument("--noise", default="nominal", choices=["nominal", "imu"],
+                   help="--source sim: the sensor case of the plant (default: %(default)s)")
+    r.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="--source sim: seed of the sensor noise (default: %(default)s)")
+    r.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="session length in s (default: %(default)g)")
+    r.add_argument("--virtual-clock", action="store_true",
+                   help="a virtual clock that jumps to each deadline (tests, soaks): no "
+                   "real-time waiting")
+    r.add_argument("--max-misses", type=int, default=5, metavar="N",
+                   help="stop after N consecutive deadline misses (default: %(default)s)")
+    r.add_argument("--max-sensor-age", type=float, default=0.1, metavar="S",
+                   help="stop when no fresh reading came for S seconds (default: %(default)g)")
+    _add_subject_and_exercise(r)
+    r.add_argument("--out", metavar="DIR",
+                   help="directory for the files (default: emsmpc-out/run-<problem>)")
+    r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.set_defaults(func=_run)
+
+    rp = sub.add_parser(
+        "replay",
+        help="re-plot a session log of emsmpc run with the closed-loop trace tools",
+        description="Reads a session.jsonl (a log cut short by a crash too: its partial "
+        "last line is dropped) and writes trace.npz, metrics.json, summary.txt and the "
+        "plots to --out; prints the summary and the stop reason.",
+    )
+    rp.add_argument("log", metavar="LOG", help="the session log (session.jsonl)")
+    rp.add_argument("--out", metavar="DIR",
+                    help="directory for the files (default: replay/ beside the log)")
+    rp.set_defaults(func=_replay)
 
     k = sub.add_parser(
         "ik",

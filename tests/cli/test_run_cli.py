@@ -1,0 +1,83 @@
+"""``emsmpc run`` (virtual clock, simulated plant, loopback stimulator) and ``emsmpc
+replay`` of its log; the errors for an unavailable device and a malformed source."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import HAVE_MPL, PNG_MAGIC, run_cli
+
+import emsmpc.devices
+from emsmpc.io.closed_loop_files import read_trace_npz
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    rc = run_cli(["run", "--problem", "K1", "--source", "sim", "--device", "sim",
+                  "--virtual-clock", "--duration", "5", "--out", str(out), "--quiet"])
+    return rc, out
+
+
+def test_run_on_the_virtual_clock_writes_a_log_with_one_record_per_step(session, capsys):
+    rc, out = session
+    assert rc == 0
+    lines = [json.loads(x) for x in (out / "session.jsonl").read_text().splitlines()]
+    assert lines[0]["type"] == "header" and lines[0]["virtual_clock"] is True
+    steps = [r for r in lines if r["type"] == "step"]
+    assert len(steps) == 250 and lines[-1] == {**lines[-1], "type": "end",
+                                               "stop_reason": "completed"}
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["session"]["steps"] == 250 and metrics["session"]["misses"] == 0
+    assert metrics["rmse_deg"]["knee_flexion"] < 1.5  # measured 0.58 deg over 5 s
+    arrays = read_trace_npz(out / "trace.npz")
+    assert arrays["t_s"].shape == (250,)
+    np.testing.assert_allclose(arrays["t_s"], 0.02 * np.arange(250), atol=1e-12)
+
+
+def test_replay_replots_the_log(session, tmp_path, capsys):
+    _, out = session
+    capsys.readouterr()
+    assert run_cli(["replay", str(out / "session.jsonl"), "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "stop: completed" in text and "250 steps" in text
+    a = read_trace_npz(tmp_path / "trace.npz")
+    b = read_trace_npz(out / "trace.npz")
+    np.testing.assert_array_equal(a["u"], b["u"])
+    if HAVE_MPL:
+        assert (tmp_path / "angles.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_run_can_replay_a_recording(session, tmp_path):
+    _, out = session
+    rc = run_cli(["run", "--source", "replay", str(out / "trace.npz"), "--virtual-clock",
+                  "--duration", "10", "--out", str(tmp_path), "--quiet"])
+    assert rc == 0  # the recording ends after 5 s: a normal end
+    end = json.loads((tmp_path / "session.jsonl").read_text().splitlines()[-1])
+    assert end["stop_reason"] == "source_ended" and end["steps"] == 250
+
+
+def test_run_refuses_a_device_it_does_not_have(tmp_path, capsys):
+    if hasattr(emsmpc.devices, "RehaStim2"):
+        pytest.skip("this installation has a RehaStim2 backend")
+    rc = run_cli(["run", "--device", "rehastim2", "--port", "/dev/null", "--virtual-clock",
+                  "--duration", "1", "--out", str(tmp_path)])
+    assert rc == 2 and "rehastim2 is not available" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("source", [["udp"], ["replay"], ["sim", "x"], ["tcp", "9"]])
+def test_run_names_a_malformed_source(tmp_path, capsys, source):
+    rc = run_cli(["run", "--source", *source, "--virtual-clock", "--duration", "1",
+                  "--out", str(tmp_path)])
+    assert rc == 2 and "--source must be" in capsys.readouterr().err
+
+
+def test_run_start_up_check_refuses_duplicate_channels(tmp_path, capsys):
+    subject = tmp_path / "s.toml"
+    subject.write_text('[subject]\nbody_mass_kg = 75.0\nheight_m = 1.75\nsex = "male"\n'
+                       '[electrodes]\ngroups = ["knee_extensors", "knee_flexors"]\n')
+    rc = run_cli(["run", "--subject", str(subject), "--channels", "1,1", "--virtual-clock",
+                  "--duration", "1", "--out", str(tmp_path), "--quiet"])
+    assert rc == 1 and "start-up check failed" in capsys.readouterr().err
