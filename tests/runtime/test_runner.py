@@ -338,3 +338,21 @@ def test_settings_are_validated():
         RunnerSettings(max_consecutive_misses=0)
     with pytest.raises(ConfigError, match="max_sensor_age_s"):
         RunnerSettings(max_sensor_age_s=-1.0)
+
+
+def test_log_reader_drops_a_partial_last_line_and_refuses_other_files(k1, tmp_path):
+    from emsmpc.errors import ConfigError
+
+    _run(k1, tmp_path, duration=0.5)
+    path = tmp_path / "s.jsonl"
+    lines = path.read_text().splitlines()
+    cut = tmp_path / "cut.jsonl"  # as if killed while writing step 10
+    cut.write_text("\n".join(lines[:11]) + "\n" + lines[11][: len(lines[11]) // 2])
+    log = read_session_log(cut)
+    assert log.end is None and log.dropped_lines == 1 and len(log.records) == 10
+    assert log.trace.metrics["session"]["stop_reason"] is None
+    assert log.trace.u.shape == (10, 2) and np.all(log.trace.u[:, 0] > 0)
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"type": "step"}\n')
+    with pytest.raises(ConfigError, match="no emsmpc session-log header"):
+        read_session_log(bad)
