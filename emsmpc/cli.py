@@ -477,10 +477,13 @@ def _demo(args: argparse.Namespace) -> int:
     return _run_closed_loop(run, Path(args.out), "demo")
 
 
-def _session_source(tokens: Sequence[str], problem, settings, seed: int):
+def _session_source(tokens: Sequence[str], problem, settings, seed: int,
+                    subject_file: str | None = None, calibration: str | None = None):
     """--source sim | replay FILE | udp PORT -> a runtime Source. A replay file is a
-    trace.npz of ``emsmpc simulate`` (its measured t_s, q_meas, qd_meas) or a session
-    log (.jsonl) of ``emsmpc run``; it must be for the problem's free joints."""
+    trace.npz of ``emsmpc simulate`` (its measured t_s, q_meas, qd_meas), a session log
+    (.jsonl) of ``emsmpc run``, or an IMU orientation file (.sto, OpenSense quaternions:
+    IMU inverse kinematics of the subject's leg, calibrated on ``calibration`` or the
+    file's first row); it must hold the problem's free joints."""
     from emsmpc.runtime import ReplaySource, SimulatedPlantSource, UdpSource
 
     kind = tokens[0] if tokens else ""
@@ -489,6 +492,25 @@ def _session_source(tokens: Sequence[str], problem, settings, seed: int):
         return SimulatedPlantSource(problem, settings, seed=seed)
     if kind == "replay" and len(tokens) == 2:
         path = Path(tokens[1])
+        if path.suffix.lower() == ".sto":
+            from emsmpc.io.imu_files import ik_from_files
+            from emsmpc.io.subject_files import load_subject
+            from emsmpc.models.subject import JOINT_NAMES
+
+            limb = LowerLimb(load_subject(subject_file) if subject_file else None)
+            run = ik_from_files(limb, path, calibration)
+            cols = [JOINT_NAMES.index(j) for j in problem.model.free_joints]
+            if run.qd.shape[1] != len(JOINT_NAMES):
+                raise ConfigError(f"--source replay {path}: the IK gave rates of "
+                                  f"{run.qd.shape[1]} joints, expected {len(JOINT_NAMES)}")
+            print(f"--source replay {path}: IMU inverse kinematics of {run.t.size} frames "
+                  f"({', '.join(run.labels)}), rates from the {run.velocity_source}",
+                  flush=True)
+            return ReplaySource(run.t, run.q[:, cols], run.qd[:, cols],
+                                name=f"replay {path.name}")
+        if calibration is not None:
+            raise ConfigError("--calibration is for --source replay FILE.sto (IMU "
+                              "orientations)")
         if path.suffix == ".jsonl":
             from emsmpc.io.session_log import read_session_log
 
@@ -617,7 +639,8 @@ def _run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
-    source = _session_source(args.source, problem, ClosedLoopSettings(noise=case), args.seed)
+    source = _session_source(args.source, problem, ClosedLoopSettings(noise=case), args.seed,
+                             args.subject, args.calibration)
     stimulator = _stimulator(args.device, args.port, problem.model.device)
     quiet = args.quiet
     if not quiet:
@@ -999,8 +1022,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the reference problem (default: %(default)s)")
     r.add_argument("--source", nargs="+", default=["sim"], metavar="sim|replay FILE|udp PORT",
                    help="sim: the simulated mismatched plant, driven by what was sent; "
-                   "replay FILE: a trace.npz of emsmpc simulate or a session.jsonl; udp PORT: "
+                   "replay FILE: a trace.npz of emsmpc simulate, a session.jsonl, or an IMU "
+                   "orientation file .sto (through IMU inverse kinematics); udp PORT: "
                    "datagrams on 127.0.0.1 (docs/runtime.md) (default: sim)")
+    r.add_argument("--calibration", metavar="FILE.sto",
+                   help="--source replay FILE.sto: the static trial to calibrate the IMUs on "
+                   "(default: the file's first row)")
     r.add_argument("--device", default="sim", metavar="sim|rehastim2",
                    help="sim: a loopback stimulator that records the sends; rehastim2: the "
                    "RehaStim2 backend of emsmpc.devices, if installed (default: %(default)s)")

@@ -81,3 +81,19 @@ def test_run_start_up_check_refuses_duplicate_channels(tmp_path, capsys):
     rc = run_cli(["run", "--subject", str(subject), "--channels", "1,1", "--virtual-clock",
                   "--duration", "1", "--out", str(tmp_path), "--quiet"])
     assert rc == 1 and "start-up check failed" in capsys.readouterr().err
+
+
+def test_run_replays_an_imu_orientation_file(tmp_path, capsys):
+    from pathlib import Path
+
+    imu = Path(__file__).resolve().parents[2] / "examples" / "imu"
+    rc = run_cli(["run", "--source", "replay", str(imu / "seated_leg_orientations.sto"),
+                  "--calibration", str(imu / "seated_static.sto"), "--virtual-clock",
+                  "--duration", "20", "--out", str(tmp_path), "--quiet"])
+    assert rc == 0
+    assert "IMU inverse kinematics of 700 frames" in capsys.readouterr().out
+    lines = [json.loads(x) for x in (tmp_path / "session.jsonl").read_text().splitlines()]
+    assert lines[-1]["stop_reason"] == "source_ended" and lines[-1]["steps"] == 700
+    knee = np.degrees([r["q"][0] for r in lines if r["type"] == "step"])
+    # The example's knee: seated at about 90 deg, extended to about 40 deg and back.
+    assert 80 < knee[0] < 100 and knee.min() < 45
