@@ -139,3 +139,58 @@ def test_monotonic_clock_wakes_at_or_after_the_deadline():
         deadline = c.now() + 0.003
         c.sleep_until(deadline)
         assert c.now() >= deadline
+
+
+def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path):
+    """Real time: a sender thread streams at 100 Hz for 0.6 s; the session (2 s) runs on
+    fresh readings, then stops on stale sensors with a ramp to zero."""
+    import threading
+
+    from emsmpc.controllers.base import Status
+    from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
+    from emsmpc.io.session_log import read_session_log
+    from emsmpc.runtime import LoopbackStimulator, Runner, RunnerSettings, StopReason
+
+    m = k1.model
+
+    class Constant:
+        name = "constant"
+        safety = SafetyLayer(SafetyLimits(), m.stimulated, m.device, k1.q_min, k1.q_max,
+                             m.free_joints)
+
+        def reset(self, x0):
+            self.u = np.zeros(2)
+
+        def step(self, t, meas):
+            self.u, _ = self.safety.limit(np.full(2, 0.3), self.u)
+            return self.safety.command(self.u, Status.OK)
+
+    src = UdpSource(0, nq=1)
+    stop = threading.Event()
+
+    def send():
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        seq, t_end = 0, time.monotonic() + 0.6
+        while time.monotonic() < t_end and not stop.is_set():
+            tx.sendto(pack_udp(seq, time.monotonic(), [k1.x0[0]], [0.0]),
+                      ("127.0.0.1", src.port))
+            seq += 1
+            time.sleep(0.01)
+        tx.close()
+
+    sender = threading.Thread(target=send, daemon=True)
+    sender.start()
+    stim = LoopbackStimulator(m.device)
+    try:
+        res = Runner(k1, Constant(), stim, src, MonotonicClock(), tmp_path / "s.jsonl",
+                     RunnerSettings(duration_s=2.0, max_sensor_age_s=0.1)).run()
+    finally:
+        stop.set()
+        sender.join()
+        src.close()
+    assert res.stop_reason is StopReason.STALE_SENSOR
+    assert 0 < res.steps < 100
+    assert stim.sent[-1].u.tolist() == [0.0, 0.0] and stim.stops >= 1
+    log = read_session_log(tmp_path / "s.jsonl")
+    run = [r for r in log.records if r["phase"] == "run"]
+    assert all(r["age_s"] <= 0.1 for r in run)
