@@ -238,7 +238,17 @@ def test_device_error_stops(k1, tmp_path, gone):
     assert _lines(tmp_path / "s.jsonl")[-1]["stop_reason"] == "device_error"
 
 
+def _main_thread_only() -> None:
+    """Signal handlers can only be installed from the main thread (else the signal
+    would kill the test process)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers need the main thread")
+
+
 def test_sigterm_ramps_and_stops(k1, tmp_path):
+    _main_thread_only()
     clock = VirtualClock()
     before = signal.getsignal(signal.SIGTERM)
     hook = lambda k: os.kill(os.getpid(), signal.SIGTERM) if k == 25 else None  # noqa: E731
@@ -264,6 +274,7 @@ def test_ctrl_c_ramps_and_stops(k1, tmp_path):
 
 
 def test_sigint_handler_stops_at_the_next_step(k1, tmp_path):
+    _main_thread_only()
     clock = VirtualClock()
     hook = lambda k: os.kill(os.getpid(), signal.SIGINT) if k == 5 else None  # noqa: E731
     res, stim, _, _ = _run(k1, tmp_path, controller=ConstantController(k1, clock, hook=hook),
