@@ -559,7 +559,7 @@ def _stimulator(name: str, port: str | None, device):
                               "emsmpc.devices has no RehaStim2 backend; use --device sim")
         if not port:
             raise ConfigError("--device rehastim2 needs --port (e.g. /dev/ttyUSB0)")
-        return backend(port=port)
+        return backend(port=port, profile=device)  # emsmpc.devices.RehaStim2(port, profile)
     raise ConfigError(f"--device must be one of ['rehastim2', 'sim'], got {name!r}")
 
 
