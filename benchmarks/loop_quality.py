@@ -12,7 +12,7 @@ loop (plant 20 % weaker, nominal noise, RTI-OSQP, seed 0) for
   (charge) cost.
 
 Writes ``benchmarks/results/loop_quality.json`` and ``loop_quality.md``; ``--quick``
-(1 s runs) writes ``loop_quality_quick.*``.
+(1 s runs, K1 only) writes ``loop_quality_quick.*``.
 
     python benchmarks/loop_quality.py [--quick] [--only delays|comfort]
 """
@@ -63,7 +63,7 @@ def _run(name: str, duration: float, plant_delay: float = 0.0, ctrl: dict | None
 def delays(quick: bool) -> list[dict]:
     rows = []
     T = 1.0 if quick else 10.0
-    for name in ("K1", "L5"):
+    for name in ("K1",) if quick else ("K1", "L5"):
         for d in (0.0, 0.05, 0.1):
             told = [0.0] if d == 0 else [0.0, d, 0.8 * d, 1.2 * d]
             for c in told:
@@ -82,7 +82,7 @@ def delays(quick: bool) -> list[dict]:
 def comfort(quick: bool) -> list[dict]:
     rows = []
     for label, ctrl, prob in COMFORT_CASES:
-        for name, T in (("K1", 10.0), ("L5", 6.0)):
+        for name, T in (("K1", 10.0),) if quick else (("K1", 10.0), ("L5", 6.0)):
             r = _run(name, 1.0 if quick else T, 0.0, ctrl, prob)
             rows.append({**r, "case": label})
             print(f"comfort {name} {label}: {r['worst_rmse_deg']:.2f} deg, "

@@ -545,21 +545,18 @@ def _int_or_text(text: str):
 
 
 def _stimulator(name: str, port: str | None, device):
-    """--device sim (the loopback stimulator) or rehastim2 (if emsmpc.devices has it)."""
+    """--device sim (the recording SimulatedStimulator) or rehastim2 (RehaStim2 over
+    ScienceMode2 on ``port``; needs the optional extra ``device``)."""
     if name == "sim":
-        from emsmpc.runtime.loopback import LoopbackStimulator
+        from emsmpc.devices import SimulatedStimulator
 
-        return LoopbackStimulator(device)
+        return SimulatedStimulator(profile=device)
     if name == "rehastim2":
-        import emsmpc.devices as devices
+        from emsmpc.devices import RehaStim2
 
-        backend = getattr(devices, "RehaStim2", None)
-        if backend is None:
-            raise ConfigError("--device rehastim2 is not available: this installation's "
-                              "emsmpc.devices has no RehaStim2 backend; use --device sim")
         if not port:
             raise ConfigError("--device rehastim2 needs --port (e.g. /dev/ttyUSB0)")
-        return backend(port=port, profile=device)  # emsmpc.devices.RehaStim2(port, profile)
+        return RehaStim2(port=port, profile=device)
     raise ConfigError(f"--device must be one of ['rehastim2', 'sim'], got {name!r}")
 
 
@@ -1029,8 +1026,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--source replay FILE.sto: the static trial to calibrate the IMUs on "
                    "(default: the file's first row)")
     r.add_argument("--device", default="sim", metavar="sim|rehastim2",
-                   help="sim: a loopback stimulator that records the sends; rehastim2: the "
-                   "RehaStim2 backend of emsmpc.devices, if installed (default: %(default)s)")
+                   help="sim: a simulated stimulator that checks and records the sends; "
+                   "rehastim2: RehaStim2 over ScienceMode2 (extra 'device') on --port "
+                   "(default: %(default)s)")
     r.add_argument("--port", metavar="DEV", help="the stimulator's serial port, e.g. /dev/ttyUSB0")
     r.add_argument("--channels", metavar="C1,C2,...",
                    help="device channel of each stimulated group, in the problem's order "

@@ -2,14 +2,13 @@
 its start-up check and safe stop, the session log written as it goes
 (docs/runtime.md).
 
-    runner = Runner(problem, controller, LoopbackStimulator(problem.model.device),
+    runner = Runner(problem, controller, SimulatedStimulator(problem.model.device),
                     SimulatedPlantSource(problem), VirtualClock(), "out/session.jsonl",
                     RunnerSettings(duration_s=60.0))
     result = runner.run()
 """
 
 from emsmpc.runtime.clock import Clock, MonotonicClock, VirtualClock
-from emsmpc.runtime.loopback import LoopbackStimulator
 from emsmpc.runtime.progress import ProgressPrinter
 from emsmpc.runtime.runner import Runner, RunnerSettings, SessionResult, StartupError, StopReason
 from emsmpc.runtime.session_log import LOG_NAME, SessionLogWriter
@@ -25,7 +24,6 @@ from emsmpc.runtime.sources import (
 __all__ = [
     "LOG_NAME",
     "Clock",
-    "LoopbackStimulator",
     "MonotonicClock",
     "ProgressPrinter",
     "ReplaySource",

@@ -140,3 +140,23 @@ def test_emg_rate_quick(tmp_path):
         assert r["call_ms"]["n"] > 0 and r["call_ms"]["median"] > 0
     assert data["offline_us_per_sample"] > 0
     assert (tmp_path / "emg_rate_quick.md").read_text().startswith("# Online EMG path")
+
+
+def test_loop_quality_quick(tmp_path):
+    data = run_quick("loop_quality", tmp_path)
+    delays = {(r["plant_delay_s"], r["controller_delay_s"], r["estimation"]): r
+              for r in data["delays"]}
+    assert (0.1, 0.12, True) in delays and delays[(0.1, 0.12, True)]["delay_estimate_s"]
+    cases = {r["case"] for r in data["comfort"]}
+    assert len(cases) == 7 and all(math.isfinite(r["worst_rmse_deg"]) for r in data["comfort"])
+    assert (tmp_path / "loop_quality_quick.md").read_text().startswith("# Closed-loop quality")
+
+
+def test_runtime_loop_quick(tmp_path):
+    data = run_quick("runtime_loop", tmp_path)
+    assert [(r["problem"], r["source"]) for r in data["jitter"]] == [
+        ("K1", "simulated plant"), ("K1", "replay"), ("L5", "replay")]
+    for r in data["jitter"]:
+        assert r["steps"] > 0 and r["out_of_profile"] == 0 and r["jitter_ms"]["median"] > 0
+    assert data["soak"]["steps"] == 3000 and data["soak"]["out_of_profile"] == 0
+    assert (tmp_path / "runtime_loop_quick.md").read_text().startswith("# The real-time runner")

@@ -1,4 +1,4 @@
-"""``emsmpc run`` (virtual clock, simulated plant, loopback stimulator) and ``emsmpc
+"""``emsmpc run`` (virtual clock, simulated plant, simulated stimulator) and ``emsmpc
 replay`` of its log; the errors for an unavailable device and a malformed source."""
 
 from __future__ import annotations
@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from helpers import HAVE_MPL, PNG_MAGIC, run_cli
 
-import emsmpc.devices
 from emsmpc.io.closed_loop_files import read_trace_npz
+
+UPDATE, STOP = 32, 34  # ScienceMode2 command ids (StartChannelListMode, StopChannelListMode)
 
 
 @pytest.fixture(scope="module")
@@ -59,12 +60,23 @@ def test_run_can_replay_a_recording(session, tmp_path):
     assert end["stop_reason"] == "source_ended" and end["steps"] == 250
 
 
-def test_run_refuses_a_device_it_does_not_have(tmp_path, capsys):
-    if hasattr(emsmpc.devices, "RehaStim2"):
-        pytest.skip("this installation has a RehaStim2 backend")
-    rc = run_cli(["run", "--device", "rehastim2", "--port", "/dev/null", "--virtual-clock",
-                  "--duration", "1", "--out", str(tmp_path)])
-    assert rc == 2 and "rehastim2 is not available" in capsys.readouterr().err
+def test_run_drives_a_rehastim2_on_its_pty_fake(tmp_path, capsys):
+    """`emsmpc run --device rehastim2` end to end against the fake device: it
+    initialises channel list mode, sends one update per step, stops at the end; without
+    --port it says so."""
+    pytest.importorskip("pysciencemode")
+    from tests.devices.fake_rehastim2 import FakeRehaStim2
+
+    with FakeRehaStim2() as fake:
+        rc = run_cli(["run", "--device", "rehastim2", "--port", fake.path, "--virtual-clock",
+                      "--duration", "1", "--out", str(tmp_path), "--quiet"])
+        assert rc == 0, capsys.readouterr().err
+        updates = fake.count(UPDATE)  # ScienceMode2 StartChannelListMode: one per step
+        last = fake.commands()[-1]
+    assert updates >= 49 and last == STOP
+    assert run_cli(["run", "--device", "rehastim2", "--virtual-clock", "--duration", "1",
+                    "--out", str(tmp_path / "x")]) == 2
+    assert "--device rehastim2 needs --port" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("source", [["udp"], ["replay"], ["sim", "x"], ["tcp", "9"]])

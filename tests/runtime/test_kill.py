@@ -20,7 +20,8 @@ CHILD = textwrap.dedent("""
     from emsmpc.controllers.base import Status
     from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
     from emsmpc.ocp.problems import k1
-    from emsmpc.runtime import (LoopbackStimulator, MonotonicClock, ReplaySource, Runner,
+    from emsmpc.devices import SimulatedStimulator
+    from emsmpc.runtime import (MonotonicClock, ReplaySource, Runner,
                                 RunnerSettings)
 
     p = k1()
@@ -40,7 +41,7 @@ CHILD = textwrap.dedent("""
 
     t = np.arange(6000) * p.dt
     q = np.full((6000, 1), p.x0[0])
-    Runner(p, Constant(), LoopbackStimulator(m.device), ReplaySource(t, q, 0 * q),
+    Runner(p, Constant(), SimulatedStimulator(m.device), ReplaySource(t, q, 0 * q),
            MonotonicClock(), sys.argv[1], RunnerSettings(duration_s=100.0)).run()
 """)
 

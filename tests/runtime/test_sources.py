@@ -148,8 +148,9 @@ def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path):
 
     from emsmpc.controllers.base import Status
     from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
+    from emsmpc.devices import SimulatedStimulator
     from emsmpc.io.session_log import read_session_log
-    from emsmpc.runtime import LoopbackStimulator, Runner, RunnerSettings, StopReason
+    from emsmpc.runtime import Runner, RunnerSettings, StopReason
 
     m = k1.model
 
@@ -180,7 +181,7 @@ def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path):
 
     sender = threading.Thread(target=send, daemon=True)
     sender.start()
-    stim = LoopbackStimulator(m.device)
+    stim = SimulatedStimulator(m.device)
     try:
         res = Runner(k1, Constant(), stim, src, MonotonicClock(), tmp_path / "s.jsonl",
                      RunnerSettings(duration_s=2.0, max_sensor_age_s=0.1)).run()
@@ -190,7 +191,7 @@ def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path):
         src.close()
     assert res.stop_reason is StopReason.STALE_SENSOR
     assert 0 < res.steps < 100
-    assert stim.sent[-1].u.tolist() == [0.0, 0.0] and stim.stops >= 1
+    assert stim.records[-1].current_ma == (0.0, 0.0) and stim.stops >= 1
     log = read_session_log(tmp_path / "s.jsonl")
     run = [r for r in log.records if r["phase"] == "run"]
     assert all(r["age_s"] <= 0.1 for r in run)
