@@ -41,15 +41,18 @@ from emsmpc.runtime import (
 from emsmpc.sim import ClosedLoopSettings, closed_loop
 
 
+def _out_of_profile_units(current_ma, pulse_width_us, device) -> int:
+    """1 when a send's device units leave the profile (current, width, charge), else 0."""
+    cur, pw = np.asarray(current_ma, float), np.asarray(pulse_width_us, float)
+    top = device.max_current_ma * device.max_pulse_width_us * 1e-3
+    return int(np.any((cur > device.max_current_ma) | (pw > device.max_pulse_width_us)
+                      | (cur * pw * 1e-3 > top + 1e-9) | (cur < 0) | (pw < 0)))
+
+
 def _out_of_profile(stim: SimulatedStimulator, device) -> int:
     """Sends the stimulator recorded outside the profile's current, width and charge."""
-    bad = 0
-    top = device.max_current_ma * device.max_pulse_width_us * 1e-3
-    for r in stim.records:
-        cur, pw = np.array(r.current_ma), np.array(r.pulse_width_us)
-        bad += int(np.any((cur > device.max_current_ma) | (pw > device.max_pulse_width_us)
-                          | (cur * pw * 1e-3 > top + 1e-9) | (cur < 0) | (pw < 0)))
-    return bad
+    return sum(_out_of_profile_units(r.current_ma, r.pulse_width_us, device)
+               for r in stim.records)
 
 
 def _rss_mb() -> float:
@@ -105,7 +108,19 @@ def jitter(quick: bool, tmp: Path) -> list[dict]:
 def soak(quick: bool, tmp: Path) -> dict:
     T = 60.0 if quick else 3600.0
     k1 = problems.k1()
-    stim = SimulatedStimulator(k1.model.device)
+    # A bounded history: the stimulator's record of every send would otherwise be the
+    # memory growth measured; every send is checked against the profile as it is made.
+    stim = SimulatedStimulator(k1.model.device, history=100)
+    bad = [0]
+    send = stim.send
+
+    def checked_send(command, t):
+        result = send(command, t)
+        bad[0] += _out_of_profile_units(result.current_ma, result.pulse_width_us,
+                                        k1.model.device)
+        return result
+
+    stim.send = checked_send
     source = SimulatedPlantSource(k1)
     heap: list[tuple[float, float]] = []
 
@@ -123,7 +138,7 @@ def soak(quick: bool, tmp: Path) -> dict:
     h = np.array(heap) if heap else np.zeros((0, 2))
     growth = float(h[-1, 1] - h[min(1, len(h) - 1), 1]) if len(h) > 1 else 0.0
     return {"session_s": T, "stop_reason": res.stop_reason.value, "steps": res.steps,
-            "misses": res.misses, "out_of_profile": _out_of_profile(stim, k1.model.device),
+            "misses": res.misses, "out_of_profile": bad[0], "sends": stim.sends,
             "wall_s": wall, "rss_mb": h.tolist(),
             "rss_growth_mb_after_first_minute": growth,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -146,7 +161,7 @@ def markdown(res: dict, path: Path) -> None:
     s = res.get("soak")
     if s:
         out += ["## Soak (virtual clock, K1, simulated plant and stimulator)", "",
-                f"- session: {s['session_s']:.0f} s, {s['steps']} steps, stop "
+                f"- session: {s['session_s']:.0f} s, {s['steps']} steps ({s['sends']} sends), stop "
                 f"{s['stop_reason']}, {s['misses']} misses",
                 f"- commands outside the device profile at the stimulator: "
                 f"{s['out_of_profile']}",

@@ -13,6 +13,7 @@ are exactly what a device would have received.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +52,8 @@ class SimulatedStimulator(StimulatorBase):
         profile, limits, max_channels: as :class:`StimulatorBase`.
         latency_s: s, >= 0, from the send to the (simulated) acknowledgement.
         sleep: True: the send sleeps latency_s; False: it is only reported (virtual clock).
+        history: keep only the last ``history`` records and events (a long session's
+            memory stays flat; ``sends`` still counts them all); None: all (lists).
 
     Attributes:
         records: the accepted sends, in order.
@@ -69,6 +72,7 @@ class SimulatedStimulator(StimulatorBase):
         max_channels: int = 8,
         latency_s: float = 0.0,
         sleep: bool = True,
+        history: int | None = None,
     ) -> None:
         super().__init__(profile, limits, max_channels)
         if not (isinstance(latency_s, (int, float)) and 0.0 <= latency_s < float("inf")):
@@ -77,10 +81,15 @@ class SimulatedStimulator(StimulatorBase):
             )
         self.latency_s = float(latency_s)
         self.sleep = bool(sleep)
-        self.records: list[SendRecord] = []
+        if history is not None and (isinstance(history, bool) or not isinstance(history, int)
+                                    or history < 1):
+            raise DeviceError(f"{self.name}: history must be an integer >= 1 or None, got "
+                              f"{history!r}")
+        keep = (lambda: []) if history is None else (lambda: deque(maxlen=history))
+        self.records: list[SendRecord] | deque[SendRecord] = keep()
         self.stop_times: list[float] = []
         self.configs: list[StimulatorConfig] = []
-        self.events: list[tuple[str, float]] = []
+        self.events: list[tuple[str, float]] | deque[tuple[str, float]] = keep()
         self.connected = True
         self._failure: tuple[str, int] | None = None
 

@@ -218,3 +218,14 @@ def test_configure_validates_frequency_and_mode():
     with pytest.raises(DeviceConfigError, match="mode"):
         stim.configure(StimulatorConfig(GROUPS, (1, 2), 50.0, mode="pulse_width"))
     assert stim.configs == []
+
+
+def test_a_bounded_history_keeps_the_last_sends_and_counts_all():
+    stim = opened(history=3)
+    for k in range(10):
+        stim.send(cmd([0.1 * (k % 5), 0.0]), t=0.02 * k)
+    assert stim.sends == 10 and len(stim.records) == 3
+    assert [r.t for r in stim.records] == pytest.approx([0.14, 0.16, 0.18])
+    assert len(stim.events) == 3
+    with pytest.raises(DeviceError, match="history must be an integer >= 1"):
+        SimulatedStimulator(history=0)
