@@ -51,6 +51,7 @@ def test_replay_replots_the_log(session, tmp_path, capsys):
         assert (tmp_path / "angles.png").read_bytes()[:8] == PNG_MAGIC
 
 
+@pytest.mark.slow
 def test_run_can_replay_a_recording(session, tmp_path):
     _, out = session
     rc = run_cli(["run", "--source", "replay", str(out / "trace.npz"), "--virtual-clock",
@@ -95,6 +96,7 @@ def test_run_start_up_check_refuses_duplicate_channels(tmp_path, capsys):
     assert rc == 1 and "start-up check failed" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_run_replays_an_imu_orientation_file(tmp_path, capsys):
     from pathlib import Path
 

@@ -12,6 +12,8 @@ import textwrap
 import time
 from pathlib import Path
 
+import pytest
+
 from emsmpc.io.session_log import read_session_log
 
 CHILD = textwrap.dedent("""
@@ -46,6 +48,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_log_survives_kill_minus_9(tmp_path):
     script = tmp_path / "child.py"
     script.write_text(CHILD)

@@ -170,6 +170,7 @@ def _lines(path):
     return [json.loads(x) for x in path.read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_60_s_k1_session_on_the_virtual_clock_tracks(k1, tmp_path):
     from emsmpc.controllers.rti import RtiController
 
