@@ -72,6 +72,9 @@ def test_exact_bytes_of_handshake_init_and_update():
     # leaving the block stopped stimulation: a Stop frame after the update, acknowledged
     assert fake.commands()[-1] == STOP
     assert all(f.checksum_ok for f in fake.frames)
+    # byte-exact: StopChannelListMode with no data; pysciencemode numbers it 0
+    assert fake.frames[-1].raw == encode(0, STOP)
+    assert bytes(fake.received).endswith(encode(0, STOP))
 
 
 def test_every_update_is_acknowledged_and_counted():
