@@ -39,9 +39,11 @@ import numpy as np
 
 from emsmpc.checks import non_negative
 from emsmpc.errors import ConfigError
+from emsmpc.models.leg import RECRUITMENT_ZERO
 
-#: Recruitment below which a stage's use of a group counts as none (reciprocal bounds).
-RECIPROCAL_TOLERANCE = 1e-4
+#: Recruitment below which a stage's use of a group counts as none (reciprocal bounds):
+#: the output map's own zero (:data:`~emsmpc.models.leg.RECRUITMENT_ZERO`).
+RECIPROCAL_TOLERANCE = RECRUITMENT_ZERO
 
 
 @dataclass(frozen=True)

@@ -428,7 +428,7 @@ class DisturbanceEKF:
             # EMG's evoked activation measures the stimulated activation states directly.
             idx, values = rows
             a0 = self._sl["a"].start
-            H = np.vstack([H, np.eye(self.nz)[a0 + idx]])
+            H = np.vstack([H, self._eye[a0 + idx]])
             y = np.concatenate([y, values])
             R = np.diag(np.concatenate([np.diag(R), self._a_std[idx] ** 2]))
         innovation = y - H @ z
