@@ -11,6 +11,7 @@
                     [--solver ipopt|fatrop|sqp] [--noise nominal|imu]
                     [--sensing joint|imu] [--delay S] [--controller-delay S]
                     [--latency S|measured] [--delay-estimation] [--reciprocal]
+                    [--coactivation C]
                     [--volitional GROUP:LEVEL[:WHEN] ...] [--emg]
                     [--duration S] [--seed N]
                     [--exercise FILE [--knee-sign ...]] [--subject FILE]
@@ -280,13 +281,13 @@ SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver
 def _build_controller(problem, controller: str, qp: str | None, solver: str | None,
                       sensor_std: tuple[float, float] | None = None,
                       delay_s: float | None = None, delay_estimation: bool = False,
-                      reciprocal: bool = False):
+                      reciprocal: bool = False, coactivation: float = 0.0):
     """The closed-loop controller by name: ``rti`` (RtiController with the QP solver
     ``qp``) or ``nmpc`` (NmpcController with the NLP solver ``solver``, expanded to SX),
     its estimator assuming ``sensor_std`` (rad, rad/s), compensating ``delay_s`` (s;
     None: the problem's), estimating it online (``delay_estimation``), with reciprocal
-    inhibition (rti). ConfigError for an unknown name or an option of the other
-    controller."""
+    inhibition and a co-activation cost of weight ``coactivation`` (rti). ConfigError
+    for an unknown name or an option of the other controller."""
     extra: dict = {}
     if delay_estimation:
         extra["delay_estimation"] = True
@@ -296,12 +297,15 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
         from emsmpc.controllers.comfort import ComfortSettings
         from emsmpc.controllers.rti import RtiController
 
-        if reciprocal:
-            extra["comfort"] = ComfortSettings(reciprocal=True)
+        if reciprocal or coactivation:
+            extra["comfort"] = ComfortSettings(reciprocal=reciprocal,
+                                               coactivation=coactivation)
         return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std,
                              delay_s=delay_s, **extra)
     if reciprocal:
         raise ConfigError("--reciprocal is for --controller rti (it bounds the QP per stage)")
+    if coactivation:
+        raise ConfigError("--coactivation is for --controller rti (a per-step QP gradient)")
     if controller == "nmpc":
         if qp is not None:
             raise ConfigError("--qp is for --controller rti; nmpc takes --solver")
@@ -394,7 +398,8 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     controller = _build_controller(problem, args.controller, args.qp, args.solver,
                                    sensor_std, ctrl_delay,
                                    getattr(args, "delay_estimation", False),
-                                   getattr(args, "reciprocal", False))
+                                   getattr(args, "reciprocal", False),
+                                   getattr(args, "coactivation", 0.0))
     if not quiet:
         how = ("IMUs -> calibration -> IMU inverse kinematics" if sensing == "imu"
                else "joint sensor")
@@ -977,6 +982,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--reciprocal", action="store_true",
                    help="rti: at most one group of each antagonist pair per stage "
                    "(reciprocal inhibition: less co-contraction)")
+    s.add_argument("--coactivation", type=float, default=0.0, metavar="C",
+                   help="rti: weight of the co-activation cost C sum a_i a_j of each "
+                   "antagonist pair over the horizon (e.g. 300 with --reciprocal; 0: none)")
     s.add_argument("--volitional", action="append", metavar="GROUP:LEVEL[:WHEN]",
                    help="the subject's own activation of a stimulated group, e.g. "
                    "knee_extensors:0.1 (while the reference moves the joint its way; "

@@ -29,6 +29,20 @@ Reciprocal inhibition (:func:`reciprocal_bounds`, RTI only)
     the one the previous plan (shifted by a sample, the linearisation point) used less.
     The QP stays convex (only bounds change, no rebuild); a side the previous plan did
     not use at a stage (both zero) is free again, so the plan can reverse in one sample.
+
+Co-activation cost (:func:`coactivation_gradient`, RTI only)
+    Most co-contraction left after the hold and the bounds is in the activations, not in
+    the commands: an agonist's activation decays for a few hundred ms after its last
+    pulse, and the antagonist starts while it does (at every reversal, and whenever
+    sensor noise makes the plan reverse for a sample or two). With ``coactivation = c``
+    the RTI QP adds c sum_k a_i(k) a_j(k) over the horizon's nodes for every pair
+    (i, j), an activation-product cost in the same units as the stage cost (summed per
+    node, as the stage cost is). The product is not convex, so the QP takes its exact
+    gradient at the linearisation point (c a_j on a_i, c a_i on a_j) and leaves its
+    indefinite Hessian out: the QP stays convex, its matrices are untouched, and the
+    gradient moves with the plan from sample to sample (as RTI's own linearisation
+    does). It acts ahead along the horizon: the plan ends the outgoing agonist earlier
+    and starts the incoming one once the other has decayed.
 """
 
 from __future__ import annotations
@@ -60,14 +74,23 @@ class ComfortSettings:
             mC/min at 0.47 -> 0.51 deg worst-joint RMSE).
         reciprocal: bound one group of each antagonist pair to zero per stage
             (RTI controllers only).
+        coactivation: >= 0, the weight c of the co-activation cost c sum_k a_i a_j of
+            every antagonist pair over the horizon (RTI controllers only; 0: none).
+            Measured (nominal noise, plant 20 % weaker, with ``reciprocal``): c = 300
+            cut the co-contraction index of K1 from 0.070 to 0.012 (0.49 -> 0.54 deg)
+            and the mean over L5's pairs from 0.26 to 0.070 (0.51 -> 0.65 deg); c =
+            1000: K1 0.007 (0.65 deg), L5 0.036 (0.80 deg).
     """
 
     hold_s: float = 2.0
     onset: float = 0.05
     reciprocal: bool = False
+    coactivation: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hold_s", non_negative(self.hold_s, "hold_s", "s"))
+        object.__setattr__(self, "coactivation",
+                           non_negative(self.coactivation, "coactivation"))
         if not (isinstance(self.onset, int | float) and 0.0 <= self.onset < 1.0):
             raise ConfigError(f"onset must be a recruitment in [0, 1), got {self.onset!r}")
         if not isinstance(self.reciprocal, bool):
@@ -130,4 +153,34 @@ def reciprocal_bounds(U: np.ndarray, pairs: list[tuple[str, int, int]],
     return off
 
 
-__all__ = ["RECIPROCAL_TOLERANCE", "ComfortSettings", "ThresholdHold", "reciprocal_bounds"]
+def coactivation_gradient(A: np.ndarray, pairs: list[tuple[str, int, int]],
+                          weight: float) -> np.ndarray:
+    """The gradient of the co-activation cost weight * sum_k A[i, k] A[j, k] over the
+    antagonist pairs (i, j), at the activations A.
+
+    Args:
+        A: (n_a, K) activations of the stimulated groups at K nodes (dimensionless).
+        pairs: (joint, i, j) antagonist pairs, indices into A's rows.
+        weight: >= 0, the cost weight c.
+
+    Returns:
+        (n_a, K): c A[j] in row i and c A[i] in row j for every pair (summed when a group
+        is in several pairs); zeros for groups in no pair.
+    """
+    A = np.asarray(A, dtype=float)
+    G = np.zeros_like(A)
+    if pairs:
+        i = np.array([p[1] for p in pairs])
+        j = np.array([p[2] for p in pairs])
+        np.add.at(G, i, weight * A[j])
+        np.add.at(G, j, weight * A[i])
+    return G
+
+
+__all__ = [
+    "RECIPROCAL_TOLERANCE",
+    "ComfortSettings",
+    "ThresholdHold",
+    "coactivation_gradient",
+    "reciprocal_bounds",
+]

@@ -154,12 +154,14 @@ class RecedingHorizonController:
         recruitment: the recruitment curve assumed for the person (recruitment drive;
             :func:`response_model`): "piecewise" (default) or "smooth".
         comfort: :class:`~emsmpc.controllers.comfort.ComfortSettings` (threshold hold,
-            reciprocal inhibition), None for none; default ("auto") the default
-            settings when the response curve is piecewise, else none. A threshold hold
-            on a smooth response curve is refused (it would recruit a few per cent).
+            reciprocal inhibition, co-activation cost), None for none; default
+            ("auto") the default settings when the response curve is piecewise, else
+            none. A threshold hold on a smooth response curve is refused (it would
+            recruit a few per cent).
     """
 
-    #: Whether the optimiser can take per-stage control bounds (reciprocal inhibition).
+    #: Whether the optimiser can take per-stage control bounds and a per-step gradient
+    #: (reciprocal inhibition, the co-activation cost).
     supports_reciprocal = False
 
     name = "receding"
@@ -234,7 +236,10 @@ class RecedingHorizonController:
                                          thr + self.comfort_settings.onset * ramp)
         self.reciprocal = (self.comfort_settings is not None
                            and self.comfort_settings.reciprocal)
+        self.coactivation = (0.0 if self.comfort_settings is None
+                             else self.comfort_settings.coactivation)
         self._pairs = antagonist_pairs(m.stimulated)
+        self._a_slice = m.slices()["a"]
         self.safety = safety or SafetyLayer(
             SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
             m.free_joints,
@@ -268,6 +273,9 @@ class RecedingHorizonController:
         if comfort.reciprocal and not self.supports_reciprocal:
             raise ConfigError(f"comfort.reciprocal needs a controller that takes per-stage "
                               f"bounds (RTI); {type(self).__name__} does not")
+        if comfort.coactivation > 0 and not self.supports_reciprocal:
+            raise ConfigError(f"comfort.coactivation needs a controller that takes a "
+                              f"per-step QP gradient (RTI); {type(self).__name__} does not")
         return comfort
 
     @classmethod
@@ -484,7 +492,7 @@ class RecedingHorizonController:
                 "delay_estimation": self.delay_estimator is not None,
                 "recruitment": self.response.recruitment.value,
                 "hold_s": 0.0 if self.comfort is None else self.comfort.hold_s,
-                "reciprocal": self.reciprocal}
+                "reciprocal": self.reciprocal, "coactivation": self.coactivation}
 
     def _finish(self, u_request, status, reason, solve_time, message, measurement, plan=None):
         stopped = np.zeros(self.problem.model.nu, bool)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from emsmpc.controllers.comfort import reciprocal_bounds
+from emsmpc.controllers.comfort import coactivation_gradient, reciprocal_bounds
 from emsmpc.controllers.receding import (
     Drive,
     Plan,
@@ -172,7 +172,15 @@ class RtiController(RecedingHorizonController):
             # plan (this QP's linearisation point) used more (comfort module).
             off = reciprocal_bounds(tr.unpack(w)[1].T, self._pairs)
             u_upper = np.where(off, 0.0, np.inf)
-        step = self.qp_problem.feedback(qp_in, x_hat, p_hat, u_upper)
+        x_grad = None
+        if self.coactivation > 0:
+            # The co-activation cost's gradient at the linearisation point, on the
+            # activation states of every node (comfort module).
+            X = tr.unpack(w)[0]
+            x_grad = np.zeros((X.shape[1], X.shape[0]))
+            x_grad[self._a_slice] = coactivation_gradient(X[:, self._a_slice].T,
+                                                          self._pairs, self.coactivation)
+        step = self.qp_problem.feedback(qp_in, x_hat, p_hat, u_upper, x_grad)
         if not step.finite:
             # Start the next linearisation afresh from the estimate.
             self._w = None

@@ -217,12 +217,17 @@ def _comfort_lines(trace: ClosedLoopTrace) -> list[str]:
             f"comfort: {info['recruitment']} recruitment curve; "
             + (f"channels held at threshold for {hold:g} s after their last use"
                if hold > 0 else "no threshold hold")
-            + ("; reciprocal inhibition" if info.get("reciprocal") else ""))
+            + ("; reciprocal inhibition" if info.get("reciprocal") else "")
+            + (f"; co-activation cost {info['coactivation']:g}"
+               if info.get("coactivation") else ""))
     cci = m.get("co_contraction")
     if cci:
         pairs = ", ".join(f"{j} {v:.3f}" for j, v in cci.items())
         lines.append(f"co-contraction index (0 none, 1 identical activations): {pairs}"
-                     + (f"; mean {m['co_contraction_mean']:.3f}" if len(cci) > 1 else ""))
+                     + (f"; mean {m['co_contraction_mean']:.3f}"
+                        + (f", pooled {m['co_contraction_pooled']:.3f}"
+                           if "co_contraction_pooled" in m else "")
+                        if len(cci) > 1 else ""))
     charge = m.get("charge_uc_per_min")
     if charge and not math.isfinite(m["charge_uc_per_min_total"]):
         lines.append("charge delivered: n/a (the trace has no device profile)")

@@ -26,6 +26,7 @@ from emsmpc.sim.comfort import (
     antagonist_pairs,
     charge_per_minute_uc,
     co_contraction_index,
+    pooled_co_contraction_index,
     threshold_switches,
 )
 from emsmpc.sim.plant import Plant
@@ -134,7 +135,11 @@ def comfort_metrics(trace: ClosedLoopTrace) -> dict[str, Any]:
       ``switches_per_s_max`` the worst channel (NaN without thresholds).
     - ``co_contraction``: joint -> co-contraction index 2 sum min(a1, a2) / sum(a1 + a2)
       of the plant's activations of each stimulated agonist/antagonist pair;
-      ``co_contraction_mean`` their mean (NaN without a pair).
+      ``co_contraction_mean`` their mean (NaN without a pair); ``co_contraction_pooled``
+      the index of all pairs taken together (2 sum over pairs and samples of min(a1, a2)
+      / the sum of a1 + a2): the co-contracted share of all the activation, in which a
+      joint weighs by how much it is stimulated (the mean weighs a pair barely used,
+      where two small activations overlap in proportion, as much as the knee).
     - ``charge_uc_per_min``: group -> uC/min of one phase per pulse at the device's
       frequency, over the applied stimulation on the 1 kHz grid;
       ``charge_uc_per_min_total`` their sum (NaN without a device profile).
@@ -147,8 +152,9 @@ def comfort_metrics(trace: ClosedLoopTrace) -> dict[str, Any]:
         sw = threshold_switches(trace.u, trace.threshold_array(), dt)
     else:
         sw = np.where(np.isnan(trace.threshold_array()), np.nan, 0.0)
-    cci = {joint: co_contraction_index(trace.a[:, i], trace.a[:, j])
-           for joint, i, j in antagonist_pairs(groups)}
+    pairs = antagonist_pairs(groups)
+    cci = {joint: co_contraction_index(trace.a[:, i], trace.a[:, j]) for joint, i, j in pairs}
+    pooled = pooled_co_contraction_index(trace.a, pairs) if pairs else float("nan")
     if trace.device is not None:
         charge = charge_per_minute_uc(trace.u_applied, trace.t, trace.device)
     else:
@@ -158,6 +164,7 @@ def comfort_metrics(trace: ClosedLoopTrace) -> dict[str, Any]:
         "switches_per_s_max": _nan_reduce(np.max, sw),
         "co_contraction": cci,
         "co_contraction_mean": _nan_reduce(np.mean, np.array(list(cci.values()), float)),
+        "co_contraction_pooled": pooled,
         "charge_uc_per_min": {g: float(v) for g, v in zip(groups, charge, strict=True)},
         "charge_uc_per_min_total": float(np.sum(charge)) if nu else 0.0,
     }

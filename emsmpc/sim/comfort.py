@@ -3,6 +3,7 @@
     rate = threshold_switches(trace.u, trace.thresholds, dt)        # (nu,) 1/s
     pairs = antagonist_pairs(trace.group_names)                       # [(joint, i, j)]
     cci = co_contraction_index(trace.a[:, i], trace.a[:, j])          # 0..1
+    pooled = pooled_co_contraction_index(trace.a, pairs)              # all pairs
     q = charge_per_minute_uc(trace.u_applied, trace.t, trace.device)  # (nu,) uC/min
 
 Pure numpy on arrays of a closed-loop trace (no trace object needed). Definitions:
@@ -98,6 +99,31 @@ def co_contraction_index(a1: np.ndarray, a2: np.ndarray, floor: float = 1e-6) ->
     return float(2.0 * np.sum(np.minimum(a1, a2)) / total)
 
 
+def pooled_co_contraction_index(a: np.ndarray, pairs: list[tuple[object, int, int]],
+                                floor: float = 1e-6) -> float:
+    """The co-contraction index of all antagonist pairs taken together.
+
+    2 sum_pairs sum_i min(a_p, a_q) / sum_pairs sum_i (a_p + a_q): the co-contracted share
+    of all the activation, in which a pair weighs by how much it is activated (the mean
+    of the per-pair indices weighs a pair barely used, where two small activations
+    overlap in proportion, as much as the most used one).
+
+    Args:
+        a: (M, n) activations of n groups on one uniform grid.
+        pairs: (label, i, j) with i, j column indices of a (:func:`antagonist_pairs`).
+        floor: as in :func:`co_contraction_index`.
+
+    Returns:
+        The index in [0, 1]; 0 for no pairs or no activation.
+    """
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    if not pairs:
+        return 0.0
+    first = np.concatenate([a[:, i] for _, i, _ in pairs])
+    second = np.concatenate([a[:, j] for _, _, j in pairs])
+    return co_contraction_index(first, second, floor)
+
+
 def antagonist_pairs(group_names: tuple[str, ...] | list[str]) -> list[tuple[str, int, int]]:
     """:func:`emsmpc.models.muscle.antagonist_pairs` with the joint's name: (joint name,
     index of the group pushing +q, index of the group pushing -q)."""
@@ -141,5 +167,6 @@ __all__ = [
     "antagonist_pairs",
     "charge_per_minute_uc",
     "co_contraction_index",
+    "pooled_co_contraction_index",
     "threshold_switches",
 ]

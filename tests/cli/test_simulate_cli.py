@@ -154,15 +154,15 @@ def test_simulate_takes_the_plant_delay_the_controller_delay_and_a_latency(tmp_p
 
 def test_simulate_estimates_the_delay_and_reports_how_bearable_it_was(tmp_path, capfd):
     """--delay-estimation reports the estimate (summary, metrics.json, trace.npz);
-    --reciprocal shows in the comfort line; the hold is the default."""
+    --reciprocal and --coactivation show in the comfort line; the hold is the default."""
     out = tmp_path / "est"
     assert run_cli(["simulate", "--delay", "0.05", "--controller-delay", "0.06",
-                    "--delay-estimation", "--reciprocal", "--duration", "2", "--quiet",
-                    "--out", str(out)]) == 0
+                    "--delay-estimation", "--reciprocal", "--coactivation", "300",
+                    "--duration", "2", "--quiet", "--out", str(out)]) == 0
     stdout = capfd.readouterr().out
     assert "estimated online from 60.0:" in stdout
     assert ("comfort: piecewise recruitment curve; channels held at threshold for 2 s "
-            "after their last use; reciprocal inhibition") in stdout
+            "after their last use; reciprocal inhibition; co-activation cost 300") in stdout
     metrics = strict_json(out / "metrics.json")
     est = metrics["delay_estimate_s"]
     assert est["configured"] == pytest.approx(0.06)
@@ -172,6 +172,12 @@ def test_simulate_estimates_the_delay_and_reports_how_bearable_it_was(tmp_path, 
     assert run_cli(["simulate", "--controller", "nmpc", "--reciprocal", "--duration", "1",
                     "--out", str(tmp_path / "n")]) == 2
     assert "--reciprocal is for --controller rti" in capfd.readouterr().err
+    assert run_cli(["simulate", "--controller", "nmpc", "--coactivation", "10",
+                    "--duration", "1", "--out", str(tmp_path / "n")]) == 2
+    assert "--coactivation is for --controller rti" in capfd.readouterr().err
+    assert run_cli(["simulate", "--coactivation", "-1", "--duration", "1",
+                    "--out", str(tmp_path / "n")]) == 2
+    assert "coactivation" in capfd.readouterr().err
 
 
 def test_simulate_with_a_helping_subject_measured_by_emg(tmp_path, capfd):

@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 
 from emsmpc.controllers import NmpcController, RtiController
-from emsmpc.controllers.comfort import ComfortSettings, ThresholdHold, reciprocal_bounds
+from emsmpc.controllers.comfort import (
+    ComfortSettings,
+    ThresholdHold,
+    coactivation_gradient,
+    reciprocal_bounds,
+)
 from emsmpc.errors import ConfigError
 from emsmpc.models.muscle import muscle_group
 from emsmpc.ocp import problems
@@ -124,3 +129,34 @@ def test_the_l1_term_is_linear_in_the_controls():
     assert val - ref == pytest.approx(0.5 * 0.5)
     with pytest.raises(ConfigError, match="L1 must be finite and >= 0"):
         tracking_cost(1, 2, L1=-1.0)
+
+
+def test_coactivation_gradient_is_the_gradient_of_the_product_cost():
+    """Central differences of c sum_pairs sum_k A[i, k] A[j, k]; a group in no pair
+    gets none, a group in two pairs the sum of both."""
+    rng = np.random.default_rng(1)
+    A = rng.uniform(0, 0.5, (5, 7))
+    pairs = [("knee", 0, 1), ("hip", 2, 3), ("odd", 2, 0)]
+    c = 40.0
+
+    def cost(A):
+        return c * sum(float(np.sum(A[i] * A[j])) for _, i, j in pairs)
+
+    G = coactivation_gradient(A, pairs, c)
+    fd = np.zeros_like(A)
+    for idx in np.ndindex(A.shape):
+        e = np.zeros_like(A)
+        e[idx] = 1e-6
+        fd[idx] = (cost(A + e) - cost(A - e)) / 2e-6
+    np.testing.assert_allclose(G, fd, rtol=1e-7, atol=1e-8)
+    assert np.all(G[4] == 0.0) and np.any(G[2] != 0.0)
+    assert not coactivation_gradient(A, [], c).any()
+
+
+def test_the_coactivation_cost_is_checked_and_rti_only():
+    with pytest.raises(ConfigError, match="coactivation"):
+        ComfortSettings(coactivation=-1.0)
+    with pytest.raises(ConfigError, match=r"comfort\.coactivation needs"):
+        NmpcController(problems.k1(), comfort=ComfortSettings(coactivation=10.0))
+    ctrl = RtiController(problems.k1(), comfort=ComfortSettings(coactivation=10.0))
+    assert ctrl.info["coactivation"] == 10.0

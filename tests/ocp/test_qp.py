@@ -216,3 +216,37 @@ def test_a_problem_name_that_is_no_identifier_still_builds():
     ctrl = RtiController(pb, deadline_s=RELAXED)
     assert ctrl.qp_problem._stage_lin.function.name().startswith("rti_stage_lin_my_knee_test_2")
     assert ctrl._init_solver is not None
+
+
+def test_a_state_gradient_changes_the_qp_cost_it_is_added_to():
+    """``x_gradient`` G (nx, N+1) adds G . dx to the QP's cost for one solve: the step
+    with it minimises 1/2 dv'H dv + (q + G)'dv, the step without it minimises the cost
+    without G (each beats the other on its own cost), a zero G changes nothing, and a
+    positive G on an activation state lowers that activation along the plan."""
+    pb = problems.k1(N=8)
+    tr = _transcription(pb)
+    tight = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polishing": True}
+    qp = RtiQp(tr, osqp_settings=tight)
+    w, P = _point(tr, pb)
+    prepared = qp.prepare(w, P)
+    x0 = P[tr.p_layout["x0"]]
+    a = pb.model.slices()["a"].start + pb.model.stimulated.index("knee_extensors")
+    G = np.zeros((pb.model.nx, pb.N + 1))
+    G[a] = 5.0
+    plain = qp.feedback(prepared, x0)
+    zero = qp.feedback(prepared, x0, x_gradient=np.zeros_like(G))
+    pushed = qp.feedback(prepared, x0, x_gradient=G)
+    assert plain.success and zero.success and pushed.success
+    np.testing.assert_allclose(zero.dw, plain.dw, atol=1e-7)
+    H = qp.structure.H.toarray()
+    g_full = np.zeros(tr.n_w)
+    g_full[tr.x_idx] = G
+    g = g_full[qp.kept]
+
+    def cost(dw, extra):
+        dv = dw[qp.kept]
+        return 0.5 * dv @ H @ dv + (prepared.q + extra) @ dv
+
+    assert cost(pushed.dw, g) <= cost(plain.dw, g) - 1e-6
+    assert cost(plain.dw, 0.0) <= cost(pushed.dw, 0.0) - 1e-6
+    assert np.sum(pushed.dw[tr.x_idx[a]]) < np.sum(plain.dw[tr.x_idx[a]]) - 1e-3

@@ -17,6 +17,7 @@ from emsmpc.sim.comfort import (
     antagonist_pairs,
     charge_per_minute_uc,
     co_contraction_index,
+    pooled_co_contraction_index,
     threshold_switches,
 )
 from emsmpc.sim.scenario import ClosedLoopSettings
@@ -93,6 +94,19 @@ def test_co_contraction_index_known_values():
     assert co_contraction_index(a[:500], noise2) == 0.0
 
 
+def test_the_pooled_index_weighs_pairs_by_their_activation():
+    """Pair (0, 1) identical, area 2 x 0.5 x 100; pair (2, 3) disjoint, area 0.1 x 100:
+    the per-pair indices 1 and 0 (mean 0.5), pooled 2 x 50 / (100 + 10) = 0.909."""
+    a = np.zeros((100, 4))
+    a[:, 0] = a[:, 1] = 0.5
+    a[:50, 2] = a[50:, 3] = 0.1
+    pairs = [("knee", 0, 1), ("hip", 2, 3)]
+    assert pooled_co_contraction_index(a, pairs) == pytest.approx(100.0 / 110.0)
+    assert pooled_co_contraction_index(a, pairs[1:]) == 0.0
+    assert pooled_co_contraction_index(a, pairs[:1]) == pytest.approx(1.0)
+    assert pooled_co_contraction_index(a, []) == 0.0
+
+
 def test_antagonist_pairs_of_k1_and_l5():
     k1, l5 = problems.k1(), problems.l5()
     names = k1.model.stimulated
@@ -162,6 +176,7 @@ def test_k1_closed_loop_has_the_comfort_metrics(k1_trace, tmp_path):
     assert all(math.isfinite(v) and v >= 0 for v in values)
     assert m["switches_per_s_max"] == max(m["switches_per_s"].values())
     assert 0.0 <= m["co_contraction_mean"] <= 1.0
+    assert m["co_contraction_pooled"] == m["co_contraction"]["knee_flexion"]  # one pair
     assert m["charge_uc_per_min_total"] == pytest.approx(sum(m["charge_uc_per_min"].values()))
     assert m["charge_uc_per_min_total"] > 0  # K1 stimulates
     text = trace_summary_text(tr)

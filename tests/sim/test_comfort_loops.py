@@ -1,5 +1,5 @@
-"""How bearable the closed loop's stimulation is: the threshold hold and reciprocal
-inhibition on K1 and L5 (plant 20 % weaker, nominal noise)."""
+"""How bearable the closed loop's stimulation is: the threshold hold, reciprocal
+inhibition and the co-activation cost on K1 and L5 (plant 20 % weaker, nominal noise)."""
 
 from __future__ import annotations
 
@@ -39,16 +39,19 @@ def test_the_hold_stops_k1_switching_without_touching_the_motion(k1):
 
 
 @pytest.mark.slow
-def test_reciprocal_inhibition_halves_k1_co_contraction(k1):
+def test_reciprocal_inhibition_and_the_coactivation_cost_cut_k1_co_contraction(k1):
     """One side of the knee pair per stage: the co-contraction index falls at least
     two-fold (measured 0.070 -> 0.029) at the same tracking (within 0.2 deg: 0.49 ->
-    0.53)."""
+    0.53). With the co-activation cost (c = 300) as well it falls five-fold (measured
+    0.012) at 0.54-0.55 deg, still switching at most 0.5 per second per channel."""
     base = _run(k1, 10.0).metrics
     recip = _run(k1, 10.0, comfort=ComfortSettings(reciprocal=True)).metrics
-    assert recip["co_contraction_mean"] <= 0.5 * base["co_contraction_mean"]
-    assert (recip["rmse_deg"]["knee_flexion"]
-            <= base["rmse_deg"]["knee_flexion"] + 0.2)
-    assert recip["switches_per_s_max"] <= 0.5
+    both = _run(k1, 10.0, comfort=ComfortSettings(reciprocal=True,
+                                                  coactivation=300.0)).metrics
+    for m, fold in ((recip, 2.0), (both, 5.0)):
+        assert m["co_contraction_mean"] <= base["co_contraction_mean"] / fold
+        assert m["rmse_deg"]["knee_flexion"] <= base["rmse_deg"]["knee_flexion"] + 0.2
+        assert m["switches_per_s_max"] <= 0.5
 
 
 @pytest.mark.slow

@@ -203,6 +203,9 @@ class RtiQp:
         # Where each stage control u_k sits among the kept variables, (nu, N).
         self._u_pos = np.searchsorted(self.kept, tr.u_idx)
         assert np.array_equal(self.kept[self._u_pos], tr.u_idx)
+        # Where each stage state x_k sits among the kept variables, (nx, N+1).
+        self._x_pos = np.searchsorted(self.kept, tr.x_idx)
+        assert np.array_equal(self.kept[self._x_pos], tr.x_idx)
         structure = QpStructure(H_kept, J_pattern, self._stage_structure() if qp == "hpipm"
                                 else None)
         self.structure = structure
@@ -303,14 +306,17 @@ class RtiQp:
         return PreparedQp(w.copy(), g, J_values, q, M, x0, time.perf_counter() - t0, p, S)
 
     def feedback(self, prepared: PreparedQp, x0: np.ndarray,
-                 p: np.ndarray | None = None, u_upper: np.ndarray | None = None) -> QpStep:
+                 p: np.ndarray | None = None, u_upper: np.ndarray | None = None,
+                 x_gradient: np.ndarray | None = None) -> QpStep:
         """The feedback phase: the prepared QP with the initial state x0 (nx,) (only the
         initial-state rows x_0 - x0 change, linearly) and, when given, the model
         parameters p (np,) that arrived since the preparation (the disturbance estimate:
         the gap rows move by their sensitivity times the change, to first order),
         solved. ``u_upper`` (nu, N), when given, lowers the stage controls' upper bounds
         for this QP only (the lower of it and the transcription's); a bound below a
-        control's lower bound is raised to it."""
+        control's lower bound is raised to it. ``x_gradient`` (nx, N+1), when given, is
+        added to the cost gradient on the stage states x_k for this QP only (a linear
+        cost term; the Hessian and the backend's matrices are unchanged)."""
         t0 = time.perf_counter()
         g = prepared.g.copy()
         g[self._init_rows] += prepared.x0 - np.asarray(x0, float)
@@ -329,6 +335,9 @@ class RtiQp:
         lo = np.concatenate([self._lbg - g, self._lbw - w_v])
         hi = np.concatenate([self._ubg - g, ubw - w_v])
         J_values, q, M = prepared.J_values, prepared.q, prepared.M
+        if x_gradient is not None:
+            q = q.copy()
+            q[self._x_pos.ravel()] += np.asarray(x_gradient, float).ravel()
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(J_values))
                 and np.all(np.isfinite(q)) and np.all(lo <= hi)):
             # OSQP would reject the update and silently solve its previous QP.
