@@ -40,6 +40,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from enum import Enum
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -160,6 +161,7 @@ class LegModel:
         self.posture = self.limb.posture
         self.recruitment = parse_choice(Recruitment, recruitment, "recruitment", ModelError)
         self._inverse_tables: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._curve_params: SimpleNamespace | None = None
         self.fatigue = bool(fatigue)
         self.device = device if device is not None else DeviceProfile()
         self.passive = passive if passive is not None else PassiveParameters()
@@ -405,12 +407,8 @@ class LegModel:
             return u
         curve = (recruitment_smooth if self.recruitment is Recruitment.SMOOTH
                  else recruitment_piecewise)
-        out = np.empty_like(u)
-        for k, g in enumerate(self.stimulated):
-            out[..., k] = np.asarray(curve(u[..., k], self.muscles[g]), dtype=float).reshape(
-                u[..., k].shape
-            )
-        return out
+        # Every group at once: the curves broadcast over the groups' parameter arrays.
+        return np.asarray(curve(u, self._group_arrays()), dtype=float)
 
     def stimulation_for(self, r: np.ndarray) -> np.ndarray:
         """The intensities u (..., nu) this model's curve recruits to r (..., nu): the
@@ -421,18 +419,28 @@ class LegModel:
         r = np.clip(np.nan_to_num(np.asarray(r, dtype=float), nan=0.0), 0.0, 1.0)
         if self.recruitment is Recruitment.DIRECT:
             return r
+        if self.recruitment is Recruitment.PIECEWISE:
+            prm = self._group_arrays()
+            ramp = prm.u_thr + r * (prm.u_sat - prm.u_thr)
+            return np.where(r > RECRUITMENT_ZERO, ramp, 0.0)
         out = np.empty_like(r)
         for k, g in enumerate(self.stimulated):
-            prm = self.muscles[g]
-            if self.recruitment is Recruitment.SMOOTH:
-                if g not in self._inverse_tables:
-                    self._inverse_tables[g] = recruitment_inverse_table(prm)
-                out[..., k] = stimulation_for_recruitment(r[..., k], prm,
-                                                          self._inverse_tables[g])
-            else:
-                ramp = prm.u_thr + r[..., k] * (prm.u_sat - prm.u_thr)
-                out[..., k] = np.where(r[..., k] > RECRUITMENT_ZERO, ramp, 0.0)
+            if g not in self._inverse_tables:
+                self._inverse_tables[g] = recruitment_inverse_table(self.muscles[g])
+            out[..., k] = stimulation_for_recruitment(r[..., k], self.muscles[g],
+                                                      self._inverse_tables[g])
         return out
+
+    def _group_arrays(self) -> SimpleNamespace:
+        """The stimulated groups' recruitment parameters as (nu,) arrays (u_thr, u_sat,
+        recruitment_sharpness), in the order of ``stimulated``, for the curves to
+        broadcast over (built once)."""
+        if self._curve_params is None:
+            groups = [self.muscles[g] for g in self.stimulated]
+            self._curve_params = SimpleNamespace(**{
+                name: np.array([getattr(prm, name) for prm in groups], dtype=float)
+                for name in ("u_thr", "u_sat", "recruitment_sharpness")})
+        return self._curve_params
 
     def state(
         self,

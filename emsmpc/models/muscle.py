@@ -360,13 +360,24 @@ def default_muscle_parameters(
 # ---------------------------------------------------------------------------- helpers
 
 
+def _symbolic(x: Expr) -> bool:
+    """Whether x is a CasADi matrix (else numpy/float: numpy's own functions, which are
+    ~50 times faster on arrays than CasADi's operators, which convert to DM)."""
+    return isinstance(x, ca.SX | ca.MX | ca.DM)
+
+
 def _clip01(x: Expr) -> Expr:
+    if not _symbolic(x):
+        # np.fmin/fmax as CasADi's: a NaN gives way to the bound (NaN -> 0).
+        return np.fmin(np.fmax(x, 0.0), 1.0)
     return ca.fmin(ca.fmax(x, 0.0), 1.0)
 
 
 def _softplus(x: Expr, k: float) -> Expr:
     """log(1 + exp(k x)) / k, written so exp never overflows."""
     z = k * x
+    if not _symbolic(z):
+        return (np.fmax(z, 0.0) + np.log1p(np.exp(-np.abs(z)))) / k
     return (ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))) / k
 
 

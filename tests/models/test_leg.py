@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi as ca
@@ -287,6 +288,29 @@ def test_recruited_and_stimulation_for_are_the_curve_and_its_inverse(k1_model, r
     assert np.abs(back - r).max() > 0.5 * thr
     if recruitment == "piecewise":
         np.testing.assert_array_equal(m.stimulation_for(np.zeros((1, 2))), 0.0)  # not u_thr
+
+
+@pytest.mark.parametrize("recruitment", ["smooth", "piecewise"])
+def test_every_group_is_recruited_by_its_own_curve_for_any_batch_shape(l5_model, recruitment):
+    """The output map takes all groups at once: with a different threshold, saturation
+    and sharpness per group, each column follows its own group's curve, for a batch of
+    any shape (..., nu), and stimulation_for inverts it column by column."""
+    groups = l5_model.stimulated
+    muscles = dict(l5_model.muscles)
+    for k, g in enumerate(groups):
+        muscles[g] = dataclasses.replace(muscles[g], u_thr=0.05 + 0.02 * k,
+                                         u_sat=0.6 + 0.03 * k,
+                                         recruitment_sharpness=4.0 + k)
+    m = l5_model.variant(muscles=muscles, recruitment=recruitment)
+    curve = _smooth_curve if recruitment == "smooth" else _piecewise_curve
+    U = np.random.default_rng(4).uniform(0.0, 1.0, (3, 7, len(groups)))
+    r = m.recruited(U)
+    assert r.shape == U.shape
+    for k, g in enumerate(groups):
+        np.testing.assert_allclose(r[..., k], curve(U[..., k], muscles[g]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m.recruited(U[1, 2]), r[1, 2], rtol=0, atol=0)
+    rising = (r > 1e-3) & (r < 1 - 1e-3)
+    np.testing.assert_allclose(m.stimulation_for(r)[rising], U[rising], rtol=0, atol=1e-4)
 
 
 def test_the_direct_variant_is_the_identity_and_bad_values_are_clipped(k1_model):
