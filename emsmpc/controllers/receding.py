@@ -69,6 +69,16 @@ class Drive(str, Enum):
 RESPONSE_CURVES = (Recruitment.PIECEWISE, Recruitment.SMOOTH)
 
 
+def response_curve(recruitment: Recruitment | str) -> Recruitment:
+    """The response curve named ``recruitment``; ConfigError unless one of
+    :data:`RESPONSE_CURVES`."""
+    rec = parse_choice(Recruitment, recruitment, "recruitment")
+    if rec not in RESPONSE_CURVES:
+        raise ConfigError(f"recruitment must be one of {[c.value for c in RESPONSE_CURVES]}, "
+                          f"got {rec.value!r}")
+    return rec
+
+
 def response_model(problem: Problem, drive: Drive | str = Drive.RECRUITMENT,
                    recruitment: Recruitment | str = Recruitment.PIECEWISE) -> LegModel:
     """The model of how the person answers the stimulation that a controller sends: what
@@ -83,10 +93,7 @@ def response_model(problem: Problem, drive: Drive | str = Drive.RECRUITMENT,
     muscle does nothing (measured on K1: RMSE 0.66 deg smooth, 0.48 piecewise, same
     run). The stimulation drive plans through the problem's own curve and keeps it.
     """
-    rec = parse_choice(Recruitment, recruitment, "recruitment")
-    if rec not in RESPONSE_CURVES:
-        raise ConfigError(f"recruitment must be one of {[c.value for c in RESPONSE_CURVES]}, "
-                          f"got {rec.value!r}")
+    rec = response_curve(recruitment)
     if parse_choice(Drive, drive, "drive") is Drive.STIMULATION:
         return problem.model
     m = problem.model
@@ -293,10 +300,7 @@ class RecedingHorizonController:
         if kwargs.get("delay_s") is not None:
             check_delay(kwargs["delay_s"])
         if kwargs.get("recruitment") is not None:
-            rec = parse_choice(Recruitment, kwargs["recruitment"], "recruitment")
-            if rec not in RESPONSE_CURVES:
-                raise ConfigError(f"recruitment must be one of "
-                                  f"{[c.value for c in RESPONSE_CURVES]}, got {rec.value!r}")
+            response_curve(kwargs["recruitment"])
 
     # -- to implement --------------------------------------------------------------------
 
