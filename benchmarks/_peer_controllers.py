@@ -61,6 +61,10 @@ iterations and status, in :attr:`solver_log`.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
+import json
 import time
 import warnings
 from typing import Any
@@ -70,8 +74,9 @@ import numpy as np
 
 from emsmpc.controllers.receding import Plan, RecedingHorizonController, planning_problem
 from emsmpc.ocp.costs import TrackingCost, tracking_cost
-from emsmpc.ocp.integrators import default_substeps
+from emsmpc.ocp.integrators import default_substeps, rk4
 from emsmpc.ocp.problems import Problem
+from emsmpc.ocp.transcription import Scheme, controller_transcription
 
 #: Ipopt's console output off (the option set the brief and do-mpc's docs give).
 QUIET_IPOPT = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"}
@@ -311,3 +316,382 @@ class OptiMsController(_PeerBase):
         else:
             self._reset_solver()
         return Plan(u=us.T.copy(), success=ok, message=status, iterations=iters)
+
+
+#: acados IRK: the previous control s is a state with s' = LAG_RATE / dt (r - s). Radau
+#: IIA's stability function is ~2 / (h lambda) for large h lambda (L-stable), so over one
+#: interval s_{k+1} = r_k + O(2 / LAG_RATE) (s_k - r_k): 2e-6 of the rate, an exact
+#: "u_prev as state" to that accuracy (measured in ``benchmarks/peers.py``'s agreement).
+LAG_RATE = 1e6
+#: acados ERK (classical RK4, M steps per interval): s' = RK4_LAG / h (r - s) with h = dt / M
+#: puts h lambda at the minimum of RK4's stability polynomial on the real axis,
+#: R(-1.596) = 0.270, so s_{k+1} = r_k + 0.270^M (s_k - r_k): exact to 1e-17 for L5's
+#: M = 30 (and stable: RK4's limit is 2.785).
+RK4_LAG = 1.596
+#: SQP-RTI iterations of a cold start (first step, after a failure): emsmpc's RTI starts
+#: from a converged NLP solve too.
+COLD_ITERATIONS = 20
+
+
+class AcadosController(_PeerBase):
+    """acados real-time iteration (SQP_RTI, Gauss-Newton, HPIPM) on the planning problem.
+
+    The same horizon problem as the other peers (see the module docstring), mapped to
+    acados's OCP form with the previous control as extra states, x_aug = [x, s]
+    (nx + nu,), s_k = r_{k-1}, s_0 = u_prev, so that the rate term is a stage term:
+
+    - cost LINEAR_LS, y = [q, qd, r, r - s] (2 nq + 2 nu,), W = 2 blkdiag(Wq, Wv, R, S) / dt
+      (acados takes 1/2 ||y - y_ref||^2_W scaled by the interval dt, so the objective
+      equals emsmpc's); terminal y_e = [q, qd], W_e = 2 terminal_factor blkdiag(Wq, Wv);
+      yref per stage from the reference window (``solver.set(k, "yref", ...)``);
+    - p (np,) = p_hat at every stage (``solver.set(k, "p", ...)``);
+    - x bounds on the finite entries of [x_min, x_max] (RoM on q, activations) for
+      k = 1..N (``idxbx`` and ``idxbx_e``), r bounds for k = 0..N-1, x_aug,0 = [x_hat,
+      u_prev] through the stage-0 bounds.
+
+    Integrators (``integrator``):
+
+    - "IRK": acados's implicit Runge-Kutta on the continuous ODE, Gauss-Radau IIA with
+      ``stages`` stages and one step per interval, which is emsmpc's Radau collocation
+      of degree ``stages`` (the L5 controllers' discretisation: stiff, ~3700 1/s); s
+      follows r through the fast lag :data:`LAG_RATE` (exact to 2e-6 of the rate);
+    - "ERK": acados's explicit RK4 (4 stages) with ``substeps`` steps per interval on
+      the continuous ODE (default ``default_substeps``: L5 30, for stability); s follows
+      r through the lag :data:`RK4_LAG` (exact to 0.27^substeps of the rate, so only for
+      substeps >= 10);
+    - "DISCRETE": a discrete model x_{k+1} = F(x_k, r_k, p) with F = ``substeps``
+      classical RK4 steps (emsmpc's :func:`~emsmpc.ocp.integrators.rk4`, the same
+      numbers as acados's ERK) and s_{k+1} = r_k exactly. The Jacobian is generated
+      from the whole F: fine for K1's one substep, not for L5's 30 (57 MB of C for
+      the Jacobian, measured; gcc did not finish);
+    - "auto" (default): the discretisation emsmpc's own controllers use
+      (:func:`~emsmpc.ocp.transcription.controller_transcription`): K1 DISCRETE with
+      one RK4 step (emsmpc's multiple shooting), L5 IRK (emsmpc's Radau collocation).
+
+    One SQP_RTI iteration per sample (preparation and feedback in one ``solve``),
+    warm-started from the previous solution shifted by one stage (``shift``; else the
+    unshifted one, acados's default). Cold starts (first step, after a failure):
+    :data:`COLD_ITERATIONS` RTI iterations from x_hat and u_prev at every stage.
+
+    The generated solver is cached (``<emsmpc cache>/acados/<model>``, keyed by a hash of
+    everything it is built from) and loaded without code generation or make when it
+    exists. Per step :attr:`solver_log` holds acados's own timers (s: ``time_tot``,
+    ``time_lin``, ``time_sim``, ``time_qp``), the QP iterations and the status.
+
+    Args:
+        problem: the reference problem (K1, L5); N, dt and weights from its settings.
+        deadline_s: s, the base class's deadline.
+        integrator: "auto", "IRK" or "ERK" (see above).
+        stages: IRK stages (Radau IIA), default the controllers' collocation degree.
+        substeps: ERK: RK4 substeps per interval, default ``default_substeps``.
+        qp_solver: acados's ``qp_solver`` (PARTIAL_CONDENSING_HPIPM, FULL_CONDENSING_HPIPM,
+            FULL_CONDENSING_QPOASES, ...).
+        cond_n: partial condensing horizon (``qp_solver_cond_N``), default N (no
+            condensing: HPIPM's Riccati on the full horizon).
+        shift: shift the previous solution by one stage before each solve.
+        options: more ``ocp.solver_options`` attributes, set as given (e.g.
+            ``{"hpipm_mode": "SPEED", "sim_method_newton_iter": 1}``).
+        **kwargs: estimator, safety, offset_free (see the base class).
+    """
+
+    name = "acados"
+
+    def __init__(self, problem: Problem, deadline_s: float = 10.0, integrator: str = "auto",
+                 stages: int | None = None, substeps: int | None = None,
+                 qp_solver: str = "PARTIAL_CONDENSING_HPIPM", cond_n: int | None = None,
+                 shift: bool = True, options: dict[str, Any] | None = None,
+                 **kwargs: Any) -> None:
+        from _acados import acados_template
+        from _acados import version as acados_version
+
+        from emsmpc.codegen import cache_dir
+
+        at = acados_template()
+        self._setup_common(problem)
+        pp, c = self.pp, self.cost
+        if c.L1 is not None:
+            raise ValueError("the acados peer maps quadratic costs only (L1 is set)")
+        m = pp.model
+        nx, nu, nq, N, dt = m.nx, m.nu, m.nq, problem.N, problem.dt
+        tr = controller_transcription(pp)
+        if integrator == "auto":
+            integrator = "IRK" if tr.scheme is Scheme.COLLOCATION else "DISCRETE"
+        if integrator not in ("IRK", "ERK", "DISCRETE"):
+            raise ValueError(f"integrator must be 'auto', 'IRK', 'ERK' or 'DISCRETE', got "
+                             f"{integrator!r}")
+        self.integrator = integrator
+        self.stages = int(stages or tr.degree) if integrator == "IRK" else None
+        self.substeps = (int(substeps or default_substeps(pp)) if integrator != "IRK"
+                         else None)
+        if integrator == "ERK" and self.substeps < 10:
+            raise ValueError("ERK's rate state is exact to 0.27^substeps: use substeps >= 10 "
+                             "or DISCRETE")
+        self.qp_solver, self.shift = qp_solver, shift
+        self.cond_n = int(cond_n or N)
+        self.nx_aug, self.ny = nx + nu, 2 * nq + 2 * nu
+
+        xs, s = ca.SX.sym("x", nx), ca.SX.sym("r_prev", nu)
+        r, p = ca.SX.sym("r", nu), ca.SX.sym("p", m.np_)
+        ode = m.ode(xs, r, p)
+        model = at.AcadosModel()
+        model.x, model.u, model.p = ca.vertcat(xs, s), r, p
+        if integrator == "DISCRETE":
+            model.disc_dyn_expr = ca.vertcat(rk4(m, dt, self.substeps)(xs, r, p), r)
+        else:
+            lag = LAG_RATE / dt if integrator == "IRK" else RK4_LAG * self.substeps / dt
+            f = ca.vertcat(ode, lag * (r - s))
+            model.xdot = ca.SX.sym("xdot", self.nx_aug)
+            model.f_expl_expr, model.f_impl_expr = f, model.xdot - f
+
+        x_lo, x_hi = pp.x_min, pp.x_max
+        fin = np.flatnonzero(np.isfinite(x_lo) & np.isfinite(x_hi))  # q and activations
+        Wq, Wv, R, S = (np.atleast_2d(np.asarray(W, float)) for W in (c.Wq, c.Wv, c.R, c.S))
+        W = 2.0 * _blkdiag(Wq, Wv, R, S) / dt
+        W_e = 2.0 * c.terminal_factor * _blkdiag(Wq, Wv)
+        Vx = np.zeros((self.ny, self.nx_aug))
+        Vx[: 2 * nq, : 2 * nq] = np.eye(2 * nq)
+        Vx[2 * nq + nu :, nx:] = -np.eye(nu)
+        Vu = np.zeros((self.ny, nu))
+        Vu[2 * nq : 2 * nq + nu] = np.eye(nu)
+        Vu[2 * nq + nu :] = np.eye(nu)
+        Vx_e = np.zeros((2 * nq, self.nx_aug))
+        Vx_e[:, : 2 * nq] = np.eye(2 * nq)
+
+        # Everything the generated code depends on -> its cache key.
+        fingerprint = {
+            "problem": problem.name, "acados": acados_version(), "N": N, "dt": dt,
+            "integrator": integrator, "stages": self.stages, "substeps": self.substeps,
+            "lag": [LAG_RATE, RK4_LAG], "qp_solver": qp_solver, "cond_n": self.cond_n,
+            "options": options or {},
+            "W": W.tolist(), "W_e": W_e.tolist(), "fin": fin.tolist(),
+            "x_lo": x_lo[fin].tolist(), "x_hi": x_hi[fin].tolist(),
+            "u": [pp.u_min.tolist(), pp.u_max.tolist()],
+            "ode": hashlib.sha256(ca.Function("f", [xs, r, p], [ode]).serialize().encode())
+            .hexdigest(),
+        }
+        key = hashlib.sha256(json.dumps(fingerprint, sort_keys=True).encode()).hexdigest()[:12]
+        model.name = f"emsmpc_{problem.name.lower()}_{integrator.lower()}_{key}"
+        export = cache_dir() / "acados" / model.name
+        self.export_dir = export
+
+        ocp = at.AcadosOcp()
+        ocp.model = model
+        ocp.dims.N = N
+        ocp.parameter_values = np.asarray(m.p_nominal, float)
+        ocp.cost.cost_type = ocp.cost.cost_type_e = "LINEAR_LS"
+        ocp.cost.W, ocp.cost.Vx, ocp.cost.Vu = W, Vx, Vu
+        ocp.cost.yref = np.zeros(self.ny)
+        ocp.cost.W_e, ocp.cost.Vx_e, ocp.cost.yref_e = W_e, Vx_e, np.zeros(2 * nq)
+        cons = ocp.constraints
+        cons.x0 = np.concatenate([problem.x0, np.zeros(nu)])
+        cons.idxbx, cons.lbx, cons.ubx = fin, x_lo[fin], x_hi[fin]
+        cons.idxbx_e, cons.lbx_e, cons.ubx_e = fin, x_lo[fin], x_hi[fin]
+        cons.idxbu, cons.lbu, cons.ubu = np.arange(nu), pp.u_min, pp.u_max
+        o = ocp.solver_options
+        o.tf = N * dt
+        o.nlp_solver_type, o.hessian_approx = "SQP_RTI", "GAUSS_NEWTON"
+        o.qp_solver = qp_solver
+        if qp_solver.startswith("PARTIAL"):
+            o.qp_solver_cond_N = self.cond_n
+        o.qp_solver_iter_max = 100
+        o.print_level = 0
+        if integrator == "DISCRETE":
+            o.integrator_type = "DISCRETE"
+        elif integrator == "ERK":
+            o.integrator_type = "ERK"
+            o.sim_method_num_stages, o.sim_method_num_steps = 4, self.substeps
+        else:
+            o.integrator_type = "IRK"
+            o.collocation_type = "GAUSS_RADAU_IIA"
+            o.sim_method_num_stages, o.sim_method_num_steps = self.stages, 1
+        self.options = dict(options or {})
+        for k, v in self.options.items():
+            setattr(o, k, v)
+        ocp.code_export_directory = str(export)
+        json_file = export / "ocp.json"
+        lib = export / f"libacados_ocp_solver_{model.name}.so"
+        self.cached = lib.exists() and json_file.exists()
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):  # the template's notices
+            self.solver = at.AcadosOcpSolver(ocp, json_file=str(json_file),
+                                             build=not self.cached, generate=not self.cached,
+                                             verbose=False)
+        self.codegen_build_s = 0.0 if self.cached else time.perf_counter() - t0
+        self.glue = _AcadosGlue(self.solver, N, self.nx_aug, nu, self.ny, nq, m.np_)
+        self.n_w = (N + 1) * self.nx_aug + N * nu
+        self.n_g = (N + 1) * self.nx_aug
+        super().__init__(problem, deadline_s=deadline_s, **kwargs)
+
+    def objective(self) -> float:
+        """acados's cost at its current iterate (emsmpc's objective, see above)."""
+        return float(self.solver.get_cost())
+
+    def _reset_solver(self) -> None:
+        self._cold = True
+
+    def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
+        g, N, nq = self.glue, self.N, self.pp.model.nq
+        q_ref, qd_ref = self.reference_window(t)
+        t0 = time.perf_counter()
+        yref = g.yref
+        yref[:N, :nq], yref[:N, nq : 2 * nq] = q_ref[:N], qd_ref[:N]
+        g.set_yref(q_ref[N], qd_ref[N])
+        g.set_params(p_hat)
+        g.set_x0(np.concatenate([x_hat, u_prev]))
+        if self._cold:
+            self.solver.reset()
+            g.x[:] = g.x0
+            g.u[:] = u_prev
+            g.put_iterate()
+            iterations = COLD_ITERATIONS
+        else:
+            if self.shift:  # g.x, g.u hold the previous solution
+                g.x[:-1], g.u[:-1] = g.x[1:].copy(), g.u[1:].copy()
+                g.x[0] = g.x0
+                g.put_iterate()
+            iterations = 1
+        status, times = 0, np.zeros(4)
+        for _ in range(iterations):
+            status = g.solve()
+            times += g.times()
+            if status != 0:
+                break
+        g.take_iterate()
+        wall = time.perf_counter() - t0
+        ok = status == 0 and bool(np.all(np.isfinite(g.u)) and np.all(np.isfinite(g.x)))
+        message = "ok" if ok else f"acados status {status}"
+        self.solver_log.append({
+            "solver_wall_s": float(times[0]), "time_lin_s": float(times[1]),
+            "time_sim_s": float(times[2]), "time_qp_s": float(times[3]), "call_wall_s": wall,
+            "iterations": iterations, "qp_iterations": g.last_qp_iterations(),
+            "status": message, "success": ok})
+        self._cold = not ok
+        return Plan(u=g.u.copy(), success=ok, message=message, iterations=iterations)
+
+
+class _AcadosGlue:
+    """The few acados C calls of a step, with their arguments prepared once.
+
+    ``AcadosOcpSolver.set``/``get`` look the C function up, set its argument types and
+    query the field's dimension on every call (~25 us each, ~160 calls per step: 4 ms of
+    the K1 step measured, against 0.7 ms inside acados). These are the same C functions
+    (``ocp_nlp_cost_model_set``, ``ocp_nlp_constraints_model_set``, ``ocp_nlp_out_set``
+    / ``_get``, ``<model>_acados_update_params`` / ``_solve``, ``ocp_nlp_get``), called
+    with ctypes objects built once that point into preallocated arrays.
+
+    Arrays: x (N+1, nx_aug), u (N, nu): the iterate taken from / put into acados; yref
+    (N, ny) the stage references (the r and r - s entries stay 0), yref_e (2 nq,);
+    x0 (nx_aug,); p (np,).
+    """
+
+    def __init__(self, solver: Any, N: int, nx_aug: int, nu: int, ny: int, nq: int,
+                 n_p: int) -> None:
+        from ctypes import c_char_p, c_int, c_void_p
+
+        lib, name = solver.shared_lib, solver.model_name
+        self.solver, self.N, self.nq = solver, N, nq
+        cfg, dims = c_void_p(solver.nlp_config), c_void_p(solver.nlp_dims)
+        nlp_in, out = c_void_p(solver.nlp_in), c_void_p(solver.nlp_out)
+        self._capsule = c_void_p(solver.capsule)
+        stage = [c_int(k) for k in range(N + 1)]
+        field = {k: c_char_p(k.encode()) for k in ("x", "u", "yref", "lbx", "ubx")}
+        self.x, self.u = np.zeros((N + 1, nx_aug)), np.zeros((N, nu))
+        self.yref, self.yref_e = np.zeros((N, ny)), np.zeros(2 * nq)
+        self.x0, self.p = np.zeros(nx_aug), np.zeros(n_p)
+        self._stats = np.zeros(4)
+
+        def ptr(a: np.ndarray, k: int | None = None) -> c_void_p:
+            return c_void_p(a.ctypes.data + (0 if k is None else k * a.strides[0]))
+
+        cost_set, cons_set = lib.ocp_nlp_cost_model_set, lib.ocp_nlp_constraints_model_set
+        out_set, out_get = lib.ocp_nlp_out_set, lib.ocp_nlp_out_get
+        for f in (cost_set, cons_set, out_set, out_get):
+            f.argtypes = None  # the arguments below are ctypes objects already
+        self._yref = [(cost_set, (cfg, dims, nlp_in, stage[k], field["yref"],
+                                  ptr(self.yref, k))) for k in range(N)]
+        self._yref.append((cost_set, (cfg, dims, nlp_in, stage[N], field["yref"],
+                                      ptr(self.yref_e))))
+        self._x0 = [(cons_set, (cfg, dims, nlp_in, stage[0], field[b], ptr(self.x0)))
+                    for b in ("lbx", "ubx")]
+        params = getattr(lib, f"{name}_acados_update_params")
+        params.argtypes = None
+        self._params = [(params, (self._capsule, stage[k], ptr(self.p), c_int(n_p)))
+                        for k in range(N + 1)]
+
+        def iterate(f: Any) -> list[tuple[Any, tuple]]:
+            return ([(f, (cfg, dims, out, stage[k], field["x"], ptr(self.x, k)))
+                     for k in range(N + 1)]
+                    + [(f, (cfg, dims, out, stage[k], field["u"], ptr(self.u, k)))
+                       for k in range(N)])
+
+        self._put, self._take = iterate(out_set), iterate(out_get)
+        self._solve = getattr(lib, f"{name}_acados_solve")
+        self._solve.argtypes, self._solve.restype = [c_void_p], c_int
+        get = lib.ocp_nlp_get
+        get.argtypes = None
+        sol = c_void_p(solver.nlp_solver)
+        self._times = [(get, (cfg, sol, c_char_p(k.encode()), ptr(self._stats[i:])))
+                       for i, k in enumerate(("time_tot", "time_lin", "time_sim", "time_qp"))]
+        # acados's statistics table, as get_stats("qp_iter") reads it: (stat_n + 1,
+        # min(stat_m, sqp_iter + 1)) row-major; row 2 the QP iterations under SQP_RTI.
+        self._ints = np.zeros(3, dtype=np.int64)
+        for i, k in enumerate(("stat_m", "stat_n")):
+            get(cfg, sol, c_char_p(k.encode()), ptr(self._ints[i:]))
+        self._table = np.zeros(int(self._ints[0]) * (int(self._ints[1]) + 1))
+        self._sqp_iter = (get, (cfg, sol, c_char_p(b"sqp_iter"), ptr(self._ints[2:])))
+        self._statistics = (get, (cfg, sol, c_char_p(b"statistics"), ptr(self._table)))
+
+    @staticmethod
+    def _call(calls: list[tuple[Any, tuple]]) -> None:
+        for f, args in calls:
+            f(*args)
+
+    def set_yref(self, q_ref_n: np.ndarray, qd_ref_n: np.ndarray) -> None:
+        """Stage references from :attr:`yref`; terminal [q_ref_N, qd_ref_N] (rad, rad/s)."""
+        self.yref_e[: self.nq], self.yref_e[self.nq :] = q_ref_n, qd_ref_n
+        self._call(self._yref)
+
+    def set_params(self, p: np.ndarray) -> None:
+        """p (np,) at every stage."""
+        self.p[:] = p
+        self._call(self._params)
+
+    def set_x0(self, x0: np.ndarray) -> None:
+        """The stage-0 bounds lbx = ubx = x0 (nx_aug,)."""
+        self.x0[:] = x0
+        self._call(self._x0)
+
+    def put_iterate(self) -> None:
+        """:attr:`x`, :attr:`u` -> acados's iterate."""
+        self._call(self._put)
+
+    def take_iterate(self) -> None:
+        """acados's iterate -> :attr:`x`, :attr:`u`."""
+        self._call(self._take)
+
+    def solve(self) -> int:
+        """One acados solve (one SQP_RTI iteration); its status (0 = success)."""
+        return int(self._solve(self._capsule))
+
+    def times(self) -> np.ndarray:
+        """acados's timers of the last solve (s): time_tot, time_lin, time_sim, time_qp."""
+        self._call(self._times)
+        return self._stats.copy()
+
+    def last_qp_iterations(self) -> int:
+        """QP solver iterations of the last solve (acados's statistics table)."""
+        self._call([self._sqp_iter, self._statistics])
+        m, n = int(self._ints[0]), int(self._ints[1])
+        cols = min(m, int(self._ints[2]) + 1)
+        return int(self._table[: (n + 1) * cols].reshape(n + 1, cols)[2].sum())
+
+
+def _blkdiag(*blocks: np.ndarray) -> np.ndarray:
+    """The block-diagonal matrix of square blocks."""
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    i = 0
+    for b in blocks:
+        out[i : i + b.shape[0], i : i + b.shape[0]] = b
+        i += b.shape[0]
+    return out
