@@ -1,7 +1,8 @@
 """The headline: one table and one plot from the other scripts' results.
 
-Reads ``peers.json`` (emsmpc RTI against do-mpc and a hand-written Opti formulation, in
-the same run) and ``mpc_step.json`` (every emsmpc controller) from the results folder
+Reads ``peers.json`` (emsmpc RTI against acados RTI when it was installed, do-mpc and a
+hand-written Opti formulation, in the same run) and ``mpc_step.json`` (every emsmpc
+controller) from the results folder
 (their ``*_quick.json`` with ``--quick``), and writes ``headline.md`` (the table the
 README shows) and ``headline.png``: the per-step time of each controller on K1 and L5
 (median bar, p99 whisker, log scale) against the 20 ms sample period. Runs in a second;
@@ -43,7 +44,16 @@ def bars(peers: dict | None, steps: dict | None) -> dict[str, list[tuple[str, fl
     return out
 
 
+def _ratio(h: dict) -> str:
+    r = h["ratio_median_step"]
+    text = f"{r:.0f}x" if r >= 10 else f"{r:.2f}x"
+    if h.get("ratio_is_lower_bound"):
+        text = ">= " + text + " (peer hit Ipopt's wall-time limit)"
+    return text
+
+
 def table(peers: dict | None) -> list[str]:
+    """The README's headline rows: each peer against emsmpc RTI, median step and RMSE."""
     if not peers:
         return ["(peers.json missing: run benchmarks/peers.py)"]
     lines = ["| problem | peer | peer step median | emsmpc RTI step median | peer / emsmpc "
@@ -54,14 +64,22 @@ def table(peers: dict | None) -> list[str]:
         c = cases.get((h["problem"], h["peer"]), {})
         over = (f"{c['steps_over_20ms']}/{c['steps_after_warmup']}"
                 if "steps_over_20ms" in c else "-")
-        ratio = f"{h['ratio_median_step']:.0f}x"
-        if h.get("ratio_is_lower_bound"):
-            ratio = ">= " + ratio + " (peer hit Ipopt's wall-time limit)"
+        if "ratio_median_step" not in h:
+            lines.append(f"| {h['problem']} | {h['peer']} | {h['peer_outcome']} | | | | |")
+            continue
+        ratio = _ratio(h)
         lines.append(
             f"| {h['problem']} | {h['peer']} | {h['peer_median_step_ms']:.1f} ms | "
             f"{h['rti_median_step_ms_same_window']:.2f} ms | {ratio} | {over} | "
             f"{h['peer_rmse_deg_worst']:.2f} / {h['rti_rmse_deg_same_window_worst']:.2f} |")
+    acados = peers.get("acados", {})
+    if acados and not acados.get("available", True):
+        lines += ["", f"{acados['reason']}: not in this run."]
     return lines
+
+
+#: Bar colours: emsmpc's own controllers, acados, the other peers.
+COLOURS = {"emsmpc": "tab:blue", "acados": "tab:orange"}
 
 
 def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
@@ -75,7 +93,7 @@ def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
         labels = [r[0] for r in rows]
         med = [r[1] for r in rows]
         p99 = [max(r[2], r[1]) for r in rows]
-        colors = ["tab:blue" if lab.startswith("emsmpc") else "tab:gray" for lab in labels]
+        colors = [COLOURS.get(lab.split()[0], "tab:gray") for lab in labels]
         x = range(len(rows))
         ax.bar(x, med, color=colors)
         ax.errorbar(x, med, yerr=[[0] * len(rows), [p - m for p, m in zip(p99, med,

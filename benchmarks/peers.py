@@ -1,8 +1,9 @@
-"""emsmpc against do-mpc and a hand-written CasADi Opti NMPC, same problems, same run.
+"""emsmpc against acados, do-mpc and a hand-written CasADi Opti NMPC, same problems, same run.
 
-Three controllers, each a :class:`~emsmpc.controllers.receding.RecedingHorizonController`,
-so that the state/disturbance estimator (EKF), the fallbacks, the RoM guard and the
-safety limiter are the same code and only the optimiser differs:
+Four controllers (acados optional), each a
+:class:`~emsmpc.controllers.receding.RecedingHorizonController`, so that the
+state/disturbance estimator (EKF), the fallbacks, the RoM guard and the safety limiter
+are the same code and only the optimiser differs:
 
 - "emsmpc RTI": ``RtiController(problem, deadline_s=10)`` as shipped (one Gauss-Newton
   QP per sample, OSQP; K1 multiple shooting with 1 RK4 step, L5 Radau collocation of
@@ -11,7 +12,15 @@ safety limiter are the same code and only the optimiser differs:
   Ipopt + MUMPS) on emsmpc's planning problem;
 - "Opti MS + Ipopt": ``casadi.Opti``, multiple shooting with RK4
   (``default_substeps``: K1 1, L5 30 substeps per interval), Ipopt, parameters for x0,
-  the reference window, u_prev and p, primal warm start from the shifted solution.
+  the reference window, u_prev and p, primal warm start from the shifted solution;
+- "acados RTI" (when the extra is installed: ``pip install -e .[acados]``, else skipped
+  with a message): acados's SQP_RTI, Gauss-Newton, PARTIAL_CONDENSING_HPIPM, the
+  previous control as extra states for the rate term; K1 the same RK4 step as emsmpc
+  (DISCRETE dynamics), L5 acados's IRK with Gauss-Radau IIA, 2 stages, 1 step per
+  interval, i.e. emsmpc's Radau collocation of degree 2. Its generated code is cached
+  (built once, ~5 s with gcc and make). Besides the step time it reports acados's own
+  timers per step (``time_tot``, ``time_lin``, ``time_sim``, ``time_qp``) and the QP
+  iterations.
 
 How each peer maps the problem (controls = recruited fraction r, the model ODE with the
 estimated disturbance in p, N = 25, dt = 20 ms, the tracking cost's weights, RoM and
@@ -48,12 +57,12 @@ grid, worst joint, peak error, total stimulation (integral of sum u, s). Headlin
 problem: peer median step / emsmpc RTI median step, with both RMSEs (the RTI's also over
 the peer's shorter window).
 
-Durations (simulated s): K1 5 s for every controller; L5 emsmpc 5 s, do-mpc 1 s (50
-steps, ~0.5-1 s each), Opti 0.1 s (5 steps: each hits the 10 s limit, and the first also
-builds the derivatives, ~25 s). About 3 minutes on 2 cores (165 s measured).
+Durations (simulated s): K1 5 s for every controller; L5 emsmpc and acados 5 s, do-mpc
+1 s (50 steps, ~0.5-1 s each), Opti 0.1 s (5 steps: each hits the 10 s limit, and the
+first also builds the derivatives, ~25 s). About 3 minutes on 2 cores (165 s measured
+without acados, which adds ~20 s, ~30 s when it generates its code).
 ``--quick``: K1 0.2 s, L5 0.1 s (no Opti on L5: its build alone takes ~30 s), K1
-agreement only; writes
-``peers_quick.*`` (not tracked).
+agreement only; writes ``peers_quick.*`` (not tracked).
 
     OMP_NUM_THREADS=1 python benchmarks/peers.py [--quick] [--out DIR]
 """
@@ -70,9 +79,10 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import _acados
 import numpy as np
 from _common import machine_info, quantiles_ms, script_parser, write_results
-from _peer_controllers import DoMpcController, OptiMsController
+from _peer_controllers import AcadosController, DoMpcController, OptiMsController
 
 from emsmpc.controllers.receding import planning_problem
 from emsmpc.controllers.rti import RtiController
@@ -83,8 +93,10 @@ from emsmpc.sim.closed_loop import closed_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 RELAXED_S = 10.0  # s, deadline: every sample is planned
-RTI, DOMPC, OPTI = "emsmpc RTI", "do-mpc", "Opti MS + Ipopt"
+RTI, DOMPC, OPTI, ACADOS = "emsmpc RTI", "do-mpc", "Opti MS + Ipopt", "acados RTI"
 CONTROLLERS = (RTI, DOMPC, OPTI)
+#: Every peer, in the order of the tables (acados only when installed).
+PEERS = (ACADOS, DOMPC, OPTI)
 #: Opti's ``expand``: on K1 SX is twice as fast per step (measured, 23 vs 43 ms); on L5
 #: expanding 25 x 30 RK4 substeps exceeded 8 GB of memory after 2 min (measured).
 OPTI_EXPAND = {"K1": True, "L5": False}
@@ -99,15 +111,17 @@ class Case:
     duration_s: float
 
 
-def cases(quick: bool) -> list[Case]:
-    """The runs of a full or a quick benchmark, in order (RTI first per problem)."""
+def cases(quick: bool, acados: bool = False) -> list[Case]:
+    """The runs of a full or a quick benchmark, in order (RTI first per problem, then
+    acados when ``acados``)."""
     if quick:
-        durations = {"K1": dict.fromkeys(CONTROLLERS, 0.2),
-                     "L5": {RTI: 0.1, DOMPC: 0.1}}  # Opti's L5 build alone takes ~30 s
+        durations = {"K1": {RTI: 0.2, ACADOS: 0.2, DOMPC: 0.2, OPTI: 0.2},
+                     "L5": {RTI: 0.1, ACADOS: 0.1, DOMPC: 0.1}}  # Opti's L5 build: ~30 s
     else:
-        durations = {"K1": dict.fromkeys(CONTROLLERS, 5.0),
-                     "L5": {RTI: 5.0, DOMPC: 1.0, OPTI: 0.1}}
-    return [Case(p, c, d) for p, per in durations.items() for c, d in per.items()]
+        durations = {"K1": {RTI: 5.0, ACADOS: 5.0, DOMPC: 5.0, OPTI: 5.0},
+                     "L5": {RTI: 5.0, ACADOS: 5.0, DOMPC: 1.0, OPTI: 0.1}}
+    return [Case(p, c, d) for p, per in durations.items() for c, d in per.items()
+            if acados or c != ACADOS]
 
 
 def build(problem: problems.Problem, label: str) -> Any:
@@ -116,6 +130,8 @@ def build(problem: problems.Problem, label: str) -> Any:
         return RtiController(problem, deadline_s=RELAXED_S)
     if label == DOMPC:
         return DoMpcController(problem, deadline_s=RELAXED_S)
+    if label == ACADOS:
+        return AcadosController(problem, deadline_s=RELAXED_S)
     return OptiMsController(problem, deadline_s=RELAXED_S, expand=OPTI_EXPAND[problem.name])
 
 
@@ -136,6 +152,16 @@ def describe(ctrl: Any, label: str) -> dict[str, Any]:
                 f"{tr.options.points} collocation, degree {tr.options.degree}, condensed")
         return {"method": "RTI: one Gauss-Newton QP per sample (OSQP)",
                 "discretisation": disc, "n_w": tr.n_w, "n_g": int(tr.lbg.size)}
+    if label == ACADOS:
+        disc = {"IRK": f"IRK Gauss-Radau IIA, {ctrl.stages} stages, 1 step",
+                "ERK": f"ERK RK4, {ctrl.substeps} steps",
+                "DISCRETE": f"multiple shooting, {ctrl.substeps} RK4 substep(s) (DISCRETE)",
+                }[ctrl.integrator]
+        return {"method": f"acados SQP_RTI: one Gauss-Newton QP per sample ({ctrl.qp_solver}"
+                          f", cond_N {ctrl.cond_n})",
+                "discretisation": disc, "n_w": ctrl.n_w, "n_g": ctrl.n_g,
+                "acados_codegen_build_s": ctrl.codegen_build_s,
+                "acados_code_cached": ctrl.cached}
     if label == DOMPC:
         st = ctrl.mpc.settings
         return {"method": "Ipopt to convergence (do-mpc MPC, defaults)",
@@ -214,6 +240,17 @@ def summarise(problem: problems.Problem, ctrl: Any, trace: Any, label: str,
     if label == RTI:
         res["prep_ms"] = quantiles_ms(trace.prep_time_s[1:])
         res["feedback_ms"] = quantiles_ms(trace.feedback_time_s[1:])
+    elif label == ACADOS:
+        log = ctrl.solver_log[1:]
+        for key in ("time_tot", "time_lin", "time_sim", "time_qp"):
+            field = "solver_wall_s" if key == "time_tot" else f"{key}_s"
+            res[f"acados_{key}_ms"] = quantiles_ms(np.array([e[field] for e in log]))
+        res["outside_acados_ms"] = quantiles_ms(np.array(
+            [e["call_wall_s"] - e["solver_wall_s"] for e in log]))
+        its = np.array([e["qp_iterations"] for e in log], float)
+        res["qp_iterations"] = ({"median": float(np.median(its)), "max": float(its.max())}
+                                if its.size else None)
+        res["acados_status_counts"] = dict(Counter(e["status"] for e in ctrl.solver_log))
     else:
         log = ctrl.solver_log[1:]
         res["ipopt_wall_ms"] = quantiles_ms(np.array([e["solver_wall_s"] for e in log]))
@@ -238,6 +275,9 @@ def agreement(problem_name: str, label: str, ctrl: Any) -> dict[str, Any]:
         st = ctrl.mpc.settings
         opts = TranscriptionOptions(scheme=Scheme.COLLOCATION, degree=st.collocation_deg,
                                     points=st.collocation_type)
+    elif label == ACADOS and ctrl.integrator == "IRK":
+        opts = TranscriptionOptions(scheme=Scheme.COLLOCATION, degree=ctrl.stages,
+                                    points="radau")
     else:
         opts = TranscriptionOptions(scheme=Scheme.MULTIPLE_SHOOTING, substeps=ctrl.substeps)
     key = (problem_name, f"{opts.scheme.value}-{opts.degree}-{opts.substeps}")
@@ -272,7 +312,7 @@ def headline(res: dict[str, Any], traces: dict[tuple[str, str], Any]) -> list[di
     by = {(c["problem"], c["controller"]): c for c in res["cases"]}
     for name in ("K1", "L5"):
         rti = by.get((name, RTI))
-        for peer in (DOMPC, OPTI):
+        for peer in PEERS:
             c = by.get((name, peer))
             if c is None:
                 continue
@@ -309,7 +349,7 @@ def headline(res: dict[str, Any], traces: dict[tuple[str, str], Any]) -> list[di
 def versions() -> dict[str, str]:
     """Installed versions of the packages that decide the result."""
     out = {}
-    for pkg in ("casadi", "do_mpc", "numpy", "scipy", "osqp", "emsmpc"):
+    for pkg in ("casadi", "do_mpc", "numpy", "scipy", "osqp", "emsmpc", _acados.DISTRIBUTION):
         try:
             out[pkg] = metadata.version(pkg.replace("_", "-"))
         except metadata.PackageNotFoundError:
@@ -337,16 +377,21 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
     """The tables of ``res`` as markdown."""
     mi, ver = res["machine"], res["versions"]
     lines = [
-        "# emsmpc vs do-mpc vs hand-written Opti (closed loop, nominal noise, same run)", "",
+        "# emsmpc vs acados vs do-mpc vs hand-written Opti (closed loop, nominal noise, "
+        "same run)", "",
         f"Machine: {mi['processor']}, {mi['platform']}, {res['cpu_count']} cores; "
         f"OMP_NUM_THREADS={res['environment']['OMP_NUM_THREADS']}; casadi {ver['casadi']}, "
-        f"do-mpc {ver['do_mpc']}, numpy {ver['numpy']}, osqp {ver['osqp']}; emsmpc "
-        f"{res['source']['commit']}"
-        + (" (emsmpc/ modified)" if res["source"]["emsmpc_modified"] else "") + ".", "",
+        f"do-mpc {ver['do_mpc']}, acados ({_acados.DISTRIBUTION}) "
+        f"{ver.get(_acados.DISTRIBUTION, '-')}, numpy {ver['numpy']}, osqp {ver['osqp']}; "
+        f"emsmpc {res['source']['commit']}"
+        + (" (emsmpc/ modified)" if res["source"]["emsmpc_modified"] else "") + "; load "
+        f"average (1 min) at the start of each case: {_load_range(res)}.", "",
         f"Deadline relaxed to {RELAXED_S:g} s so every sample is planned; step = wall time "
         "of the optimiser inside `step` (the first step, warm-up, excluded and listed "
         "apart); 'over 20 ms' = steps above the sample period, factor = step / 20 ms "
         "(median, max over those steps). RMSE per joint on the 1 kHz plant grid.", "",
+        *([f"{res['acados']['reason']}: skipped.", ""] if not res["acados"]["available"]
+          else []),
         "## Headline", "",
         "| problem | peer | peer steps | peer median ms | RTI median ms | ratio | peer RMSE "
         "deg (worst) | RTI RMSE deg (worst, full run) | RTI RMSE deg (worst, peer's window) "
@@ -376,7 +421,7 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
         "", "## Cases", "",
         "| problem | controller | discretisation | n_w | sim s | steps | build s | warm-up ms "
         "| step ms min / median / p90 / p99 / max | over 20 ms (factor median / max) | "
-        "Ipopt ms median (iterations median) | RMSE deg worst | stimulation s |",
+        "Ipopt ms median (iterations median) / acados | RMSE deg worst | stimulation s |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in res["cases"]:
@@ -390,6 +435,9 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
         if "ipopt_wall_ms" in c and c["ipopt_iterations"]:
             ipopt = (f"{_f(c['ipopt_wall_ms']['median'], '.1f')} "
                      f"({c['ipopt_iterations']['median']:.0f})")
+        elif "acados_time_tot_ms" in c and c["qp_iterations"]:
+            ipopt = (f"acados {_f(c['acados_time_tot_ms']['median'])} "
+                     f"({c['qp_iterations']['median']:.0f} QP it.)")
         lines.append(
             f"| {c['problem']} | {c['controller']} | {c['discretisation']} | {c['n_w']} | "
             f"{c['duration_s']:g} | {c['steps']} | {c['build_s']:.1f} | "
@@ -398,6 +446,24 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
             f"({_f(c['overshoot_factor_median'], '.1f')} / {_f(c['overshoot_factor_max'], '.1f')})"
             f" | {ipopt} | {c['rmse_deg_worst']:.2f} ({c['rmse_deg_worst_joint']}) | "
             f"{c['total_stimulation_s']:.3f} |")
+    acados_cases = [c for c in res["cases"]
+                    if c["controller"] == ACADOS and c["outcome"] == "completed"]
+    if acados_cases:
+        lines += ["", "## acados's own timers per step", "",
+                  "ms, median / p99 over the steps after the first; `time_lin` includes "
+                  "`time_sim` (the integrator and its sensitivities); 'outside' = the "
+                  "controller's call minus `time_tot` (setting references, p, x0, the "
+                  "shifted guess, reading the plan: ctypes).", "",
+                  "| problem | discretisation | method | step | time_tot | time_lin | "
+                  "time_sim | time_qp | outside | QP iterations median / max |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for c in acados_cases:
+            cols = [f"{_f(c[k]['median'])} / {_f(c[k]['p99'])}" for k in (
+                "step_ms", "acados_time_tot_ms", "acados_time_lin_ms", "acados_time_sim_ms",
+                "acados_time_qp_ms", "outside_acados_ms")]
+            its = c["qp_iterations"] or {"median": float("nan"), "max": float("nan")}
+            lines.append(f"| {c['problem']} | {c['discretisation']} | {c['method']} | "
+                         + " | ".join(cols) + f" | {its['median']:.0f} / {its['max']:.0f} |")
     lines += ["", "RMSE per joint (deg), fallbacks and messages:", ""]
     for c in res["cases"]:
         if c["outcome"] != "completed":
@@ -425,6 +491,11 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def _load_range(res: dict[str, Any]) -> str:
+    loads = [c["load_avg_1min_at_start"] for c in res["cases"]]
+    return f"{min(loads):.1f}-{max(loads):.1f}" if loads else "-"
+
+
 def main() -> None:
     parser = script_parser(__doc__)
     args = parser.parse_args()
@@ -443,6 +514,11 @@ def main() -> None:
                      "ipopt_max_wall_time_s": RELAXED_S, "drive": "recruitment"},
         "problems": {}, "cases": [], "agreement": [],
     }
+    reason = _acados.missing_reason()
+    res["acados"] = {"available": reason is None, "reason": reason or "",
+                     "version": _acados.version()}
+    if reason is not None:
+        print(f"  {reason}: skipped", flush=True)
     for name in ("K1", "L5"):
         pr = problems.PROBLEMS[name]()
         res["problems"][name] = {"nx": pr.model.nx, "nu": pr.model.nu, "nq": pr.model.nq,
@@ -452,7 +528,7 @@ def main() -> None:
                                              ("Wq", "Wv", "R", "S", "terminal_factor")}}
         res["settings"]["sample_s"] = pr.dt
     traces: dict[tuple[str, str], Any] = {}
-    for case in cases(args.quick):
+    for case in cases(args.quick, acados=reason is None):
         print(f"  {case.problem} {case.controller} over {case.duration_s:g} s ...", flush=True)
         out, ctrl, trace = run_case(case)
         res["cases"].append(out)

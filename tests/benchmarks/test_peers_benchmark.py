@@ -1,9 +1,11 @@
 """benchmarks/peers.py in quick mode: it runs do-mpc and the Opti peer for real (do-mpc is
-in the dev extra), writes the expected cases with finite numbers, and the peers solve
-the same horizon problem as emsmpc. No timing assertions."""
+in the dev extra), and acados when its extra is installed (else the run names it as
+skipped), writes the expected cases with finite numbers, and the peers solve the same
+horizon problem as emsmpc. No timing assertions."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import os
@@ -18,6 +20,22 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
 CONTROLLERS = ("emsmpc RTI", "do-mpc", "Opti MS + Ipopt")
+ACADOS = "acados RTI"
+
+
+def _acados_module():
+    spec = importlib.util.spec_from_file_location("_acados", ROOT / "benchmarks" / "_acados.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_acados_missing_is_named_with_the_fix(monkeypatch):
+    """Without the extra the peer is skipped with the install command, not an error."""
+    mod = _acados_module()
+    monkeypatch.setattr(mod.importlib.util, "find_spec", lambda name: None)
+    assert mod.package_dir() is None
+    assert mod.missing_reason() == 'acados: not installed (pip install -e ".[acados]")'
 
 
 def test_peers_quick(tmp_path):
@@ -38,6 +56,14 @@ def test_peers_quick(tmp_path):
     rows = {(c["problem"], c["controller"]): c for c in data["cases"]}
     # quick mode: no Opti on L5 (its derivative build alone takes ~30 s)
     expected = {(p, c) for p in ("K1", "L5") for c in CONTROLLERS} - {("L5", CONTROLLERS[2])}
+    acados = data["acados"]["available"]
+    if acados:
+        expected |= {("K1", ACADOS), ("L5", ACADOS)}
+    else:
+        assert data["acados"]["reason"].startswith("acados: "), data["acados"]
+        md = (tmp_path / "peers_quick.md").read_text()
+        assert data["acados"]["reason"] + ": skipped." in md
+        assert "acados: " in res.stdout
     assert set(rows) == expected
     for key, c in rows.items():
         assert c["outcome"] == "completed", (key, c.get("error"), c.get("traceback_tail"))
@@ -47,11 +73,16 @@ def test_peers_quick(tmp_path):
         assert all(math.isfinite(v) for v in numbers), key
         assert 0 < c["step_ms"]["min"] <= c["step_ms"]["median"] <= c["step_ms"]["max"], key
         assert c["n_w"] > 0 and c["discretisation"], key
-        if c["controller"] != "emsmpc RTI":
+        if c["controller"] == ACADOS:
+            assert sum(c["acados_status_counts"].values()) == c["steps"], key
+            assert c["qp_iterations"]["max"] >= 1, key
+            assert all(math.isfinite(v) for v in c["acados_time_tot_ms"].values()), key
+            assert c["acados_time_qp_ms"]["median"] <= c["acados_time_tot_ms"]["median"], key
+        elif c["controller"] != "emsmpc RTI":
             assert sum(c["ipopt_status_counts"].values()) == c["steps"], key
             assert c["ipopt_iterations"]["max"] >= 1, key
     # K1 is easy for every optimiser: all steps planned, none fell back.
-    for ctrl in CONTROLLERS:
+    for ctrl in CONTROLLERS + ((ACADOS,) if acados else ()):
         assert rows[("K1", ctrl)]["fallbacks_by_reason"] == {}, ctrl
     assert rows[("K1", "do-mpc")]["discretisation"].startswith("radau collocation")
 
@@ -65,9 +96,10 @@ def test_peers_quick(tmp_path):
     # Same problem: each peer's plan at the start state equals emsmpc's NLP solution on
     # the peer's discretisation.
     agree = {(a["problem"], a["peer"]): a for a in data["agreement"]}
-    assert set(agree) == {("K1", "do-mpc"), ("K1", "Opti MS + Ipopt")}
+    assert set(agree) == {("K1", "do-mpc"), ("K1", "Opti MS + Ipopt")} | (
+        {("K1", ACADOS)} if acados else set())
     for key, a in agree.items():
         assert "error" not in a, (key, a)
         assert abs(a["rel_objective_diff"]) < 1e-5, key
         assert a["max_abs_plan_diff_r"] < 1e-4, key
-    assert (tmp_path / "peers_quick.md").read_text().startswith("# emsmpc vs do-mpc")
+    assert (tmp_path / "peers_quick.md").read_text().startswith("# emsmpc vs acados vs do-mpc")
