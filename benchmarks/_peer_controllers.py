@@ -328,6 +328,11 @@ LAG_RATE = 1e6
 #: R(-1.596) = 0.270, so s_{k+1} = r_k + 0.270^M (s_k - r_k): exact to 1e-17 for L5's
 #: M = 30 (and stable: RK4's limit is 2.785).
 RK4_LAG = 1.596
+#: Solver options the peer sets unless ``options`` says otherwise: HPIPM's SPEED_ABS mode
+#: (absolute tolerances only). Measured on L5 (2 x 2 s, interleaved, loaded machine):
+#: time_qp median 2.0 ms against 3.8 (BALANCE, acados's default) and 3.0 (SPEED), the
+#: worst joint's RMSE equal to 1e-5 deg.
+DEFAULT_OPTIONS = {"hpipm_mode": "SPEED_ABS"}
 #: SQP-RTI iterations of a cold start (first step, after a failure): emsmpc's RTI starts
 #: from a converged NLP solve too.
 COLD_ITERATIONS = 20
@@ -390,7 +395,8 @@ class AcadosController(_PeerBase):
             condensing: HPIPM's Riccati on the full horizon).
         shift: shift the previous solution by one stage before each solve.
         options: more ``ocp.solver_options`` attributes, set as given (e.g.
-            ``{"hpipm_mode": "SPEED", "sim_method_newton_iter": 1}``).
+            ``{"hpipm_mode": "BALANCE", "sim_method_newton_iter": 1}``), over
+            :data:`DEFAULT_OPTIONS` (HPIPM solvers only).
         **kwargs: estimator, safety, offset_free (see the base class).
     """
 
@@ -462,7 +468,7 @@ class AcadosController(_PeerBase):
             "problem": problem.name, "acados": acados_version(), "N": N, "dt": dt,
             "integrator": integrator, "stages": self.stages, "substeps": self.substeps,
             "lag": [LAG_RATE, RK4_LAG], "qp_solver": qp_solver, "cond_n": self.cond_n,
-            "options": options or {},
+            "options": {**(DEFAULT_OPTIONS if "HPIPM" in qp_solver else {}), **(options or {})},
             "W": W.tolist(), "W_e": W_e.tolist(), "fin": fin.tolist(),
             "x_lo": x_lo[fin].tolist(), "x_hi": x_hi[fin].tolist(),
             "u": [pp.u_min.tolist(), pp.u_max.tolist()],
@@ -504,7 +510,7 @@ class AcadosController(_PeerBase):
             o.integrator_type = "IRK"
             o.collocation_type = "GAUSS_RADAU_IIA"
             o.sim_method_num_stages, o.sim_method_num_steps = self.stages, 1
-        self.options = dict(options or {})
+        self.options = {**(DEFAULT_OPTIONS if "HPIPM" in qp_solver else {}), **(options or {})}
         for k, v in self.options.items():
             setattr(o, k, v)
         ocp.code_export_directory = str(export)
