@@ -27,7 +27,8 @@ def load(folder: Path, stem: str, quick: bool) -> dict | None:
 
 
 def bars(peers: dict | None, steps: dict | None) -> dict[str, list[tuple[str, float, float]]]:
-    """Per problem: (label, median ms, p99 ms) of each controller, emsmpc's first."""
+    """Per problem: (label, median ms, p99 ms) of each controller, emsmpc's first
+    (``mpc_step.json``'s, then the RTI of the peers run), then the peers."""
     out: dict[str, list[tuple[str, float, float]]] = {"K1": [], "L5": []}
     if steps:
         for c in steps["cases"]:
@@ -37,10 +38,13 @@ def bars(peers: dict | None, steps: dict | None) -> dict[str, list[tuple[str, fl
                                       c["solve_ms"]["p99"]))
     if peers:
         for c in peers["cases"]:
-            if c["controller"] == "emsmpc RTI" or c["problem"] not in out:
+            if c["problem"] not in out or c.get("outcome") != "completed":
                 continue
             s = c["step_ms"]
-            out[c["problem"]].append((c["controller"], s["median"], s["p99"]))
+            label = c["controller"]
+            if label == "emsmpc RTI":  # the one measured in the same run as the peers
+                label = "emsmpc RTI (peers run)"
+            out[c["problem"]].append((label, s["median"], s["p99"]))
     return out
 
 
