@@ -73,7 +73,8 @@ def table(peers: dict | None) -> list[str]:
             continue
         ratio = _ratio(h)
         lines.append(
-            f"| {h['problem']} | {h['peer']} | {h['peer_median_step_ms']:.1f} ms | "
+            f"| {h['problem']} | {h['peer']} | "
+            f"{h['peer_median_step_ms']:{'.1f' if h['peer_median_step_ms'] >= 10 else '.2f'}} ms | "
             f"{h['rti_median_step_ms_same_window']:.2f} ms | {ratio} | {over} | "
             f"{h['peer_rmse_deg_worst']:.2f} / {h['rti_rmse_deg_same_window_worst']:.2f} |")
     acados = peers.get("acados", {})
@@ -110,7 +111,13 @@ def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
         ax.set_title(f"{name}: per-step solve time (bar median, whisker p99)")
         ax.grid(axis="y", which="both", alpha=0.3)
     axes[0].set_ylabel("time per MPC step [ms]")
-    axes[0].legend(loc="upper left")
+    from matplotlib.patches import Patch
+
+    handles, _ = axes[0].get_legend_handles_labels()
+    handles += [Patch(color=COLOURS["emsmpc"], label="emsmpc"),
+                Patch(color=COLOURS["acados"], label="acados"),
+                Patch(color="tab:gray", label="other peers")]
+    axes[0].legend(handles=handles, loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

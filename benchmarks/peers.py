@@ -82,7 +82,12 @@ from typing import Any
 import _acados
 import numpy as np
 from _common import machine_info, quantiles_ms, script_parser, write_results
-from _peer_controllers import AcadosController, DoMpcController, OptiMsController
+from _peer_controllers import (
+    COLD_ITERATIONS,
+    AcadosController,
+    DoMpcController,
+    OptiMsController,
+)
 
 from emsmpc.controllers.receding import planning_problem
 from emsmpc.controllers.rti import RtiController
@@ -405,8 +410,10 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
             continue
         lines.append(
             f"| {h['problem']} | {h['peer']} | {h['peer_steps']} | "
-            f"{h['peer_median_step_ms']:.1f} | {h['rti_median_step_ms']:.2f} | "
-            f"{'>= ' if h['ratio_is_lower_bound'] else ''}{h['ratio_median_step']:.1f} | "
+            f"{h['peer_median_step_ms']:{'.1f' if h['peer_median_step_ms'] >= 10 else '.2f'}}"
+            f" | {h['rti_median_step_ms']:.2f} | "
+            f"{'>= ' if h['ratio_is_lower_bound'] else ''}"
+            f"{h['ratio_median_step']:{'.1f' if h['ratio_median_step'] >= 10 else '.2f'}} | "
             f"{h['peer_rmse_deg_worst']:.2f} "
             f"({h['peer_worst_joint']}) | {h['rti_rmse_deg_worst']:.2f} ({h['rti_worst_joint']}) "
             f"| {h['rti_rmse_deg_same_window_worst']:.2f} | {h['peer_fallbacks']} / "
@@ -476,7 +483,9 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
     if res["agreement"]:
         lines += ["", "## Same problem? Peer plan vs emsmpc's NLP at the start state", "",
                   "t = 0, p nominal, u_prev = 0, both Ipopt (tol 1e-8), the peer from its cold "
-                  "guess, emsmpc from its reference guess.", "",
+                  "guess, emsmpc from its reference guess; acados: its cold start, "
+                  f"{COLD_ITERATIONS} Gauss-Newton SQP_RTI iterations (status 'ok': each QP "
+                  "solved).", "",
                   "| problem | peer | emsmpc NLP | status peer / emsmpc | objective rel. diff "
                   "| max abs plan diff (r) |", "|---|---|---|---|---|---|"]
         for a in res["agreement"]:
