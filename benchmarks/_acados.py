@@ -105,8 +105,12 @@ def source_dir() -> Path:
             continue
         link.parent.mkdir(parents=True, exist_ok=True)
         if link.is_symlink() or link.exists():
-            link.unlink()
-        link.symlink_to(target, target_is_directory=True)
+            link.unlink(missing_ok=True)
+        try:
+            link.symlink_to(target, target_is_directory=True)
+        except FileExistsError:  # another process made it meanwhile
+            if link.resolve() != target.resolve():
+                raise
     return root
 
 

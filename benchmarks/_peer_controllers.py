@@ -1,11 +1,11 @@
-"""Two peer optimisers behind emsmpc's receding-horizon loop, for ``benchmarks/peers.py``.
+"""Three peer optimisers behind emsmpc's receding-horizon loop, for ``benchmarks/peers.py``.
 
-Both are :class:`~emsmpc.controllers.receding.RecedingHorizonController` subclasses that
+All are :class:`~emsmpc.controllers.receding.RecedingHorizonController` subclasses that
 implement only :meth:`_plan` and :meth:`_reset_solver`: the state/disturbance estimator,
 the fallbacks (shifted plan, ramp-down), the RoM guard and the safety limiter are the
 base class's, exactly those of emsmpc's own controllers. Only the optimiser differs.
 
-Both solve the horizon problem emsmpc's NMPC solves, the planning problem
+All solve the horizon problem emsmpc's NMPC solves, the planning problem
 ``planning_problem(problem, "recruitment")``:
 
 - controls r (nu,), the recruited fraction per group, in [pp.u_min, pp.u_max];
@@ -50,12 +50,17 @@ Peers:
   once with ``opti.parameter`` for x0, the reference window, u_prev and p. Warm start:
   the previous solution shifted by one stage (the last stage repeated), x_0 set to x_hat;
   primal only. Cold start as for do-mpc.
+* :class:`AcadosController` -- acados's real-time iteration (SQP_RTI, Gauss-Newton,
+  partial condensing HPIPM), the previous control as extra states for the rate term;
+  integrator by stiffness (L5: IRK Radau IIA = emsmpc's Radau collocation; K1: emsmpc's
+  RK4 step as discrete dynamics). Optional: needs ``pip install -e .[acados]``
+  (:mod:`_acados` sets it up); see the class.
 
-Both: Ipopt's output is silenced, and ``ipopt.max_wall_time`` is set to the controller's
-deadline (s; the benchmark's relaxed 10 s), because a solve that takes longer is
-discarded by the base class anyway (deadline fallback): it only bounds the run time.
-After a failed solve the next one starts cold (emsmpc's NMPC does the same).
-Per step they record the solver's own wall time (``t_wall_total`` of Ipopt's stats, s),
+The two Ipopt peers: Ipopt's output is silenced, and ``ipopt.max_wall_time`` is set to
+the controller's deadline (s; the benchmark's relaxed 10 s), because a solve that takes
+longer is discarded by the base class anyway (deadline fallback): it only bounds the run
+time. After a failed solve the next one starts cold (emsmpc's NMPC does the same). Per
+step they record the solver's own wall time (``t_wall_total`` of Ipopt's stats, s),
 iterations and status, in :attr:`solver_log`.
 """
 
