@@ -412,7 +412,7 @@ class AcadosController(_PeerBase):
                  qp_solver: str = "PARTIAL_CONDENSING_HPIPM", cond_n: int | None = None,
                  shift: bool = True, options: dict[str, Any] | None = None,
                  **kwargs: Any) -> None:
-        from _acados import acados_template
+        from _acados import acados_template, package_dir
         from _acados import version as acados_version
 
         from emsmpc.codegen import cache_dir
@@ -470,7 +470,9 @@ class AcadosController(_PeerBase):
 
         # Everything the generated code depends on -> its cache key.
         fingerprint = {
-            "problem": problem.name, "acados": acados_version(), "N": N, "dt": dt,
+            # the installation too: the generated json names its library folder
+            "problem": problem.name, "acados": [acados_version(), str(package_dir())],
+            "N": N, "dt": dt,
             "integrator": integrator, "stages": self.stages, "substeps": self.substeps,
             "lag": [LAG_RATE, RK4_LAG], "qp_solver": qp_solver, "cond_n": self.cond_n,
             "options": {**(DEFAULT_OPTIONS if "HPIPM" in qp_solver else {}), **(options or {})},
