@@ -148,7 +148,7 @@ def test_loop_quality_quick(tmp_path):
               for r in data["delays"]}
     assert (0.1, 0.12, True) in delays and delays[(0.1, 0.12, True)]["delay_estimate_s"]
     cases = {r["case"] for r in data["comfort"]}
-    assert len(cases) == 7 and all(math.isfinite(r["worst_rmse_deg"]) for r in data["comfort"])
+    assert len(cases) == 10 and all(math.isfinite(r["worst_rmse_deg"]) for r in data["comfort"])
     assert (tmp_path / "loop_quality_quick.md").read_text().startswith("# Closed-loop quality")
 
 
