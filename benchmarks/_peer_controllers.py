@@ -347,17 +347,23 @@ class AcadosController(_PeerBase):
     """acados real-time iteration (SQP_RTI, Gauss-Newton, HPIPM) on the planning problem.
 
     The same horizon problem as the other peers (see the module docstring), mapped to
-    acados's OCP form with the previous control as extra states, x_aug = [x, s]
-    (nx + nu,), s_k = r_{k-1}, s_0 = u_prev, so that the rate term is a stage term:
+    acados's OCP form with extra states, x_aug = [x, s, d] (nx + nu + nq,): the previous
+    control s_k = r_{k-1}, s_0 = u_prev, so that the rate term is a stage term; and the
+    disturbance torque d (the entries of p that the estimator moves every sample),
+    constant over the horizon, d_0 = p_hat's, so that the feedback phase takes the new
+    estimate through x0 (to first order, as emsmpc's RTI takes it; with d as a
+    parameter set in the preparation the estimate lagged one sample: L5 RMSE 1.18
+    against 0.78 deg over 1 s, measured). The other entries of p are parameters:
 
     - cost LINEAR_LS, y = [q, qd, r, r - s] (2 nq + 2 nu,), W = 2 blkdiag(Wq, Wv, R, S) / dt
       (acados takes 1/2 ||y - y_ref||^2_W scaled by the interval dt, so the objective
       equals emsmpc's); terminal y_e = [q, qd], W_e = 2 terminal_factor blkdiag(Wq, Wv);
       yref per stage from the reference window (``solver.set(k, "yref", ...)``);
-    - p (np,) = p_hat at every stage (``solver.set(k, "p", ...)``);
+    - p (np,) = p_hat at every stage (``solver.set(k, "p", ...)``), its disturbance
+      entries unused (d replaces them);
     - x bounds on the finite entries of [x_min, x_max] (RoM on q, activations) for
       k = 1..N (``idxbx`` and ``idxbx_e``), r bounds for k = 0..N-1, x_aug,0 = [x_hat,
-      u_prev] through the stage-0 bounds.
+      u_prev, d_hat] through the stage-0 bounds.
 
     Integrators (``integrator``):
 
@@ -378,15 +384,22 @@ class AcadosController(_PeerBase):
       (:func:`~emsmpc.ocp.transcription.controller_transcription`): K1 DISCRETE with
       one RK4 step (emsmpc's multiple shooting), L5 IRK (emsmpc's Radau collocation).
 
-    One SQP_RTI iteration per sample (preparation and feedback in one ``solve``),
-    warm-started from the previous solution shifted by one stage (``shift``; else the
-    unshifted one, acados's default). Cold starts (first step, after a failure):
-    :data:`COLD_ITERATIONS` RTI iterations from x_hat and u_prev at every stage.
+    One SQP_RTI iteration per sample, split as emsmpc's RTI splits it when the loop calls
+    :meth:`prepare` after sending a command (``emsmpc.sim.closed_loop`` does): the
+    preparation (``rti_phase`` 1: linearise, condense) then, and only the feedback
+    (``rti_phase`` 2: x0 and the QP) inside :meth:`step`; without :meth:`prepare`, both
+    in one ``solve`` (``rti_phase`` 0). Warm start: the previous solution shifted by one
+    stage (``shift``; else the unshifted one, acados's default). Cold starts (first
+    step, after a failure): :data:`COLD_ITERATIONS` RTI iterations from x_hat and u_prev
+    at every stage.
 
     The generated solver is cached (``<emsmpc cache>/acados/<model>``, keyed by a hash of
     everything it is built from) and loaded without code generation or make when it
-    exists. Per step :attr:`solver_log` holds acados's own timers (s: ``time_tot``,
-    ``time_lin``, ``time_sim``, ``time_qp``), the QP iterations and the status.
+    exists. Per step :attr:`solver_log` holds acados's own timers of the whole iteration
+    (s: ``time_tot_s``, ``time_lin_s``, ``time_sim_s``, ``time_qp_s``, both phases),
+    ``solver_wall_s`` (acados's time inside :meth:`step`), ``prep_wall_s`` and
+    ``call_wall_s`` (the preparation and the step's call, wall time), the QP iterations
+    and the status.
 
     Args:
         problem: the reference problem (K1, L5); N, dt and weights from its settings.
@@ -439,18 +452,25 @@ class AcadosController(_PeerBase):
                              "or DISCRETE")
         self.qp_solver, self.shift = qp_solver, shift
         self.cond_n = int(cond_n or N)
-        self.nx_aug, self.ny = nx + nu, 2 * nq + 2 * nu
+        # The disturbance torque (the entries of p the estimator moves every sample) as
+        # constant states d, so that the feedback phase takes the new estimate through
+        # x0, to first order as emsmpc's RTI does; the rest of p stays a parameter.
+        self.d_slice = slice(m.n_stim, m.n_stim + nq)
+        nd = nq
+        self.nx_aug, self.ny = nx + nu + nd, 2 * nq + 2 * nu
 
         xs, s = ca.SX.sym("x", nx), ca.SX.sym("r_prev", nu)
+        d = ca.SX.sym("tau_dist", nd)
         r, p = ca.SX.sym("r", nu), ca.SX.sym("p", m.np_)
-        ode = m.ode(xs, r, p)
+        p_eff = ca.vertcat(p[: m.n_stim], d, p[m.n_stim + nq :])
+        ode = m.ode(xs, r, p_eff)
         model = at.AcadosModel()
-        model.x, model.u, model.p = ca.vertcat(xs, s), r, p
+        model.x, model.u, model.p = ca.vertcat(xs, s, d), r, p
         if integrator == "DISCRETE":
-            model.disc_dyn_expr = ca.vertcat(rk4(m, dt, self.substeps)(xs, r, p), r)
+            model.disc_dyn_expr = ca.vertcat(rk4(m, dt, self.substeps)(xs, r, p_eff), r, d)
         else:
             lag = LAG_RATE / dt if integrator == "IRK" else RK4_LAG * self.substeps / dt
-            f = ca.vertcat(ode, lag * (r - s))
+            f = ca.vertcat(ode, lag * (r - s), ca.SX.zeros(nd))
             model.xdot = ca.SX.sym("xdot", self.nx_aug)
             model.f_expl_expr, model.f_impl_expr = f, model.xdot - f
 
@@ -461,7 +481,7 @@ class AcadosController(_PeerBase):
         W_e = 2.0 * c.terminal_factor * _blkdiag(Wq, Wv)
         Vx = np.zeros((self.ny, self.nx_aug))
         Vx[: 2 * nq, : 2 * nq] = np.eye(2 * nq)
-        Vx[2 * nq + nu :, nx:] = -np.eye(nu)
+        Vx[2 * nq + nu :, nx : nx + nu] = -np.eye(nu)
         Vu = np.zeros((self.ny, nu))
         Vu[2 * nq : 2 * nq + nu] = np.eye(nu)
         Vu[2 * nq + nu :] = np.eye(nu)
@@ -479,7 +499,7 @@ class AcadosController(_PeerBase):
             "W": W.tolist(), "W_e": W_e.tolist(), "fin": fin.tolist(),
             "x_lo": x_lo[fin].tolist(), "x_hi": x_hi[fin].tolist(),
             "u": [pp.u_min.tolist(), pp.u_max.tolist()],
-            "ode": hashlib.sha256(ca.Function("f", [xs, r, p], [ode]).serialize().encode())
+            "ode": hashlib.sha256(ca.Function("f", [xs, r, d, p], [ode]).serialize().encode())
             .hexdigest(),
         }
         key = hashlib.sha256(json.dumps(fingerprint, sort_keys=True).encode()).hexdigest()[:12]
@@ -496,7 +516,7 @@ class AcadosController(_PeerBase):
         ocp.cost.yref = np.zeros(self.ny)
         ocp.cost.W_e, ocp.cost.Vx_e, ocp.cost.yref_e = W_e, Vx_e, np.zeros(2 * nq)
         cons = ocp.constraints
-        cons.x0 = np.concatenate([problem.x0, np.zeros(nu)])
+        cons.x0 = np.concatenate([problem.x0, np.zeros(nu), m.p_nominal[self.d_slice]])
         cons.idxbx, cons.lbx, cons.ubx = fin, x_lo[fin], x_hi[fin]
         cons.idxbx_e, cons.lbx_e, cons.ubx_e = fin, x_lo[fin], x_hi[fin]
         cons.idxbu, cons.lbu, cons.ubu = np.arange(nu), pp.u_min, pp.u_max
@@ -541,45 +561,99 @@ class AcadosController(_PeerBase):
 
     def _reset_solver(self) -> None:
         self._cold = True
+        self._prepared: tuple[float, float, np.ndarray] | None = None
+        self._guess_ready = False
+
+    def _set_window(self, t: float, p: np.ndarray) -> None:
+        """References of the window from t (s) and p (np,) at every stage."""
+        N, nq = self.N, self.pp.model.nq
+        q_ref, qd_ref = self.reference_window(t)
+        self.glue.yref[:, :nq], self.glue.yref[:, nq : 2 * nq] = q_ref[:N], qd_ref[:N]
+        self.glue.set_yref(q_ref[N], qd_ref[N])
+        self.glue.set_params(p)
+
+    def _shift_guess(self) -> None:
+        """The previous solution (in glue.x, glue.u) shifted by one stage -> acados."""
+        g = self.glue
+        if self.shift:
+            g.x[:-1], g.u[:-1] = g.x[1:].copy(), g.u[1:].copy()
+            g.put_iterate()
+        self._guess_ready = True
+
+    def prepare(self, t: float) -> float:
+        """acados's preparation phase (``rti_phase`` 1) for the sample at t (s), after
+        the last command went out, as emsmpc's RTI does: references of the window from
+        t + delay, p = the last sample's disturbance estimate (the new one arrives with
+        the measurement; acados's feedback phase cannot take it, emsmpc's takes it to
+        first order), the shifted guess, then linearise and condense. The feedback phase
+        (rti_phase 2: x0, the QP) runs in :meth:`step`. Returns the wall time, s (0 when
+        a cold start is due: then :meth:`step` does everything)."""
+        if self._cold:
+            self._prepared = None
+            return 0.0
+        t0 = time.perf_counter()
+        t_plan = t + self.delay_estimate_s
+        p = self.estimator.p if self.offset_free else self.pp.model.p_nominal
+        self._set_window(t_plan, np.asarray(p, float))
+        self._shift_guess()
+        g = self.glue
+        g.set_phase(1)
+        status = g.solve()
+        times = g.times()
+        g.set_phase(0)
+        elapsed = time.perf_counter() - t0
+        self._prepared = (t_plan, elapsed, times) if status == 0 else None
+        return elapsed if status == 0 else 0.0
 
     def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
-        g, N, nq = self.glue, self.N, self.pp.model.nq
-        q_ref, qd_ref = self.reference_window(t)
+        g = self.glue
+        prepared, self._prepared = self._prepared, None
         t0 = time.perf_counter()
-        yref = g.yref
-        yref[:N, :nq], yref[:N, nq : 2 * nq] = q_ref[:N], qd_ref[:N]
-        g.set_yref(q_ref[N], qd_ref[N])
-        g.set_params(p_hat)
-        g.set_x0(np.concatenate([x_hat, u_prev]))
-        if self._cold:
-            self.solver.reset()
-            g.x[:] = g.x0
-            g.u[:] = u_prev
-            g.put_iterate()
-            iterations = COLD_ITERATIONS
-        else:
-            if self.shift:  # g.x, g.u hold the previous solution
-                g.x[:-1], g.u[:-1] = g.x[1:].copy(), g.u[1:].copy()
-                g.x[0] = g.x0
-                g.put_iterate()
-            iterations = 1
-        status, times = 0, np.zeros(4)
-        for _ in range(iterations):
+        early = prepared is not None and abs(prepared[0] - t) <= 1e-9 * max(1.0, abs(t))
+        times = np.zeros(4)
+        if early:
+            g.set_x0(np.concatenate([x_hat, u_prev, p_hat[self.d_slice]]))
+            g.set_phase(2)
             status = g.solve()
-            times += g.times()
-            if status != 0:
-                break
+            g.set_phase(0)
+            times = g.times() + prepared[2]
+            iterations = 1
+        else:
+            self._set_window(t, np.asarray(p_hat, float))
+            g.set_x0(np.concatenate([x_hat, u_prev, p_hat[self.d_slice]]))
+            if self._cold:
+                self.solver.reset()
+                g.x[:] = g.x0
+                g.u[:] = u_prev
+                g.put_iterate()
+                iterations = COLD_ITERATIONS
+            else:
+                if not self._guess_ready:
+                    self._shift_guess()
+                iterations = 1
+            status = 0
+            for _ in range(iterations):
+                status = g.solve()
+                times += g.times()
+                if status != 0:
+                    break
+        self._guess_ready = False
         g.take_iterate()
         wall = time.perf_counter() - t0
         ok = status == 0 and bool(np.all(np.isfinite(g.u)) and np.all(np.isfinite(g.x)))
         message = "ok" if ok else f"acados status {status}"
+        prep_wall = prepared[1] if early else 0.0
         self.solver_log.append({
-            "solver_wall_s": float(times[0]), "time_lin_s": float(times[1]),
-            "time_sim_s": float(times[2]), "time_qp_s": float(times[3]), "call_wall_s": wall,
+            "solver_wall_s": float(times[0]) - (float(prepared[2][0]) if early else 0.0),
+            "time_tot_s": float(times[0]), "time_lin_s": float(times[1]),
+            "time_sim_s": float(times[2]), "time_qp_s": float(times[3]),
+            "prep_wall_s": prep_wall, "call_wall_s": wall, "prepared_early": early,
             "iterations": iterations, "qp_iterations": g.last_qp_iterations(),
             "status": message, "success": ok})
         self._cold = not ok
-        return Plan(u=g.u.copy(), success=ok, message=message, iterations=iterations)
+        return Plan(u=g.u.copy(), success=ok, message=message, iterations=iterations,
+                    prep_time_s=prep_wall, feedback_time_s=wall if early else 0.0,
+                    prepared_early=early)
 
 
 class _AcadosGlue:
@@ -599,7 +673,7 @@ class _AcadosGlue:
 
     def __init__(self, solver: Any, N: int, nx_aug: int, nu: int, ny: int, nq: int,
                  n_p: int) -> None:
-        from ctypes import c_char_p, c_int, c_void_p
+        from ctypes import byref, c_char_p, c_int, c_void_p
 
         lib, name = solver.shared_lib, solver.model_name
         self.solver, self.N, self.nq = solver, N, nq
@@ -645,6 +719,11 @@ class _AcadosGlue:
         sol = c_void_p(solver.nlp_solver)
         self._times = [(get, (cfg, sol, c_char_p(k.encode()), ptr(self._stats[i:])))
                        for i, k in enumerate(("time_tot", "time_lin", "time_sim", "time_qp"))]
+        opts_set = lib.ocp_nlp_solver_opts_set
+        opts_set.argtypes = None
+        self._phase_values = [c_int(i) for i in range(3)]
+        self._phase = [(opts_set, (cfg, c_void_p(solver.nlp_opts), c_char_p(b"rti_phase"),
+                                   byref(v))) for v in self._phase_values]
         # acados's statistics table, as get_stats("qp_iter") reads it: (stat_n + 1,
         # min(stat_m, sqp_iter + 1)) row-major; row 2 the QP iterations under SQP_RTI.
         self._ints = np.zeros(3, dtype=np.int64)
@@ -653,6 +732,11 @@ class _AcadosGlue:
         self._table = np.zeros(int(self._ints[0]) * (int(self._ints[1]) + 1))
         self._sqp_iter = (get, (cfg, sol, c_char_p(b"sqp_iter"), ptr(self._ints[2:])))
         self._statistics = (get, (cfg, sol, c_char_p(b"statistics"), ptr(self._table)))
+
+    def set_phase(self, phase: int) -> None:
+        """``rti_phase``: 0 both (one whole RTI iteration), 1 preparation, 2 feedback."""
+        f, args = self._phase[phase]
+        f(*args)
 
     @staticmethod
     def _call(calls: list[tuple[Any, tuple]]) -> None:

@@ -226,6 +226,8 @@ def summarise(problem: problems.Problem, ctrl: Any, trace: Any, label: str,
     m = trace.metrics
     solve = trace.solve_time_s[1:]
     over = solve[solve > dt] / dt
+    early = (np.zeros(solve.size, bool) if trace.prep_early is None
+             else np.asarray(trace.prep_early[1:], bool))
     rmse = m["rmse_deg"]
     worst = max(rmse, key=rmse.get)
     res: dict[str, Any] = {
@@ -241,15 +243,20 @@ def summarise(problem: problems.Problem, ctrl: Any, trace: Any, label: str,
         "rmse_deg": rmse, "rmse_deg_worst_joint": worst, "rmse_deg_worst": rmse[worst],
         "rmse_deg_overall": m["rmse_deg_overall"], "peak_error_deg": m["peak_error_deg"],
         "total_stimulation_s": m["total_stimulation_s"], "loop_wall_s": trace.wall_time_s,
+        # The optimiser's whole work per sample: the step plus a preparation that ran
+        # after the previous command (the RTI split; 0 for the Ipopt peers).
+        "compute_per_sample_ms": quantiles_ms(solve + np.where(early, trace.prep_time_s[1:],
+                                                               0.0)),
+        "steps_prepared_early": int(early.sum()),
     }
-    if label == RTI:
+    if label in (RTI, ACADOS):
         res["prep_ms"] = quantiles_ms(trace.prep_time_s[1:])
         res["feedback_ms"] = quantiles_ms(trace.feedback_time_s[1:])
-    elif label == ACADOS:
+    if label == ACADOS:
         log = ctrl.solver_log[1:]
         for key in ("time_tot", "time_lin", "time_sim", "time_qp"):
-            field = "solver_wall_s" if key == "time_tot" else f"{key}_s"
-            res[f"acados_{key}_ms"] = quantiles_ms(np.array([e[field] for e in log]))
+            res[f"acados_{key}_ms"] = quantiles_ms(np.array([e[f"{key}_s"] for e in log]))
+        res["acados_in_step_ms"] = quantiles_ms(np.array([e["solver_wall_s"] for e in log]))
         res["outside_acados_ms"] = quantiles_ms(np.array(
             [e["call_wall_s"] - e["solver_wall_s"] for e in log]))
         its = np.array([e["qp_iterations"] for e in log], float)
@@ -339,6 +346,8 @@ def headline(res: dict[str, Any], traces: dict[tuple[str, str], Any]) -> list[di
                     "rti_median_step_ms": rti["step_ms"]["median"],
                     "ratio_median_step": c["step_ms"]["median"] / rti["step_ms"]["median"],
                     "rti_median_step_ms_same_window": quantiles_ms(rti_win)["median"],
+                    "peer_median_per_sample_ms": c["compute_per_sample_ms"]["median"],
+                    "rti_median_per_sample_ms": rti["compute_per_sample_ms"]["median"],
                     "peer_rmse_deg_worst": c["rmse_deg_worst"], "peer_worst_joint": worst,
                     "rti_rmse_deg_worst": rti["rmse_deg_worst"],
                     "rti_worst_joint": rti["rmse_deg_worst_joint"],
@@ -394,19 +403,23 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
         f"Deadline relaxed to {RELAXED_S:g} s so every sample is planned; step = wall time "
         "of the optimiser inside `step` (the first step, warm-up, excluded and listed "
         "apart); 'over 20 ms' = steps above the sample period, factor = step / 20 ms "
-        "(median, max over those steps). RMSE per joint on the 1 kHz plant grid.", "",
+        "(median, max over those steps). RMSE per joint on the 1 kHz plant grid. The two "
+        "RTI controllers (emsmpc, acados) prepare the next QP (linearise, condense) after "
+        "sending a command, as a real loop does: their step is the feedback phase, and "
+        "'per sample' adds that preparation (the Ipopt peers do everything in the step).",
+        "",
         *([f"{res['acados']['reason']}: skipped.", ""] if not res["acados"]["available"]
           else []),
         "## Headline", "",
-        "| problem | peer | peer steps | peer median ms | RTI median ms | ratio | peer RMSE "
-        "deg (worst) | RTI RMSE deg (worst, full run) | RTI RMSE deg (worst, peer's window) "
-        "| fallbacks peer / RTI |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| problem | peer | peer steps | peer median ms | RTI median ms | ratio | per sample "
+        "ms peer / RTI (step + early prep) | peer RMSE deg (worst) | RTI RMSE deg (worst, "
+        "full run) | RTI RMSE deg (worst, peer's window) | fallbacks peer / RTI |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for h in res["headline"]:
         if "ratio_median_step" not in h:
             lines.append(f"| {h['problem']} | {h['peer']} | {h['peer_steps'] or '-'} | "
-                         f"{h['peer_outcome']} | | | | | | |")
+                         f"{h['peer_outcome']} | | | | | | | |")
             continue
         lines.append(
             f"| {h['problem']} | {h['peer']} | {h['peer_steps']} | "
@@ -414,6 +427,7 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
             f" | {h['rti_median_step_ms']:.2f} | "
             f"{'>= ' if h['ratio_is_lower_bound'] else ''}"
             f"{h['ratio_median_step']:{'.1f' if h['ratio_median_step'] >= 10 else '.2f'}} | "
+            f"{_f(h['peer_median_per_sample_ms'])} / {_f(h['rti_median_per_sample_ms'])} | "
             f"{h['peer_rmse_deg_worst']:.2f} "
             f"({h['peer_worst_joint']}) | {h['rti_rmse_deg_worst']:.2f} ({h['rti_worst_joint']}) "
             f"| {h['rti_rmse_deg_same_window_worst']:.2f} | {h['peer_fallbacks']} / "
@@ -457,17 +471,22 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
                     if c["controller"] == ACADOS and c["outcome"] == "completed"]
     if acados_cases:
         lines += ["", "## acados's own timers per step", "",
-                  "ms, median / p99 over the steps after the first; `time_lin` includes "
-                  "`time_sim` (the integrator and its sensitivities); 'outside' = the "
-                  "controller's call minus `time_tot` (setting references, p, x0, the "
-                  "shifted guess, reading the plan: ctypes).", "",
-                  "| problem | discretisation | method | step | time_tot | time_lin | "
-                  "time_sim | time_qp | outside | QP iterations median / max |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "ms, median / p99 over the steps after the first. acados's timers "
+                  "cover the whole RTI iteration, both phases: `time_lin` includes "
+                  "`time_sim` (the integrator and its sensitivities), `time_qp` the "
+                  "condensing and the QP. step = the feedback phase (rti_phase 2) "
+                  "inside `step`, prep = the preparation (rti_phase 1, references, p "
+                  "and the shifted guess) after the previous command; 'outside' = the "
+                  "step minus acados's time in it (x0, reading the plan: ctypes).", "",
+                  "| problem | discretisation | method | step | prep | per sample | "
+                  "time_tot | time_lin | time_sim | time_qp | outside | QP iterations "
+                  "median / max |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for c in acados_cases:
             cols = [f"{_f(c[k]['median'])} / {_f(c[k]['p99'])}" for k in (
-                "step_ms", "acados_time_tot_ms", "acados_time_lin_ms", "acados_time_sim_ms",
-                "acados_time_qp_ms", "outside_acados_ms")]
+                "step_ms", "prep_ms", "compute_per_sample_ms", "acados_time_tot_ms",
+                "acados_time_lin_ms", "acados_time_sim_ms", "acados_time_qp_ms",
+                "outside_acados_ms")]
             its = c["qp_iterations"] or {"median": float("nan"), "max": float("nan")}
             lines.append(f"| {c['problem']} | {c['discretisation']} | {c['method']} | "
                          + " | ".join(cols) + f" | {its['median']:.0f} / {its['max']:.0f} |")
