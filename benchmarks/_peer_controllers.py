@@ -616,7 +616,10 @@ class AcadosController(_PeerBase):
             g.set_phase(2)
             status = g.solve()
             g.set_phase(0)
-            times = g.times() + prepared[2]
+            # Each phase sets its own timers and leaves the others as they were:
+            # preparation time_tot, time_lin, time_sim; feedback time_tot, time_qp.
+            fb, pr = g.times(), prepared[2]
+            times = np.array([pr[0] + fb[0], pr[1], pr[2], fb[3]])
             iterations = 1
         else:
             self._set_window(t, np.asarray(p_hat, float))

@@ -263,7 +263,7 @@ def summarise(problem: problems.Problem, ctrl: Any, trace: Any, label: str,
         res["qp_iterations"] = ({"median": float(np.median(its)), "max": float(its.max())}
                                 if its.size else None)
         res["acados_status_counts"] = dict(Counter(e["status"] for e in ctrl.solver_log))
-    else:
+    elif label != RTI:
         log = ctrl.solver_log[1:]
         res["ipopt_wall_ms"] = quantiles_ms(np.array([e["solver_wall_s"] for e in log]))
         res["outside_ipopt_ms"] = quantiles_ms(np.array(
