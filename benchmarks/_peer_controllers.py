@@ -404,9 +404,9 @@ class AcadosController(_PeerBase):
     Args:
         problem: the reference problem (K1, L5); N, dt and weights from its settings.
         deadline_s: s, the base class's deadline.
-        integrator: "auto", "IRK" or "ERK" (see above).
+        integrator: "auto", "IRK", "ERK" or "DISCRETE" (see above).
         stages: IRK stages (Radau IIA), default the controllers' collocation degree.
-        substeps: ERK: RK4 substeps per interval, default ``default_substeps``.
+        substeps: ERK, DISCRETE: RK4 steps per interval, default ``default_substeps``.
         qp_solver: acados's ``qp_solver`` (PARTIAL_CONDENSING_HPIPM, FULL_CONDENSING_HPIPM,
             FULL_CONDENSING_QPOASES, ...).
         cond_n: partial condensing horizon (``qp_solver_cond_N``), default N (no
