@@ -1,7 +1,8 @@
 """The headline: one table and one plot from the other scripts' results.
 
-Reads ``peers.json`` (emsmpc RTI against do-mpc and a hand-written Opti formulation, in
-the same run) and ``mpc_step.json`` (every emsmpc controller) from the results folder
+Reads ``peers.json`` (emsmpc RTI against acados RTI when it was installed, do-mpc and a
+hand-written Opti formulation, in the same run) and ``mpc_step.json`` (every emsmpc
+controller) from the results folder
 (their ``*_quick.json`` with ``--quick``), and writes ``headline.md`` (the table the
 README shows) and ``headline.png``: the per-step time of each controller on K1 and L5
 (median bar, p99 whisker, log scale) against the 20 ms sample period. Runs in a second;
@@ -26,7 +27,8 @@ def load(folder: Path, stem: str, quick: bool) -> dict | None:
 
 
 def bars(peers: dict | None, steps: dict | None) -> dict[str, list[tuple[str, float, float]]]:
-    """Per problem: (label, median ms, p99 ms) of each controller, emsmpc's first."""
+    """Per problem: (label, median ms, p99 ms) of each controller, emsmpc's first
+    (``mpc_step.json``'s, then the RTI of the peers run), then the peers."""
     out: dict[str, list[tuple[str, float, float]]] = {"K1": [], "L5": []}
     if steps:
         for c in steps["cases"]:
@@ -36,32 +38,62 @@ def bars(peers: dict | None, steps: dict | None) -> dict[str, list[tuple[str, fl
                                       c["solve_ms"]["p99"]))
     if peers:
         for c in peers["cases"]:
-            if c["controller"] == "emsmpc RTI" or c["problem"] not in out:
+            if c["problem"] not in out or c.get("outcome") != "completed":
                 continue
             s = c["step_ms"]
-            out[c["problem"]].append((c["controller"], s["median"], s["p99"]))
+            label = c["controller"]
+            if label == "emsmpc RTI":  # the one measured in the same run as the peers
+                label = "emsmpc RTI (peers run)"
+            out[c["problem"]].append((label, s["median"], s["p99"]))
     return out
 
 
+def _ratio(h: dict) -> str:
+    r = h["ratio_median_step"]
+    text = f"{r:.0f}x" if r >= 10 else f"{r:.2f}x"
+    if h.get("ratio_is_lower_bound"):
+        text = ">= " + text + " (peer hit Ipopt's wall-time limit)"
+    return text
+
+
 def table(peers: dict | None) -> list[str]:
+    """The README's headline rows: each peer against emsmpc RTI, median step and RMSE."""
     if not peers:
         return ["(peers.json missing: run benchmarks/peers.py)"]
     lines = ["| problem | peer | peer step median | emsmpc RTI step median | peer / emsmpc "
-             "| peer over 20 ms | RMSE deg peer / emsmpc (worst joint, same window) |",
-             "|---|---|---|---|---|---|---|"]
+             "| compute per sample median, peer / emsmpc | peer over 20 ms | RMSE deg peer / "
+             "emsmpc (worst joint, same window) |",
+             "|---|---|---|---|---|---|---|---|"]
     cases = {(c["problem"], c["controller"]): c for c in peers["cases"]}
     for h in peers["headline"]:
         c = cases.get((h["problem"], h["peer"]), {})
         over = (f"{c['steps_over_20ms']}/{c['steps_after_warmup']}"
                 if "steps_over_20ms" in c else "-")
-        ratio = f"{h['ratio_median_step']:.0f}x"
-        if h.get("ratio_is_lower_bound"):
-            ratio = ">= " + ratio + " (peer hit Ipopt's wall-time limit)"
+        if "ratio_median_step" not in h:
+            lines.append(f"| {h['problem']} | {h['peer']} | {h['peer_outcome']} | | | | | |")
+            continue
+        ratio = _ratio(h)
+        per_sample = "-"
+        if "peer_median_per_sample_ms" in h:  # peers.json before the RTI split lacks it
+            a, b = h["peer_median_per_sample_ms"], h["rti_median_per_sample_ms"]
+            per_sample = f"{a:{'.1f' if a >= 10 else '.2f'}} / {b:.2f} ms"
         lines.append(
-            f"| {h['problem']} | {h['peer']} | {h['peer_median_step_ms']:.1f} ms | "
-            f"{h['rti_median_step_ms_same_window']:.2f} ms | {ratio} | {over} | "
+            f"| {h['problem']} | {h['peer']} | "
+            f"{h['peer_median_step_ms']:{'.1f' if h['peer_median_step_ms'] >= 10 else '.2f'}} ms | "
+            f"{h['rti_median_step_ms_same_window']:.2f} ms | {ratio} | {per_sample} | {over} | "
             f"{h['peer_rmse_deg_worst']:.2f} / {h['rti_rmse_deg_same_window_worst']:.2f} |")
+    lines += ["", "Step: the optimiser's time between measurement and command. emsmpc's and "
+              "acados's RTI prepare the next QP (linearise, condense) after sending a "
+              "command, so their step is the feedback phase; 'compute per sample' adds "
+              "that preparation (for the Ipopt peers it is the step)."]
+    acados = peers.get("acados", {})
+    if acados and not acados.get("available", True):
+        lines += ["", f"{acados['reason']}: not in this run."]
     return lines
+
+
+#: Bar colours: emsmpc's own controllers, acados, the other peers.
+COLOURS = {"emsmpc": "tab:blue", "acados": "tab:orange"}
 
 
 def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
@@ -75,7 +107,7 @@ def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
         labels = [r[0] for r in rows]
         med = [r[1] for r in rows]
         p99 = [max(r[2], r[1]) for r in rows]
-        colors = ["tab:blue" if lab.startswith("emsmpc") else "tab:gray" for lab in labels]
+        colors = [COLOURS.get(lab.split()[0], "tab:gray") for lab in labels]
         x = range(len(rows))
         ax.bar(x, med, color=colors)
         ax.errorbar(x, med, yerr=[[0] * len(rows), [p - m for p, m in zip(p99, med,
@@ -88,7 +120,13 @@ def plot(data: dict[str, list[tuple[str, float, float]]], path: Path) -> None:
         ax.set_title(f"{name}: per-step solve time (bar median, whisker p99)")
         ax.grid(axis="y", which="both", alpha=0.3)
     axes[0].set_ylabel("time per MPC step [ms]")
-    axes[0].legend(loc="upper left")
+    from matplotlib.patches import Patch
+
+    handles, _ = axes[0].get_legend_handles_labels()
+    handles += [Patch(color=COLOURS["emsmpc"], label="emsmpc"),
+                Patch(color=COLOURS["acados"], label="acados"),
+                Patch(color="tab:gray", label="other peers")]
+    axes[0].legend(handles=handles, loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
