@@ -1,5 +1,5 @@
 """Data flows one way: models -> ocp -> sensing -> controllers -> sim / devices -> runtime ->
-io / cli / benchmarks.
+io / studies / cli / benchmarks.
 
 Parses every module's imports and fails on one that points up the chain, and checks that
 each kind of code lives in its layer: the closed-loop scenario in sim, the QP of a
@@ -16,7 +16,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "emsmpc"
 LAYERS = [
     "errors", "checks", "codegen", "models", "ocp", "sensing", "controllers", "sim", "devices",
-    "runtime", "io", "cli",
+    "runtime", "io", "studies", "cli",
 ]
 
 

@@ -1,0 +1,167 @@
+"""The results table of a study, and its summary plot.
+
+One row per cell, in the study's order, re-assembled from the cells' ``row.json`` files
+(so a sequential and a distributed run give the same table). Columns, in this order:
+
+- inputs: ``cell`` (its key), ``index``, ``action``, ``exercise``, ``problem``,
+  ``exercise_file``, ``subject``, ``subject_file``, ``sex``, ``body_mass_kg`` (kg),
+  ``height_m`` (m), ``fes_fraction``, one ``setting.<keyword>`` per settings axis,
+  ``seed``;
+- outcome: ``status`` ("ok", "failed", "error", or "missing": no row yet), ``error``;
+- figures: ``reachable``, ``margin_min`` and ``margin_<joint>`` (check: 1 - need /
+  capacity at the worst sample, < 0 unreachable), ``rmse_deg_max`` and
+  ``rmse_deg_<joint>`` (deg, optimize and simulate), ``charge_uC`` (uC, one phase per
+  pulse summed over the channels and the run), ``objective``, ``iterations``
+  (optimize), ``fallback_fraction`` (simulate), ``files`` (the cell's files, in
+  ``cells/<cell>/``);
+- timings (:data:`TIMING_COLUMNS`, which differ from run to run): ``cache_hit``,
+  ``build_time_s``, ``solve_time_s`` (optimize: the solve; simulate: the median step;
+  check: the check), ``cell_time_s`` (s), ``worker`` (host:pid).
+
+Written as CSV (no dependency; empty for None) or Parquet (``pandas`` and ``pyarrow``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from emsmpc.models.subject import JOINT_NAMES
+
+INPUT_HEAD: tuple[str, ...] = ("cell", "index", "action", "exercise", "problem",
+                               "exercise_file", "subject", "subject_file", "sex",
+                               "body_mass_kg", "height_m", "fes_fraction")
+FIGURE_COLUMNS: tuple[str, ...] = (
+    "reachable", "margin_min", *(f"margin_{j}" for j in JOINT_NAMES), "rmse_deg_max",
+    *(f"rmse_deg_{j}" for j in JOINT_NAMES), "charge_uC", "objective", "iterations",
+    "fallback_fraction", "files")
+#: Columns that differ from run to run (timings, which process ran the cell).
+TIMING_COLUMNS: tuple[str, ...] = ("cache_hit", "build_time_s", "solve_time_s", "cell_time_s",
+                                   "worker")
+#: Table name by format.
+TABLE_NAMES = {"csv": "results.csv", "parquet": "results.parquet"}
+
+
+def plottable_columns() -> tuple[str, ...]:
+    """Columns a summary plot may put on an axis (numbers)."""
+    return ("body_mass_kg", "height_m", "fes_fraction", "seed", "margin_min",
+            *(f"margin_{j}" for j in JOINT_NAMES), "rmse_deg_max",
+            *(f"rmse_deg_{j}" for j in JOINT_NAMES), "charge_uC", "objective",
+            "iterations", "fallback_fraction", "build_time_s", "solve_time_s",
+            "cell_time_s")
+
+
+def columns(setting_names: Sequence[str]) -> list[str]:
+    """The table's columns for a study with these settings axes."""
+    return [*INPUT_HEAD, *(f"setting.{k}" for k in setting_names), "seed", "status", "error",
+            *FIGURE_COLUMNS, *TIMING_COLUMNS]
+
+
+def without_timings(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The rows without :data:`TIMING_COLUMNS`: what two runs of a study must share."""
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+def _cell_text(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, (list, tuple)):
+        return repr(list(v))
+    return str(v)
+
+
+def write_table(rows: Sequence[Mapping[str, Any]], cols: Sequence[str], path: Path,
+                fmt: str = "csv") -> Path:
+    """Write the rows (every column of ``cols``, in order) as CSV or Parquet."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    if fmt == "parquet":
+        try:
+            import pandas as pd
+        except ModuleNotFoundError as exc:
+            raise ModuleNotFoundError(f"outputs.table = 'parquet' needs pandas and pyarrow "
+                                      f"(pip install pandas pyarrow): {exc}") from None
+        frame = pd.DataFrame([{c: r.get(c) for c in cols} for r in rows], columns=list(cols))
+        for c in frame.columns:  # mixed settings (lists, strings) as text
+            if frame[c].map(lambda v: isinstance(v, (list, tuple))).any():
+                frame[c] = frame[c].map(_cell_text)
+        frame.to_parquet(tmp, index=False)
+    else:
+        with tmp.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            for r in rows:
+                w.writerow([_cell_text(r.get(c)) for c in cols])
+    tmp.replace(path)
+    return path
+
+
+def read_csv_table(path: str | Path) -> list[dict[str, str]]:
+    """A results.csv as a list of dicts of strings (empty string for a missing value)."""
+    with Path(path).open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def plot_summary(rows: Sequence[Mapping[str, Any]], path: Path, *, x: str = "body_mass_kg",
+                 y: str | None = None, title: str = "") -> Path:
+    """Write a PNG: ``y`` against ``x``, one series per action and exercise (markers
+    filled for "ok", open for "failed"; "error" cells are counted in the legend, not
+    drawn); for a margin, the line 0 (reachable above it).
+
+    Needs matplotlib (``pip install "emsmpc[plots]"``); ModuleNotFoundError otherwise.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        from matplotlib.figure import Figure
+    except ModuleNotFoundError as exc:
+        raise ModuleNotFoundError(f"the summary plot needs matplotlib (pip install "
+                                  f"'emsmpc[plots]'): {exc}") from None
+    if y is None:
+        y = "margin_min" if any(r.get("action") == "check" for r in rows) else "rmse_deg_max"
+    fig = Figure(figsize=(7.5, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    series: dict[str, list[Mapping[str, Any]]] = {}
+    for r in rows:
+        series.setdefault(f"{r.get('action')} {r.get('exercise')}", []).append(r)
+    markers = "osD^v<>ph"
+    for i, (label, rs) in enumerate(series.items()):
+        pts = [(r.get(x), r.get(y), r.get("status")) for r in rs]
+        good = [(a, b, s) for a, b, s in pts if isinstance(a, (int, float))
+                and isinstance(b, (int, float)) and math.isfinite(b)]
+        errors = sum(1 for r in rs if r.get("status") == "error")
+        text = label + (f" ({errors} error{'s' if errors > 1 else ''})" if errors else "")
+        color = f"C{i % 10}"
+        ok = [(a, b) for a, b, s in good if s == "ok"]
+        bad = [(a, b) for a, b, s in good if s != "ok"]
+        m = markers[i % len(markers)]
+        ax.scatter([a for a, _ in ok], [b for _, b in ok], marker=m, color=color, label=text)
+        if bad:
+            ax.scatter([a for a, _ in bad], [b for _, b in bad], marker=m,
+                       facecolors="none", edgecolors=color,
+                       label=f"{label}: failed ({len(bad)})")
+        elif not ok:
+            ax.scatter([], [], marker=m, color=color, label=text)
+    if y.startswith("margin"):
+        ax.axhline(0.0, color="0.3", lw=0.8, ls="--")
+        ax.annotate("reachable above", xy=(0.01, 0.0), xycoords=("axes fraction", "data"),
+                    xytext=(2, 3), textcoords="offset points", fontsize=8, color="0.3")
+    units = {"body_mass_kg": "body mass (kg)", "height_m": "height (m)",
+             "margin_min": "worst reachability margin (1 - need / capacity)",
+             "rmse_deg_max": "worst joint RMSE (deg)", "charge_uC": "total charge (uC)"}
+    ax.set_xlabel(units.get(x, x))
+    ax.set_ylabel(units.get(y, y))
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
