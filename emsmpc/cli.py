@@ -840,6 +840,69 @@ def _bench(args: argparse.Namespace) -> int:
     return 0 if all(rc == 0 for _, _, rc in done) else 1
 
 
+def _study(args: argparse.Namespace) -> int:
+    """``emsmpc study``: the cells of a study file on Dask (or sequentially with
+    --workers 0), resumed where an earlier run stopped; the table and summary plot.
+    Exit code 0 when every cell has a row (failed cells included: they are results),
+    1 when cells are missing (a worker lost them: run again to resume), 2 bad input."""
+    from emsmpc.studies import load_study, run_study
+    from emsmpc.studies.results import summary_text
+
+    study = load_study(args.study)
+    if args.workers is not None:
+        integer(args.workers, "--workers", low=0)
+    if args.scheduler and args.workers is not None:
+        raise ConfigError("--workers is for the local cluster; --scheduler uses the "
+                          "workers of the running cluster")
+    sequential = args.workers == 0 and not args.scheduler
+    out = Path(args.out or f"emsmpc-out/study-{study.name}")
+    engine = "sequential" if sequential else "dask"
+    where = ("in this process" if sequential else f"on the Dask scheduler {args.scheduler}"
+             if args.scheduler else f"on a local Dask cluster of {args.workers or os.cpu_count()} "
+             "worker processes")
+    print(f"study {study.name}: {len(study.cells)} cells ({', '.join(study.run)} x "
+          f"{len(study.exercises)} exercises x {len(study.subjects)} subjects), {where}; "
+          f"results in {out}", flush=True)
+    run = run_study(study, out, engine=engine, workers=args.workers or None,
+                    scheduler=args.scheduler, progress=sys.stderr)
+    print(summary_text(run))
+    for path in (run.table, run.plot):
+        if path is not None:
+            print(f"{path} written")
+    if not run.complete:
+        print(f"emsmpc study: {run.counts['missing']} cells have no result (lost with a "
+              "worker): run the same command again to complete them; exit code 1",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def _add_study_parser(sub) -> None:
+    """The ``study`` subcommand's arguments."""
+    st = sub.add_parser(
+        "study",
+        help="a study: many subjects, exercises and settings (check, optimize, simulate "
+        "per cell) on Dask, one results table",
+        description="Runs the cells of a study file (TOML: subjects, exercises, settings, "
+        "seeds, what to run; docs/studies.md) on Dask distributed: a local cluster by "
+        "default, a running scheduler with --scheduler, or sequentially in this process "
+        "with --workers 0. Each cell's files and row go to --out/cells/<hash>/; "
+        "results.csv (one row per cell) and summary.png to --out. Running it again skips "
+        "the cells already done. Exit code 0 when every cell has a row (failed cells "
+        "are rows with their error), 1 when some were lost (run again), 2 bad input.",
+    )
+    st.add_argument("study", metavar="STUDY.toml", help="the study file")
+    st.add_argument("--out", metavar="DIR",
+                    help="results folder (default: emsmpc-out/study-<name>)")
+    st.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (its workers "
+                    "must see the study's files and --out at the same paths)")
+    st.add_argument("--workers", type=int, metavar="N",
+                    help="worker processes of the local Dask cluster (default: one per "
+                    "core); 0 runs the cells sequentially in this process, without Dask")
+    st.set_defaults(func=_study)
+
+
 def _add_subject_and_exercise(parser: argparse.ArgumentParser) -> None:
     """--subject, --exercise and --knee-sign, the same on every command that takes them."""
     parser.add_argument(
@@ -1157,6 +1220,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", metavar="DIR", help="results folder (default benchmarks/results)")
     b.add_argument("--list", action="store_true", help="list the scripts and exit")
     b.set_defaults(func=_bench)
+    _add_study_parser(sub)
     return parser
 
 

@@ -165,3 +165,34 @@ def plot_summary(rows: Sequence[Mapping[str, Any]], path: Path, *, x: str = "bod
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
+
+
+def summary_text(run: Any) -> str:
+    """A few lines for the terminal: counts, then per action and exercise the cells ok /
+    failed / error and the range of the headline figure (margin for check, worst-joint
+    RMSE otherwise). ``run``: a :class:`~emsmpc.studies.engine.StudyRun`."""
+    c = run.counts
+    n = len(run.rows)
+    rate = (f"; {60.0 * c['computed'] / run.elapsed_s:.1f} cells/min" if c["computed"]
+            and run.elapsed_s > 0 else "")
+    lost = f", {c['lost']} lost" if c.get("lost") else ""
+    lines = [f"{n} cells: {c['ok']} ok, {c['failed']} failed, {c['error']} error, "
+             f"{c['missing']} missing ({c['computed']} run now, {c['skipped']} already done"
+             f"{lost}); {run.engine}, "
+             f"{run.workers} worker{'s' if run.workers != 1 else ''}, "
+             f"{run.elapsed_s:.1f} s{rate}"]
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in run.rows:
+        groups.setdefault((str(r.get("action")), str(r.get("exercise"))), []).append(r)
+    for (action, exercise), rs in groups.items():
+        key = "margin_min" if action == "check" else "rmse_deg_max"
+        vals = [r[key] for r in rs if isinstance(r.get(key), (int, float))
+                and math.isfinite(r[key])]
+        st = {s: sum(1 for r in rs if r.get("status") == s) for s in ("ok", "failed", "error")}
+        span = (f"; {key} {min(vals):.3g} to {max(vals):.3g}" if vals else "")
+        lines.append(f"  {action} {exercise}: {len(rs)} cells, {st['ok']} ok, "
+                     f"{st['failed']} failed, {st['error']} error{span}")
+        errs = [r for r in rs if r.get("status") == "error"]
+        if errs:
+            lines.append(f"    e.g. {errs[0].get('subject')}: {errs[0].get('error')}")
+    return "\n".join(lines)
