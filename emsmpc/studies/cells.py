@@ -58,7 +58,8 @@ from emsmpc.studies.description import (
 
 #: File name of a cell's row inside ``out/cells/<key>/``.
 ROW_NAME = "row.json"
-#: How many built objects a process keeps (least recently used dropped first).
+#: How many built objects a process keeps (least recently used dropped first); 0 turns
+#: the cache off (every cell builds its own: benchmarks/study_rate.py measures the saving).
 CACHE_SIZE = 16
 
 _CACHE: OrderedDict[str, Any] = OrderedDict()
@@ -78,6 +79,9 @@ def clear_cache() -> None:
 
 def _cached(key: str, build: Callable[[], Any]) -> tuple[Any, bool]:
     """(the object for ``key``, whether it came from the cache), building it once."""
+    if CACHE_SIZE <= 0:
+        _STATS["misses"] += 1
+        return build(), False
     if key in _CACHE:
         _CACHE.move_to_end(key)
         _STATS["hits"] += 1
