@@ -111,7 +111,8 @@ def read_csv_table(path: str | Path) -> list[dict[str, str]]:
 
 def plot_summary(rows: Sequence[Mapping[str, Any]], path: Path, *, x: str = "body_mass_kg",
                  y: str | None = None, title: str = "") -> Path:
-    """Write a PNG: ``y`` against ``x``, one series per action and exercise (markers
+    """Write a PNG: ``y`` against ``x``, one series per action, exercise and value of
+    each settings axis that varies (markers
     filled for "ok", open for "failed"; "error" cells are counted in the legend, not
     drawn); for a margin, the line 0 (reachable above it).
 
@@ -129,9 +130,15 @@ def plot_summary(rows: Sequence[Mapping[str, Any]], path: Path, *, x: str = "bod
         y = "margin_min" if any(r.get("action") == "check" for r in rows) else "rmse_deg_max"
     fig = Figure(figsize=(7.5, 4.5), layout="constrained")
     ax = fig.add_subplot()
+    # one series per action, exercise and value of each settings axis that varies
+    varying = [k for k in (rows[0] if rows else {}) if k.startswith("setting.")
+               and len({_cell_text(r.get(k)) for r in rows}) > 1]
     series: dict[str, list[Mapping[str, Any]]] = {}
     for r in rows:
-        series.setdefault(f"{r.get('action')} {r.get('exercise')}", []).append(r)
+        label = " ".join([f"{r.get('action')} {r.get('exercise')}",
+                          *(f"{k.removeprefix('setting.')}={_cell_text(r.get(k))}"
+                            for k in varying if r.get(k) is not None)])
+        series.setdefault(label, []).append(r)
     markers = "osD^v<>ph"
     for i, (label, rs) in enumerate(series.items()):
         pts = [(r.get(x), r.get(y), r.get("status")) for r in rs]

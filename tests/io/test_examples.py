@@ -50,6 +50,12 @@ EMG_FILES: dict[str, str] = {
     "emg/pulses.csv": "--pulses examples/emg/pulses.csv",
     "emg/make_recording.py": "python examples/emg/make_recording.py",
 }
+#: The study files (emsmpc study) and the command that runs each; loading and running
+#: studies is tested in tests/studies.
+STUDY_FILES: dict[str, str] = {
+    "studies/reachability.toml": "emsmpc study examples/studies/reachability.toml",
+    "studies/effort_weight.toml": "emsmpc study examples/studies/effort_weight.toml",
+}
 #: Files under examples/ that are documentation, not examples.
 DOCUMENTS: tuple[str, ...] = ("README.md",)
 #: The folders of the two kinds of example.
@@ -95,7 +101,7 @@ def _shipped() -> list[str]:
 def test_every_file_under_examples_is_in_the_table():
     unlisted = [f for f in _shipped()
                 if f not in MEANT_FOR and f not in DOCUMENTS and f not in IMU_FILES
-                and f not in EMG_FILES]
+                and f not in EMG_FILES and f not in STUDY_FILES]
     assert not unlisted, (
         f"examples/ ships {unlisted} without saying which problems they are meant for: add "
         "them to MEANT_FOR in tests/io/test_examples.py (and to examples/README.md)"
@@ -125,7 +131,8 @@ def _command(problem: str, exercise: str | None, subject: str | None) -> str:
     return " ".join(words)
 
 
-@pytest.mark.parametrize("files", [IMU_FILES, EMG_FILES], ids=["imu", "emg"])
+@pytest.mark.parametrize("files", [IMU_FILES, EMG_FILES, STUDY_FILES],
+                         ids=["imu", "emg", "studies"])
 def test_readme_describes_the_sensor_files_and_how_to_use_them(files):
     text = (EXAMPLES / "README.md").read_text()
     for name, command in files.items():
