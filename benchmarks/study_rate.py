@@ -145,7 +145,10 @@ def markdown(res: dict, path: Path) -> None:
         f"Machine: {res['machine']['platform']}, {res['cpus']} CPUs; {res['reps']} "
         "repetitions, median [min, max]. A fresh LocalCluster per Dask run (its start-up "
         "apart, the workers' first imports inside the run). Timings on this shared "
-        "machine vary by 20-50 %.",
+        "machine vary by 20-50 %. Load average (1 min) before the run "
+        f"{res['load_average_before'][0]:.1f}, after {res['load_average_after'][0]:.1f}: "
+        "above 1, other processes took cores from the workers (2 workers then cannot "
+        "beat 1).",
         "",
         "| study | cells | engine | cells/min | run s | cluster start-up s |",
         "|---|---|---|---|---|---|",
@@ -194,7 +197,8 @@ def main() -> None:
                "simulate": simulate_study(1 if args.quick else 2, 2 if args.quick else 6,
                                           0.5 if args.quick else 2.0)}
     res: dict = {"machine": machine_info(), "cpus": os.cpu_count(), "reps": reps,
-                 "quick": args.quick, "studies": {}}
+                 "quick": args.quick, "studies": {},
+                 "load_average_before": list(os.getloadavg())}
     for name, study in studies.items():
         engines = {}
         for engine, workers in (("sequential", 1), ("dask-1", 1), ("dask-2", 2)):
@@ -236,6 +240,7 @@ def main() -> None:
                     "saved_fraction": float(1 - np.median(on) / np.median(off)),
                     "build_s_median": float(np.median(builds)),
                     "hit_s_median": float(np.median(hits)) if hits else float("nan")}
+    res["load_average_after"] = list(os.getloadavg())
     write_results(res, args.out, "study_rate", args.quick, markdown)
 
 

@@ -92,7 +92,12 @@ def write_table(rows: Sequence[Mapping[str, Any]], cols: Sequence[str], path: Pa
         for c in frame.columns:  # mixed settings (lists, strings) as text
             if frame[c].map(lambda v: isinstance(v, (list, tuple))).any():
                 frame[c] = frame[c].map(_cell_text)
-        frame.to_parquet(tmp, index=False)
+        try:
+            frame.to_parquet(tmp, index=False)
+        except ImportError as exc:  # pandas without pyarrow (or fastparquet)
+            tmp.unlink(missing_ok=True)
+            raise ModuleNotFoundError(f"outputs.table = 'parquet' needs pyarrow (pip "
+                                      f"install pyarrow): {exc}") from None
     else:
         with tmp.open("w", newline="") as f:
             w = csv.writer(f)

@@ -103,3 +103,27 @@ deadline_s = 1.0
     files = set(sim1["files"].split(";"))
     assert {"trace.npz", "metrics.json"} <= files
     assert all((tmp_path / "out" / "cells" / sim1["cell"] / f).exists() for f in files)
+
+
+def test_a_parquet_table_or_csv_with_a_warning_without_pyarrow(tmp_path, capsys):
+    import importlib.util
+
+    study = study_file(tmp_path, ONE_SUBJECT + """
+[exercises]
+problems = ["K1"]
+[outputs]
+table = "parquet"
+summary_plot = false
+""")
+    run = run_study(study, tmp_path / "out", engine="sequential")
+    if importlib.util.find_spec("pyarrow") is None:
+        assert run.table.name == "results.csv"
+        assert "needs pyarrow" in capsys.readouterr().err
+        rows = read_csv_table(run.table)
+        assert float(rows[0]["margin_min"]) == run.rows[0]["margin_min"]
+    else:
+        import pandas as pd
+
+        frame = pd.read_parquet(run.table)
+        assert list(frame["cell"]) == [c.key for c in study.cells]
+        assert frame["margin_min"].iloc[0] == run.rows[0]["margin_min"]
