@@ -236,7 +236,9 @@ def _check(cell: Cell, out_dir: Path | None, outputs: Outputs) -> tuple[dict, st
     if out_dir is not None and outputs.cell_files:
         from emsmpc.io.reachability_report import plot_reachability, write_reachability_json
 
-        files.append(write_reachability_json(report, out_dir / "reachability.json").name)
+        # the verdict per joint; the time series only with the plots (L5's: ~0.5 MB)
+        files.append(write_reachability_json(report, out_dir / "reachability.json",
+                                             series=outputs.cell_plots).name)
         if outputs.cell_plots:
             files.append(plot_reachability(report, out_dir / "reachability.png").name)
     return fig, why, {"cache_hit": hit, "solve_time_s": solve}, files
@@ -398,6 +400,7 @@ def write_row(path: Path, row: Mapping[str, Any]) -> Path:
             json.dump(row, f, indent=1)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide the row from the group
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

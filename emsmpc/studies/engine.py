@@ -167,7 +167,10 @@ def collect_rows(study: Study, out: str | os.PathLike[str]) -> list[dict[str, An
     rows = []
     for c in study.cells:
         row = read_row(_row_path(out, c))
-        rows.append(row if row is not None else {**input_columns(c), "status": "missing"})
+        if row is None:
+            row = {**input_columns(c), "status": "missing"}
+        row["index"] = c.index  # its place in this study (a grown study moves old cells)
+        rows.append(row)
     return rows
 
 
