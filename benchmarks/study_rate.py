@@ -13,9 +13,11 @@ Engines: ``sequential`` (this process), ``dask-1`` and ``dask-2`` (a fresh Local
 of 1 or 2 worker processes per repetition, as ``emsmpc study`` makes one; its start-up
 is timed apart and not in the rate, the workers' first imports are).
 
-Per-cell overhead of the engine: (a) (T_dask-1 - T_sequential) / cells on the check
-study (the same cells on one process either way; includes the worker's imports, spread
-over the cells); (b) a warm worker's round trip of a no-op task through
+Per-cell overhead of the engine: (a) per run, (run time x worker processes - the time
+spent inside the cells, from the rows' ``cell_time_s``) / cells: what the engine (and
+idle slots) cost per cell, measured within one run and so robust to the machine's load;
+(b) (T_dask-1 - T_sequential) / cells on the check study (noisy on a shared machine);
+(c) a warm worker's round trip of a no-op task through
 ``Client.submit`` and ``distributed.wait``, the engine's floor. Cache: the simulate
 study sequentially with the cache off (``emsmpc.studies.cells.CACHE_SIZE = 0``: every
 cell builds its controller) against on.
@@ -103,8 +105,13 @@ def run_once(study, engine: str, workers: int) -> dict:
                 cluster.close()
         assert run.complete, run.counts
         n = len(study.cells)
+        inside = sum(r["cell_time_s"] for r in run.rows)
+        slots = 1 if engine == "sequential" else workers
         return {"elapsed_s": elapsed, "startup_s": startup, "cells": n,
-                "cells_per_min": 60.0 * n / elapsed, "counts": run.counts}
+                "cells_per_min": 60.0 * n / elapsed, "counts": run.counts,
+                "cell_s": inside / n,
+                # the time of the run's worker slots spent outside the cells, per cell
+                "engine_ms_per_cell": 1e3 * (elapsed * slots - inside) / n}
     finally:
         shutil.rmtree(out, ignore_errors=True)
 
@@ -150,8 +157,9 @@ def markdown(res: dict, path: Path) -> None:
         "above 1, other processes took cores from the workers (2 workers then cannot "
         "beat 1).",
         "",
-        "| study | cells | engine | cells/min | run s | cluster start-up s |",
-        "|---|---|---|---|---|---|",
+        "| study | cells | engine | cells/min | run s | cluster start-up s | in a cell s | "
+        "engine ms per cell |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, study in res["studies"].items():
         for engine, r in study["engines"].items():
@@ -159,12 +167,18 @@ def markdown(res: dict, path: Path) -> None:
             lines.append(
                 f"| {name} | {study['cells']} | {engine} | {rate['median']:.0f} "
                 f"[{rate['min']:.0f}, {rate['max']:.0f}] | {el['median']:.1f} | "
-                f"{st['median']:.1f} |")
+                f"{st['median']:.1f} | {r['cell_s']['median']:.2f} | "
+                f"{r['engine_ms_per_cell']['median']:.0f} "
+                f"[{r['engine_ms_per_cell']['min']:.0f}, "
+                f"{r['engine_ms_per_cell']['max']:.0f}] |")
     o = res["overhead"]
     lines += [
         "",
         "Per-cell overhead of the engine:",
         "",
+        "- engine ms per cell (table): (run time x worker processes - the time spent "
+        "inside the cells) / cells, from the same run: scheduling, transfers, the workers' "
+        "first imports and idle slots at the end, per cell;",
         f"- dask-1 minus sequential on the check study: {o['dask1_minus_seq_ms']['median']:.0f} "
         f"ms per cell [{o['dask1_minus_seq_ms']['min']:.0f}, "
         f"{o['dask1_minus_seq_ms']['max']:.0f}] (the worker's imports spread over "
@@ -210,7 +224,8 @@ def main() -> None:
                 print(f"{name} {engine}: {runs[-1]['cells_per_min']:.0f} cells/min "
                       f"({runs[-1]['elapsed_s']:.1f} s)", flush=True)
             engines[engine] = {k: _span([r[k] for r in runs])
-                               for k in ("cells_per_min", "elapsed_s", "startup_s")}
+                               for k in ("cells_per_min", "elapsed_s", "startup_s", "cell_s",
+                                         "engine_ms_per_cell")}
         res["studies"][name] = {"cells": len(study.cells), "engines": engines}
     chk = res["studies"]["check"]
     n = chk["cells"]
