@@ -150,6 +150,18 @@ def _split(cell: Cell) -> tuple[dict[str, Any], dict[str, Any]]:
     return problem, action
 
 
+def build_group(cell: Cell) -> str:
+    """What the cell builds, as a key: cells with the same one reuse one build in a
+    process (the engine sends them to the same worker when it can). Check cells: the
+    problem; optimize: the problem and the optimizer's keywords; simulate: the problem
+    and the controller's keywords (not the duration or the seed)."""
+    problem_kw, kw = _split(cell)
+    own = {k: v for k, v in kw.items() if k != "duration" or cell.action == "optimize"}
+    return _key(cell.action if cell.action != "check" else "problem",
+                cell.exercise.identity(), cell.subject.identity(), problem_kw,
+                own if cell.action != "check" else {})
+
+
 def _problem(cell: Cell) -> tuple[Any, bool, str]:
     problem_kw, _ = _split(cell)
     key = _key("problem", cell.exercise.identity(), cell.subject.identity(), problem_kw)

@@ -19,6 +19,11 @@ that fails for a reason outside the cell (its worker killed more often than the
 scheduler's ``distributed.scheduler.allowed-failures``) is reported as lost, not
 written: ``run.counts["lost"]``; re-run to complete it.
 
+Each worker keeps what its cells build (:mod:`~emsmpc.studies.cells`); the cells that
+build the same thing (one subject's seeds, say) are sent to the same worker, loosely
+(``allow_other_workers``), so that the thing is built once per study rather than once
+per worker.
+
 Progress: one line, updated in place on a terminal (cells ok / failed / running / total,
 elapsed, time left estimated from the cells finished in this run), plain lines every
 few seconds otherwise. "running" under Dask is the cells submitted and not finished,
@@ -38,7 +43,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from emsmpc.errors import ConfigError
-from emsmpc.studies.cells import ROW_NAME, input_columns, read_row, run_cell
+from emsmpc.studies.cells import ROW_NAME, build_group, input_columns, read_row, run_cell
 from emsmpc.studies.description import Cell, Study
 from emsmpc.studies.results import (
     TABLE_NAMES,
@@ -276,10 +281,17 @@ def _run_dask(study: Study, out: Path, todo: list[Cell], skipped: int, bar: Prog
         threads = max(1, sum(client.nthreads().values()))
         n_workers = len(client.nthreads())
         run_id = uuid.uuid4().hex[:8]
+        # Cells that build the same thing go to the same worker (groups dealt round
+        # robin), loosely: a busy or lost worker's cells may still run elsewhere.
+        addresses = sorted(client.nthreads())
+        groups: dict[str, int] = {}
         futures = {}
         for cell in todo:
+            g = groups.setdefault(build_group(cell), len(groups))
             f = client.submit(run_cell, cell, str(out), study.outputs, pure=False,
-                              key=f"emsmpc-cell-{cell.key}-{run_id}")
+                              key=f"emsmpc-cell-{cell.key}-{run_id}",
+                              workers=[addresses[g % len(addresses)]],
+                              allow_other_workers=True)
             futures[f] = cell
         counts = {"ok": 0, "failed": 0}
         lost: list[tuple[str, str]] = []
