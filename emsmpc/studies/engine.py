@@ -43,14 +43,10 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from emsmpc.errors import ConfigError
+from emsmpc.io.study_plots import plot_summary
 from emsmpc.studies.cells import ROW_NAME, build_group, input_columns, read_row, run_cell
 from emsmpc.studies.description import Cell, Study
-from emsmpc.studies.results import (
-    TABLE_NAMES,
-    columns,
-    plot_summary,
-    write_table,
-)
+from emsmpc.studies.results import TABLE_NAMES, columns, write_table
 
 ENGINES: tuple[str, ...] = ("dask", "sequential")
 
