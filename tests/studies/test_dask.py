@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from study_helpers import SIMULATE, study_file
+from study_helpers import ONE_SUBJECT, SIMULATE, study_file
 
 from emsmpc.studies import pending_cells, read_csv_table, run_study, without_timings
 
@@ -91,3 +91,22 @@ def test_a_killed_worker_loses_no_finished_cell_and_the_rerun_completes(client, 
     assert without_timings(resumed.rows) == without_timings(seq.rows)
     rmse = np.array([r["rmse_deg_knee_flexion"] for r in resumed.rows])
     assert np.all(np.isfinite(rmse)) and np.all(rmse < 5.0)
+
+
+def test_a_running_scheduler_by_address(client, tmp_path, capsys):
+    """``--scheduler ADDRESS``: the same cells on a cluster the study did not start, through
+    the command line (its own client, closed at the end; the cluster keeps running)."""
+    from emsmpc.cli import main
+
+    path = tmp_path / "one.toml"
+    path.write_text(ONE_SUBJECT + '[exercises]\nproblems = ["K1"]\n[settings]\n'
+                    "strength_scale = [0.8, 1.0]\n[outputs]\nsummary_plot = false\n")
+    address = client.scheduler.address
+    out = tmp_path / "out"
+    assert main(["study", str(path), "--out", str(out), "--scheduler", address]) == 0
+    assert f"on the Dask scheduler {address}" in capsys.readouterr().out
+    rows = read_csv_table(out / "results.csv")
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    margins = [float(r["margin_min"]) for r in rows]
+    assert margins[1] > margins[0] > 0  # more strength, more margin
+    assert client.nthreads()  # the cluster is still there
