@@ -372,7 +372,8 @@ def run_cell(cell: Cell, out: str | os.PathLike[str] | None, outputs: Outputs | 
     """Run one cell; its row (inputs, status, error, figures, timings, files).
 
     Writes the cell's files and then ``row.json`` (atomically) into
-    ``out/cells/<cell.key>/`` when ``out`` is given. An exception of the cell's own
+    ``out/cells/<cell.key>/`` when ``out`` is given; a cell whose row is there already
+    is not run again (that row is returned). An exception of the cell's own
     (bad input, a solver that raised) becomes a row with status "error" and the
     message; nothing but the process dying loses a cell.
     """
@@ -380,6 +381,11 @@ def run_cell(cell: Cell, out: str | os.PathLike[str] | None, outputs: Outputs | 
     t0 = time.perf_counter()
     out_dir = Path(out) / "cells" / cell.key if out is not None else None
     if out_dir is not None:
+        # Done already (Dask recomputes a finished task whose result died with its worker
+        # before the client fetched it; two runs of a study may overlap): keep that row.
+        done = read_row(out_dir / ROW_NAME)
+        if done is not None:
+            return done
         out_dir.mkdir(parents=True, exist_ok=True)
     row = input_columns(cell)
     timing: dict[str, Any] = {"cache_hit": False, "build_time_s": None, "solve_time_s": None}

@@ -127,3 +127,18 @@ summary_plot = false
         frame = pd.read_parquet(run.table)
         assert list(frame["cell"]) == [c.key for c in study.cells]
         assert frame["margin_min"].iloc[0] == run.rows[0]["margin_min"]
+
+
+def test_a_cell_with_a_row_is_not_run_again(check_study, tmp_path):
+    """Dask recomputes a finished task whose result died with its worker: the cell keeps
+    its first row, not rewritten."""
+    from emsmpc.studies import run_cell
+    from emsmpc.studies.cells import ROW_NAME
+
+    cell = check_study.cells[0]
+    first = run_cell(cell, tmp_path)
+    path = tmp_path / "cells" / cell.key / ROW_NAME
+    stamp = path.stat().st_mtime_ns
+    again = run_cell(cell, tmp_path)
+    assert again == first and path.stat().st_mtime_ns == stamp
+    assert run_cell(cell, None)["margin_min"] == first["margin_min"]  # no out: just runs
