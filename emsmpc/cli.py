@@ -25,10 +25,12 @@
                [--max-misses N] [--max-sensor-age S] [--subject FILE] [--exercise FILE]
                [--out DIR] [--quiet]
     emsmpc replay LOG [--out DIR]
+    emsmpc study STUDY.toml [--out DIR] [--scheduler ADDRESS] [--workers N]
+    emsmpc bench [SCRIPT ...] [--quick] [--out DIR] [--list]
 
 Exit codes: 0 success; 1 the job ran but did not succeed (solver failed, exercise not
-reachable, a closed loop dominated by fallbacks); 2 bad input (one line on stderr).
-    emsmpc bench [SCRIPT ...] [--quick] [--out DIR] [--list]
+reachable, a closed loop dominated by fallbacks, a study with cells lost to a worker); 2
+bad input (one line on stderr).
 """
 
 from __future__ import annotations

@@ -69,6 +69,17 @@ def _range(value: object, field: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _known_table(value: object, field: str, allowed: tuple[str, ...]) -> Mapping[str, Any]:
+    """value as a table whose keys are all in ``allowed``; ConfigError naming ``field``."""
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{field} must be a table, got {value!r}")
+    for key in value:
+        if key not in allowed:
+            raise ConfigError(f"{field}.{key} is not a known key; allowed: "
+                              f"{', '.join(allowed)}")
+    return value
+
+
 def generate_population(table: Mapping[str, Any], field: str = "population"
                         ) -> tuple[GeneratedSubject, ...]:
     """The subjects of a population table (module docstring), female first.
@@ -82,12 +93,7 @@ def generate_population(table: Mapping[str, Any], field: str = "population"
     Raises:
         ConfigError: naming the key, the value and what is allowed.
     """
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"{field} must be a table, got {table!r}")
-    for key in table:
-        if key not in POPULATION_KEYS:
-            raise ConfigError(f"{field}.{key} is not a known key; allowed: "
-                              f"{', '.join(POPULATION_KEYS)}")
+    _known_table(table, field, POPULATION_KEYS)
     seed = integer(table.get("seed", 0), f"{field}.seed", low=0)
     groups = [s for s in POPULATION_SEXES if s in table]
     if not groups:
@@ -96,13 +102,7 @@ def generate_population(table: Mapping[str, Any], field: str = "population"
     out: list[GeneratedSubject] = []
     for sex in groups:
         prefix = f"{field}.{sex}"
-        spec = table[sex]
-        if not isinstance(spec, Mapping):
-            raise ConfigError(f"{prefix} must be a table, got {spec!r}")
-        for key in spec:
-            if key not in GROUP_KEYS:
-                raise ConfigError(f"{prefix}.{key} is not a known key; allowed: "
-                                  f"{', '.join(GROUP_KEYS)}")
+        spec = _known_table(table[sex], prefix, GROUP_KEYS)
         for key in ("count", "body_mass_kg", "height_m"):
             if key not in spec:
                 raise ConfigError(f"{prefix}.{key} is missing (required)")
