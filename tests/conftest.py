@@ -6,9 +6,18 @@ import importlib.util
 import types
 
 import pytest
+from helpers import cores_to_ourselves
 
 from emsmpc.models import LowerLimb, Subject
 from emsmpc.ocp import problems
+
+
+@pytest.fixture
+def cores(tmp_path_factory: pytest.TempPathFactory):
+    """The test has the machine's cores to itself among the tests that ask for them
+    (:func:`helpers.cores_to_ourselves`): the real-time tests and the Dask tests."""
+    with cores_to_ourselves(tmp_path_factory):
+        yield
 
 
 @pytest.fixture(scope="session")

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,31 @@ from emsmpc.models import LowerLimb
 
 #: The repository's root folder.
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@contextlib.contextmanager
+def cores_to_ourselves(tmp_path_factory) -> Iterator[None]:
+    """Hold the suite's one inter-process lock while the block runs.
+
+    Tests on the wall clock (the real-time runner) and tests that start worker processes
+    of their own (a Dask cluster: three more processes importing emsmpc on two cores)
+    take it, so they never overlap. The first CI run of the Dask tests made the
+    real-time session miss five deadlines in a row, and the runner stopped as designed.
+    The lock file sits in the session's temporary root, which pytest-xdist's workers
+    share; the other tests do not take it and run on beside.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock (the suite runs in one process there)
+        yield
+        return
+    lock = tmp_path_factory.getbasetemp().parent / "emsmpc-cores.lock"
+    with open(lock, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def random_states(leg: LowerLimb, count: int, seed: int = 0) -> list[tuple[np.ndarray, ...]]:

@@ -86,7 +86,7 @@ def test_a_completed_session_on_the_fake_sends_one_update_per_step(k1, tmp_path)
 
 
 @pytest.mark.slow
-def test_k1_in_real_time_for_10_s(k1, tmp_path):
+def test_k1_in_real_time_for_10_s(k1, tmp_path, cores):
     """The simulated plant and stimulator on the monotonic clock for 10 s: the session
     completes (no run of misses) and tracks like the offline-clock loop (RMSE below
     1.0 deg, measured 0.5). The jitter (send time minus deadline) is in the log; the

@@ -49,7 +49,7 @@ CHILD = textwrap.dedent("""
 
 
 @pytest.mark.slow
-def test_log_survives_kill_minus_9(tmp_path):
+def test_log_survives_kill_minus_9(tmp_path, cores):
     script = tmp_path / "child.py"
     script.write_text(CHILD)
     log = tmp_path / "session.jsonl"

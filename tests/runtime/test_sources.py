@@ -141,7 +141,7 @@ def test_monotonic_clock_wakes_at_or_after_the_deadline():
         assert c.now() >= deadline
 
 
-def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path):
+def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path, cores):
     """Real time: a sender thread streams at 100 Hz for 0.6 s; the session (2 s) runs on
     fresh readings, then stops on stale sensors with a ramp to zero."""
     import threading

@@ -14,20 +14,23 @@ import time
 
 import numpy as np
 import pytest
+from helpers import cores_to_ourselves
 from study_helpers import ONE_SUBJECT, SIMULATE, study_file
 
 from emsmpc.studies import pending_cells, read_csv_table, run_study, without_timings
 
 
 @pytest.fixture(scope="module")
-def client():
+def client(tmp_path_factory):
     """A LocalCluster of 2 worker processes (1 thread each) for the module. A task whose
     worker dies is not retried (allowed-failures 0), so a killed worker's cell is lost
-    to this run and left for the resumed one."""
+    to this run and left for the resumed one. The cluster holds the suite's cores lock
+    while it lives, so no real-time test runs beside it."""
     import dask
     from distributed import Client, LocalCluster
 
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    with (cores_to_ourselves(tmp_path_factory),
+          dask.config.set({"distributed.scheduler.allowed-failures": 0})):
         cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         c = Client(cluster)
