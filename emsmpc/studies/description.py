@@ -73,7 +73,12 @@ from typing import Any
 from emsmpc.checks import number
 from emsmpc.errors import ConfigError, EmsmpcError
 from emsmpc.ocp.problems import PROBLEMS, ControllerSettings
-from emsmpc.studies.population import POPULATION_SEXES, GeneratedSubject, generate_population
+from emsmpc.studies.population import (
+    POPULATION_SEXES,
+    GeneratedSubject,
+    checked_table,
+    generate_population,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -335,8 +340,7 @@ def study_from_mapping(data: Mapping[str, Any], *, source: str = "",
     for section in ("subjects", "exercises"):
         if section not in data:
             raise fail(f"missing the [{section}] table (an axis of the study)")
-    head = _table(data.get("study", {}), "study", fail)
-    _keys(head, "study", STUDY_KEYS, fail)
+    head = checked_table(data.get("study", {}), "study", STUDY_KEYS, fail)
     name = head.get("name", default_name)
     if not isinstance(name, str) or not name.strip():
         raise fail(f"study.name must be a non-empty string, got {name!r}")
@@ -352,11 +356,11 @@ def study_from_mapping(data: Mapping[str, Any], *, source: str = "",
             raise fail(f"study.seeds must be integers >= 0, got {s!r}")
     seeds = tuple(dict.fromkeys(seeds_raw))
 
-    subjects = _subjects(_table(data["subjects"], "subjects", fail), base, fail)
-    exercises = _exercises(_table(data["exercises"], "exercises", fail), base, fail)
-    settings = _settings(_table(data.get("settings", {}), "settings", fail), run, exercises,
-                         fail)
-    outputs = _outputs(_table(data.get("outputs", {}), "outputs", fail), run, fail)
+    subjects = _subjects(checked_table(data["subjects"], "subjects", fail=fail), base, fail)
+    exercises = _exercises(checked_table(data["exercises"], "exercises", fail=fail), base, fail)
+    settings = _settings(checked_table(data.get("settings", {}), "settings", fail=fail), run,
+                         exercises, fail)
+    outputs = _outputs(checked_table(data.get("outputs", {}), "outputs", fail=fail), run, fail)
     study = Study(name=name.strip(), source=source, run=run, subjects=subjects,
                   exercises=exercises, settings=settings, seeds=seeds, outputs=outputs,
                   text=text)
@@ -364,16 +368,11 @@ def study_from_mapping(data: Mapping[str, Any], *, source: str = "",
                     "cells": expand(study)})
 
 
-def _table(value: object, name: str, fail) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise fail(f"{name} must be a table, got {value!r}")
-    return value
-
-
-def _keys(table: Mapping[str, Any], name: str, allowed: Sequence[str], fail) -> None:
-    for key in table:
-        if key not in allowed:
-            raise fail(f"{name}.{key} is not a known key; allowed: {', '.join(allowed)}")
+def _unique(names: Sequence[str], axis: str, fail) -> None:
+    """Each entry of an axis needs its own name (its cells' labels)."""
+    dup = sorted({n for n in names if list(names).count(n) > 1})
+    if dup:
+        raise fail(f"{axis}: the name(s) {dup} appear twice; each needs its own name")
 
 
 def _string_list(value: object, name: str, allowed: Sequence[str], fail) -> tuple[str, ...]:
@@ -399,7 +398,7 @@ def _file(value: object, name: str, base: Path, fail) -> Path:
 def _subjects(table: Mapping[str, Any], base: Path, fail) -> tuple[SubjectSpec, ...]:
     from emsmpc.io.subject_files import load_subject
 
-    _keys(table, "subjects", SUBJECT_KEYS, fail)
+    checked_table(table, "subjects", SUBJECT_KEYS, fail)
     out: list[SubjectSpec] = []
     files = table.get("files", [])
     if not isinstance(files, list):
@@ -421,11 +420,7 @@ def _subjects(table: Mapping[str, Any], base: Path, fail) -> tuple[SubjectSpec, 
     if not out:
         raise fail("subjects is an empty axis: give subjects.files and/or "
                    "[subjects.generated]")
-    names = [s.name for s in out]
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise fail(f"subjects: the name(s) {dup} appear twice; each subject needs its own "
-                   "name (subject.name in its file)")
+    _unique([s.name for s in out], "subjects (subject.name in a file)", fail)
     return tuple(out)
 
 
@@ -437,7 +432,7 @@ def _generated_spec(p: GeneratedSubject) -> SubjectSpec:
 def _exercises(table: Mapping[str, Any], base: Path, fail) -> tuple[Exercise, ...]:
     from emsmpc.io.opensim import OPENSIM_SUFFIXES, load_reference
 
-    _keys(table, "exercises", EXERCISE_KEYS, fail)
+    checked_table(table, "exercises", EXERCISE_KEYS, fail)
     out: list[Exercise] = []
     problems = table.get("problems", [])
     if problems:
@@ -449,8 +444,7 @@ def _exercises(table: Mapping[str, Any], base: Path, fail) -> tuple[Exercise, ..
                    f"got {files!r}")
     for i, spec in enumerate(files):
         name = f"exercises.files[{i}]"
-        spec = _table(spec, name, fail)
-        _keys(spec, name, EXERCISE_FILE_KEYS, fail)
+        spec = checked_table(spec, name, EXERCISE_FILE_KEYS, fail)
         for key in ("problem", "file"):
             if key not in spec:
                 raise fail(f"{name}.{key} is missing (required)")
@@ -481,10 +475,7 @@ def _exercises(table: Mapping[str, Any], base: Path, fail) -> tuple[Exercise, ..
     if not out:
         raise fail("exercises is an empty axis: give exercises.problems (e.g. ['K1', 'L5']) "
                    "and/or exercises.files")
-    names = [e.name for e in out]
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise fail(f"exercises: {dup} appear twice")
+    _unique([e.name for e in out], "exercises", fail)
     return tuple(out)
 
 
@@ -585,7 +576,7 @@ def problem_value(key: str, v: object) -> object:
 
 
 def _outputs(table: Mapping[str, Any], run: tuple[str, ...], fail) -> Outputs:
-    _keys(table, "outputs", OUTPUT_KEYS, fail)
+    checked_table(table, "outputs", OUTPUT_KEYS, fail)
     kw: dict[str, Any] = {}
     fmt = table.get("table", "csv")
     if fmt not in TABLE_FORMATS:

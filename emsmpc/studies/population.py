@@ -16,7 +16,7 @@ the same on every machine. Names are ``f01``, ``f02``, ... and ``m01``, ....
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,14 +69,17 @@ def _range(value: object, field: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _known_table(value: object, field: str, allowed: tuple[str, ...]) -> Mapping[str, Any]:
-    """value as a table whose keys are all in ``allowed``; ConfigError naming ``field``."""
+def checked_table(value: object, field: str, allowed: Sequence[str] | None = None,
+                  fail: Callable[[str], Exception] = ConfigError) -> Mapping[str, Any]:
+    """value as a table (a TOML table: a mapping) whose keys are all in ``allowed`` (any
+    keys when None); otherwise raises ``fail(message)``, the message naming ``field``,
+    the value or key, and what is allowed."""
     if not isinstance(value, Mapping):
-        raise ConfigError(f"{field} must be a table, got {value!r}")
-    for key in value:
-        if key not in allowed:
-            raise ConfigError(f"{field}.{key} is not a known key; allowed: "
-                              f"{', '.join(allowed)}")
+        raise fail(f"{field} must be a table, got {value!r}")
+    if allowed is not None:
+        for key in value:
+            if key not in allowed:
+                raise fail(f"{field}.{key} is not a known key; allowed: {', '.join(allowed)}")
     return value
 
 
@@ -93,7 +96,7 @@ def generate_population(table: Mapping[str, Any], field: str = "population"
     Raises:
         ConfigError: naming the key, the value and what is allowed.
     """
-    _known_table(table, field, POPULATION_KEYS)
+    checked_table(table, field, POPULATION_KEYS)
     seed = integer(table.get("seed", 0), f"{field}.seed", low=0)
     groups = [s for s in POPULATION_SEXES if s in table]
     if not groups:
@@ -102,7 +105,7 @@ def generate_population(table: Mapping[str, Any], field: str = "population"
     out: list[GeneratedSubject] = []
     for sex in groups:
         prefix = f"{field}.{sex}"
-        spec = _known_table(table[sex], prefix, GROUP_KEYS)
+        spec = checked_table(table[sex], prefix, GROUP_KEYS)
         for key in ("count", "body_mass_kg", "height_m"):
             if key not in spec:
                 raise ConfigError(f"{prefix}.{key} is missing (required)")

@@ -77,6 +77,10 @@ BAD = {
                                ["subjects.files[0]", "'nope.toml'", "no such file"]),
     "bad output": (BASE + "[outputs]\ntable = 'xlsx'\n", ["outputs.table", "'xlsx'", "csv"]),
     "not TOML": ("[study\nrun=", ["not valid TOML"]),
+    "an exercise twice": (BASE.replace('problems = ["K1"]', 'problems = ["K1", "K1"]'),
+                          ["exercises", "['K1'] appear twice"]),
+    "a study key not a table": ('study = 3\n' + BASE.split("[study]")[1].split("\n", 2)[2],
+                                ["study must be a table", "3"]),
 }
 
 
