@@ -50,21 +50,22 @@ RELAXED_S = 10.0
 
 
 def qpsolvers_backends() -> list[str]:
-    """Installed qpsolvers backends other than OSQP (which RTI drives natively)."""
+    """Installed qpsolvers backends other than DAQP and OSQP (which RTI drives natively)."""
     import qpsolvers
 
-    return sorted(b for b in qpsolvers.available_solvers if b != "osqp")
+    return sorted(b for b in qpsolvers.available_solvers if b not in ("daqp", "osqp"))
 
 
 def cases(quick: bool) -> list[tuple[str, str, float]]:
     if quick:
-        return [("K1", "rti-osqp", 0.2), ("K1", "rti-hpipm", 0.2),
-                ("K1", "nmpc-fatrop", 0.2), ("L5", "rti-osqp", 0.1)]
+        return [("K1", "rti-daqp", 0.2), ("K1", "rti-osqp", 0.2), ("K1", "rti-hpipm", 0.2),
+                ("K1", "nmpc-fatrop", 0.2), ("L5", "rti-daqp", 0.1)]
     extra = qpsolvers_backends()
-    return [("K1", "rti-osqp", 10.0), ("K1", "rti-hpipm", 5.0),
+    return [("K1", "rti-daqp", 10.0), ("K1", "rti-osqp", 10.0), ("K1", "rti-hpipm", 5.0),
             *[("K1", f"rti-{b}", 2.0) for b in extra],
             ("K1", "nmpc-fatrop", 5.0), ("K1", "nmpc-ipopt", 5.0), ("K1", "nmpc-sqp", 2.0),
-            ("L5", "rti-osqp", 10.0), *[("L5", f"rti-{b}", 1.0) for b in extra],
+            ("L5", "rti-daqp", 10.0), ("L5", "rti-osqp", 10.0),
+            *[("L5", f"rti-{b}", 1.0) for b in extra],
             ("L5", "nmpc-ipopt", 1.0), ("L5", "nmpc-fatrop", 0.04)]
 
 

@@ -7,7 +7,7 @@
     emsmpc optimize --problem K1|L5 [--exercise FILE [--knee-sign ...]] [--subject FILE]
                     [--transcription ms|collocation] [--solver ipopt|fatrop|sqp]
                     [--duration S] [--out DIR] [--quiet]
-    emsmpc simulate [--problem K1|L5] [--controller rti|nmpc] [--qp osqp|NAME]
+    emsmpc simulate [--problem K1|L5] [--controller rti|nmpc] [--qp daqp|osqp|NAME]
                     [--solver ipopt|fatrop|sqp] [--noise nominal|imu]
                     [--sensing joint|imu] [--delay S] [--controller-delay S]
                     [--latency S|measured] [--delay-estimation] [--reciprocal]
@@ -48,6 +48,7 @@ import numpy as np
 from emsmpc.checks import integer, number
 from emsmpc.errors import ConfigError, EmsmpcError, ModelError
 from emsmpc.models import LowerLimb, Posture
+from emsmpc.ocp.qp.backends import DEFAULT_QP
 
 
 def _model(args: argparse.Namespace) -> int:
@@ -276,7 +277,7 @@ def _check(args: argparse.Namespace) -> int:
 
 
 #: Defaults of ``emsmpc simulate`` (and the demo): problem, controller, QP, noise, s.
-SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": "osqp", "solver": None,
+SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": DEFAULT_QP, "solver": None,
                      "noise": "nominal", "duration": 20.0}  # solver None: nmpc.default_solver
 
 
@@ -472,7 +473,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    """``emsmpc demo``: K1 with RTI/OSQP, nominal noise, the closed-loop test."""
+    """``emsmpc demo``: K1 with RTI (default QP solver), nominal noise, the closed-loop
+    test."""
     d = SIMULATE_DEFAULTS
     run = argparse.Namespace(problem=d["problem"], controller=d["controller"], qp=d["qp"],
                              solver=None, noise=d["noise"], duration=args.duration,
@@ -1021,9 +1023,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller", default=d["controller"], choices=["rti", "nmpc"],
                    help="rti: one Gauss-Newton QP per sample; nmpc: the NLP solved to "
                    "convergence per sample (default: %(default)s)")
-    s.add_argument("--qp", metavar="osqp|NAME",
-                   help="rti's QP solver: osqp, or an installed qpsolvers backend "
-                   f"(default: {d['qp']})")
+    s.add_argument("--qp", metavar="daqp|osqp|NAME",
+                   help="rti's QP solver: daqp (the QP condensed onto the controls), osqp, "
+                   f"hpipm or an installed qpsolvers backend (default: {d['qp']})")
     s.add_argument("--solver", choices=["ipopt", "fatrop", "sqp"],
                    help="nmpc's NLP solver, expanded to SX (default: fatrop for multiple "
                    "shooting, K1; ipopt for collocation, L5: fatrop did not converge there)")
@@ -1108,7 +1110,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: 1, 2, ...)")
     r.add_argument("--controller", default="rti", choices=["rti", "nmpc"],
                    help="the controller (default: %(default)s)")
-    r.add_argument("--qp", metavar="osqp|NAME", help="rti's QP solver (default: osqp)")
+    r.add_argument("--qp", metavar="daqp|osqp|NAME",
+                   help=f"rti's QP solver (default: {DEFAULT_QP})")
     r.add_argument("--noise", default="nominal", choices=["nominal", "imu"],
                    help="--source sim: the sensor case of the plant (default: %(default)s)")
     r.add_argument("--seed", type=int, default=0, metavar="N",
@@ -1202,10 +1205,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     dm = sub.add_parser(
         "demo",
-        help="the main job: K1 knee extension in closed loop with RTI/OSQP, nominal "
+        help="the main job: K1 knee extension in closed loop with RTI/DAQP, nominal "
         "noise, 20 s",
         description="The closed-loop demo: emsmpc simulate --problem K1 --controller rti "
-        "--qp osqp --noise nominal --duration 20, quietly; prints the summary and writes "
+        f"--qp {DEFAULT_QP} --noise nominal --duration 20, quietly; prints the summary and "
+        "writes "
         "the files and plots to --out.",
     )
     dm.add_argument("--out", metavar="DIR", default="emsmpc-out/demo",

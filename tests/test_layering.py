@@ -58,7 +58,7 @@ def test_no_import_points_up_the_chain(path):
 def test_models_know_nothing_of_solvers():
     for path in (PACKAGE / "models").rglob("*.py"):
         text = path.read_text()
-        for word in ("nlpsol", "qpsol", "ipopt", "osqp"):
+        for word in ("nlpsol", "qpsol", "ipopt", "osqp", "daqp"):
             assert word not in text.lower(), f"{path.name} mentions {word}"
 
 
@@ -99,7 +99,8 @@ def test_the_closed_loop_scenario_lives_in_sim():
     assert not {n for n in used if "noise" in n.lower() or "closed_loop" in n}, used
 
 
-QP_BUILDING = {"conic", "qpsol", "jacobian", "hessian", "StageCondenser", "OSQP", "solve_qp"}
+QP_BUILDING = {"conic", "qpsol", "jacobian", "hessian", "StageCondenser", "OSQP", "solve_qp",
+               "ControlCondenser", "DaqpDense"}
 
 
 def test_the_qp_of_a_step_lives_in_ocp_and_controllers_build_none():
@@ -108,11 +109,12 @@ def test_the_qp_of_a_step_lives_in_ocp_and_controllers_build_none():
         rel = path.relative_to(PACKAGE)
         for name in imports(path):
             top = name.split(".")[0]
-            assert top not in ("osqp", "qpsolvers", "scipy"), f"{rel} imports {name}"
+            assert top not in ("osqp", "daqp", "qpsolvers", "scipy"), f"{rel} imports {name}"
         if path.name != "estimation.py":  # the EKF's own transition Jacobian
             assert not (_code_names(path) & QP_BUILDING), (rel, _code_names(path) & QP_BUILDING)
     qp = PACKAGE / "ocp" / "qp"
-    assert {"RtiQp", "StageCondenser", "StageLinearisation", "OsqpBackend"} <= set().union(
+    assert {"RtiQp", "StageCondenser", "StageLinearisation", "OsqpBackend", "ControlCondenser",
+            "DaqpDense"} <= set().union(
         *(_defined_names(p) for p in qp.glob("*.py")))
 
 

@@ -27,7 +27,7 @@ from emsmpc.controllers.receding import (
 from emsmpc.errors import parse_choice
 from emsmpc.ocp.problems import Problem
 from emsmpc.ocp.qp import Linearisation, PreparedQp, RtiQp
-from emsmpc.ocp.qp.backends import check_qp_name
+from emsmpc.ocp.qp.backends import DEFAULT_QP, check_qp_name
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
 from emsmpc.ocp.transcription import (
     TranscriptionOptions,
@@ -37,14 +37,16 @@ from emsmpc.ocp.transcription import (
 
 
 class RtiController(RecedingHorizonController):
-    """RTI with OSQP (default), HPIPM or any qpsolvers backend.
+    """RTI with DAQP (default), OSQP, HPIPM or any qpsolvers backend.
 
     Args:
         problem: the reference problem.
-        qp: "osqp" (set up once, updated each sample), "hpipm" (multiple shooting) or a
-            qpsolvers solver name (:func:`~emsmpc.ocp.qp.backends.qp_backend_names`).
+        qp: "daqp" (the QP condensed onto the controls, factored in the preparation
+            phase), "osqp" (set up once, updated each sample), "hpipm" (multiple
+            shooting) or a qpsolvers solver name
+            (:func:`~emsmpc.ocp.qp.backends.qp_backend_names`).
         transcription: default :func:`controller_transcription` (scheme by measured stiffness).
-        osqp_settings: extra OSQP settings (eps_abs, max_iter, ...).
+        osqp_settings: extra OSQP settings (eps_abs, max_iter, ...) for qp="osqp".
         drive: what the QP plans (:class:`~emsmpc.controllers.receding.Drive`).
         condense: eliminate collocation states before the QP; False keeps the full QP,
             linearised over the whole horizon.
@@ -64,7 +66,7 @@ class RtiController(RecedingHorizonController):
     def __init__(
         self,
         problem: Problem,
-        qp: str = "osqp",
+        qp: str = DEFAULT_QP,
         transcription: TranscriptionOptions | None = None,
         osqp_settings: dict | None = None,
         drive: Drive | str = Drive.RECRUITMENT,

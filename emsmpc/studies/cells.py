@@ -45,6 +45,7 @@ import numpy as np
 
 from emsmpc.errors import ConfigError, EmsmpcError
 from emsmpc.models.subject import JOINT_NAMES
+from emsmpc.ocp.qp.backends import DEFAULT_QP
 from emsmpc.studies.description import (
     ACTION_KEYWORDS,
     Cell,
@@ -187,7 +188,7 @@ def _controller(problem, kw: Mapping[str, Any], sensor_std, delay_s: float):
             from emsmpc.controllers.comfort import ComfortSettings
 
             extra["comfort"] = ComfortSettings(reciprocal=True)
-        return RtiController(problem, qp=kw.get("qp", "osqp"), sensor_std=sensor_std,
+        return RtiController(problem, qp=kw.get("qp", DEFAULT_QP), sensor_std=sensor_std,
                              delay_s=delay_s, **extra)
     if kw.get("reciprocal"):
         raise ConfigError("reciprocal is for controller = 'rti'")

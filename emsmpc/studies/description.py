@@ -73,6 +73,7 @@ from typing import Any
 from emsmpc.checks import number
 from emsmpc.errors import ConfigError, EmsmpcError
 from emsmpc.ocp.problems import PROBLEMS, ControllerSettings
+from emsmpc.ocp.qp.backends import qp_backend_names
 from emsmpc.studies.population import (
     POPULATION_SEXES,
     GeneratedSubject,
@@ -547,13 +548,9 @@ def _check_action_value(key: str, v: object, fail) -> None:
 
 
 def qp_solvers() -> list[str]:
-    """The QP solvers RTI can use here: osqp and the installed qpsolvers backends."""
-    try:
-        import qpsolvers
-
-        return ["osqp", *sorted(s for s in qpsolvers.available_solvers if s != "osqp")]
-    except ImportError:  # pragma: no cover - qpsolvers is a dependency
-        return ["osqp"]
+    """The QP solvers RTI can use here (daqp, osqp, hpipm, the installed qpsolvers
+    backends)."""
+    return qp_backend_names()
 
 
 def _check_problem_value(problem: str, key: str, v: object, fail) -> None:

@@ -55,14 +55,14 @@ def test_simulate_k1_rti_writes_trace_metrics_summary_and_plots(tmp_path, capfd)
             "--out", str(out)]
     assert run_cli(argv) == 0
     stdout = capfd.readouterr().out
-    assert "rti-osqp built in" in stdout
+    assert "rti-daqp built in" in stdout
     assert "t =   1.0 / 1 s: solve" in stdout  # the progress line per simulated second
     assert "knee_flexion" in stdout and "deadline 20.00 ms" in stdout
     assert f"{out / 'metrics.json'} written" in stdout
     metrics = _check_outputs(out, samples=50, nq=1, nu=2)
-    assert metrics["problem"] == "K1" and metrics["controller"] == "rti-osqp"
+    assert metrics["problem"] == "K1" and metrics["controller"] == "rti-daqp"
     assert metrics["noise"] == "nominal" and metrics["seed"] == 0
-    assert metrics["qp"] == "osqp" and metrics["solver"] is None
+    assert metrics["qp"] == "daqp" and metrics["solver"] is None
     assert metrics["rmse_deg"]["knee_flexion"] >= 0.0
     assert metrics["prep_time_s"]["median"] > 0.0  # RTI reports its split
     # the printed summary is summary.txt
@@ -108,15 +108,15 @@ def test_simulate_k1_nmpc_tracks_or_reports_a_failed_run(tmp_path, capfd):
     assert metrics["total_stimulation_s"] > 0.1
 
 
-def test_demo_runs_k1_rti_osqp(tmp_path, capfd):
+def test_demo_runs_k1_rti_daqp(tmp_path, capfd):
     out = tmp_path / "demo"
     assert run_cli(["demo", "--duration", "1", "--out", str(out)]) == 0
     stdout = capfd.readouterr().out
     first = stdout.splitlines()[0]
-    assert first.startswith("emsmpc demo: K1") and "RTI" in first and "OSQP" in first
-    assert "controller rti-osqp, noise nominal" in stdout
+    assert first.startswith("emsmpc demo: K1") and "RTI" in first and "DAQP" in first
+    assert "controller rti-daqp, noise nominal" in stdout
     metrics = _check_outputs(out, samples=50, nq=1, nu=2)
-    assert metrics["controller"] == "rti-osqp"
+    assert metrics["controller"] == "rti-daqp"
 
 
 @pytest.mark.parametrize(

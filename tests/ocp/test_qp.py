@@ -72,8 +72,8 @@ def test_condensed_qp_gives_the_full_collocation_qp_step():
     pb = problems.l5(N=4)
     tr = _transcription(pb)
     tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000, "polishing": True}
-    full = RtiQp(tr, condense=False, osqp_settings=tight)
-    cond = RtiQp(tr, condense=True, osqp_settings=tight)
+    full = RtiQp(tr, "osqp", condense=False, osqp_settings=tight)
+    cond = RtiQp(tr, "osqp", condense=True, osqp_settings=tight)
     assert cond.n_v < full.n_v and tr.xc_idx is not None
     w, P = _point(tr, pb)
     a, b = full.step(w, P), cond.step(w, P)
@@ -162,7 +162,7 @@ def test_rti_runs_in_the_vm_when_compiling_is_off(monkeypatch):
 
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"linearisation": "jit"}, "linearisation must be one of"),
-    ({"qp": "gurobi"}, "qp must be 'osqp', 'hpipm' or one of"),
+    ({"qp": "gurobi"}, "qp must be 'daqp', 'osqp', 'hpipm' or one of"),
     ({"drive": "current"}, "drive must be one of"),
 ])
 def test_closed_options_are_refused_before_anything_is_built(kwargs, match):

@@ -29,6 +29,12 @@ import scipy.sparse as sp
 
 from emsmpc.errors import ConfigError
 
+#: RTI's QP solver unless told otherwise: DAQP on the QP condensed onto the controls,
+#: set up in the preparation phase (:mod:`emsmpc.ocp.qp.daqp_solver`). Measured in one
+#: closed-loop run each (3 s, 2 cores): L5 step 1.6-1.8 ms median against OSQP's 7.1, K1
+#: 0.34-0.38 ms against 0.85-0.90, the same RMSE to 0.001 deg.
+DEFAULT_QP = "daqp"
+
 #: Largest primal residual of an OSQP iterate stopped at its iteration limit that is
 #: still used (rad, rad/s and activation units of the constraints).
 MAX_ACCEPTED_RESIDUAL = 1e-3
@@ -226,19 +232,21 @@ def qp_backend_names() -> list[str]:
     """The QP solver names a receding-horizon QP accepts on this machine."""
     import qpsolvers
 
-    return ["osqp", "hpipm", *sorted(s for s in qpsolvers.available_solvers if s != "osqp")]
+    own = ["daqp", "osqp", "hpipm"]
+    return [*own, *sorted(s for s in qpsolvers.available_solvers if s not in own)]
 
 
 def check_qp_name(qp: object) -> str:
     """``qp`` if it names an available backend, else ConfigError listing them."""
     names = qp_backend_names()
     if qp not in names:
-        raise ConfigError(f"qp must be 'osqp', 'hpipm' or one of the installed qpsolvers "
-                          f"backends {names[2:]}, got {qp!r}")
+        raise ConfigError(f"qp must be 'daqp', 'osqp', 'hpipm' or one of the installed "
+                          f"qpsolvers backends {names[3:]}, got {qp!r}")
     return str(qp)
 
 
 __all__ = [
+    "DEFAULT_QP",
     "MAX_ACCEPTED_RESIDUAL",
     "OSQP_SETTINGS",
     "HpipmBackend",

@@ -39,6 +39,7 @@ import scipy.sparse as sp
 
 from emsmpc.errors import ConfigError, parse_choice
 from emsmpc.ocp.qp.backends import (
+    DEFAULT_QP,
     HpipmBackend,
     OsqpBackend,
     QpBackend,
@@ -47,6 +48,8 @@ from emsmpc.ocp.qp.backends import (
     check_qp_name,
 )
 from emsmpc.ocp.qp.condensing import StageCondenser
+from emsmpc.ocp.qp.daqp_solver import DaqpDense, one_blas_thread
+from emsmpc.ocp.qp.dense import ControlCondenser, DenseQp
 from emsmpc.ocp.qp.linearisation import Linearisation, StageLinearisation
 from emsmpc.ocp.transcription import Transcription
 
@@ -66,6 +69,7 @@ class PreparedQp:
     prep_time_s: float
     p: np.ndarray | None = None  # the model parameters the linearisation used
     gap_sensitivity: np.ndarray | None = None  # (N, nx, np) d gaps / dp (stage route)
+    dense: DenseQp | None = None  # qp="daqp": the QP condensed onto the controls
 
 
 def csc(M: ca.DM) -> sp.csc_matrix:
@@ -106,12 +110,14 @@ class RtiQp:
 
     Args:
         tr: the transcription (receding-horizon: not periodic).
-        qp: the backend, "osqp" (default), "hpipm" (multiple shooting only) or a
-            qpsolvers solver name (:func:`~emsmpc.ocp.qp.backends.qp_backend_names`).
+        qp: the backend: "daqp" (default: the QP condensed onto the controls, DAQP set up
+            in :meth:`prepare`), "osqp" (the stage-structured QP, set up once and
+            warm-started), "hpipm" (multiple shooting only) or a qpsolvers solver name
+            (:func:`~emsmpc.ocp.qp.backends.qp_backend_names`).
         condense: eliminate collocation states before the QP; False keeps the full QP,
             linearised over the whole horizon.
         linearisation: see :class:`~emsmpc.ocp.qp.linearisation.Linearisation`.
-        osqp_settings: OSQP settings overriding the measured defaults.
+        osqp_settings: OSQP settings overriding the measured defaults (qp="osqp").
 
     Attributes:
         kept: (n_v,) positions in w of the QP's variables.
@@ -127,7 +133,7 @@ class RtiQp:
     def __init__(
         self,
         tr: Transcription,
-        qp: str = "osqp",
+        qp: str = DEFAULT_QP,
         *,
         condense: bool = True,
         linearisation: Linearisation | str = Linearisation.COMPILED,
@@ -135,6 +141,9 @@ class RtiQp:
     ) -> None:
         check_qp_name(qp)
         linearisation = parse_choice(Linearisation, linearisation, "linearisation")
+        if qp == "daqp" and not condense:
+            raise ConfigError("qp='daqp' solves the QP condensed onto the controls; "
+                              "it needs condense=True")
         if qp == "hpipm" and tr.xc_idx is not None and condense:
             # Measured on L5 (3 s closed loop): 44 of 150 condensed collocation QPs failed
             # in CasADi's HPIPM interface where OSQP solves them, and a solve took 1.3 ms
@@ -209,8 +218,16 @@ class RtiQp:
         structure = QpStructure(H_kept, J_pattern, self._stage_structure() if qp == "hpipm"
                                 else None)
         self.structure = structure
-        self.backend: QpBackend
-        if qp == "osqp":
+        self.backend: QpBackend | DaqpDense
+        self._dense: ControlCondenser | None = None
+        if qp == "daqp":
+            cond = self._condenser
+            self._dense = ControlCondenser(
+                H_kept, J_pattern, self._x_pos, np.searchsorted(self.kept, tr.v_idx),
+                self._u_pos, cond._c_init, cond._c_gap_x, cond._c_gap_v,
+                self._lbw, self._ubw)
+            self.backend = DaqpDense()
+        elif qp == "osqp":
             self.backend = OsqpBackend(structure, osqp_settings)
         elif qp == "hpipm":
             self.backend = HpipmBackend(structure)
@@ -303,7 +320,23 @@ class RtiQp:
         g, J_values, q, M, S = self._linearise(w, P)
         x0 = np.asarray(P[self.tr.p_layout["x0"]], float).copy()
         p = np.asarray(P[self.tr.p_layout["p"]], float).copy()
-        return PreparedQp(w.copy(), g, J_values, q, M, x0, time.perf_counter() - t0, p, S)
+        dense = None
+        if self._dense is not None and _finite(g, J_values, q):
+            # The dense QP and the solver's factorisations, before the measurement.
+            try:
+                with one_blas_thread():
+                    dense = self._dense.condense(g, J_values, q, w[self.kept], S)
+                    if not _finite(dense.H, dense.f, dense.A):
+                        raise np.linalg.LinAlgError("dense QP not finite")
+                    self.backend.load(dense)
+                    # Solved at the predicted state: the feedback starts from its active
+                    # set.
+                    self.backend.solve()
+            except np.linalg.LinAlgError:
+                dense = None
+                g = np.full_like(g, np.nan)
+        return PreparedQp(w.copy(), g, J_values, q, M, x0, time.perf_counter() - t0, p, S,
+                          dense)
 
     def feedback(self, prepared: PreparedQp, x0: np.ndarray,
                  p: np.ndarray | None = None, u_upper: np.ndarray | None = None,
@@ -318,6 +351,14 @@ class RtiQp:
         added to the cost gradient on the stage states x_k for this QP only (a linear
         cost term; the Hessian and the backend's matrices are unchanged)."""
         t0 = time.perf_counter()
+        ubw = self._ubw
+        if u_upper is not None:
+            ubw = ubw.copy()
+            pos = self._u_pos.ravel()
+            ubw[pos] = np.maximum(np.minimum(ubw[pos], np.asarray(u_upper, float).ravel()),
+                                  self._lbw[pos])
+        if self._dense is not None:
+            return self._feedback_dense(prepared, x0, p, ubw, x_gradient, t0)
         g = prepared.g.copy()
         g[self._init_rows] += prepared.x0 - np.asarray(x0, float)
         if p is not None and prepared.gap_sensitivity is not None:
@@ -326,12 +367,6 @@ class RtiQp:
                 g[self._condenser.gap_rows_c] += np.einsum(
                     "kij,j->ki", prepared.gap_sensitivity, dp)
         w_v = prepared.w[self.kept]
-        ubw = self._ubw
-        if u_upper is not None:
-            ubw = ubw.copy()
-            pos = self._u_pos.ravel()
-            ubw[pos] = np.maximum(np.minimum(ubw[pos], np.asarray(u_upper, float).ravel()),
-                                  self._lbw[pos])
         lo = np.concatenate([self._lbg - g, self._lbw - w_v])
         hi = np.concatenate([self._ubg - g, ubw - w_v])
         J_values, q, M = prepared.J_values, prepared.q, prepared.M
@@ -354,10 +389,50 @@ class RtiQp:
         return QpStep(dw, ok, sol.status, True, sol.iterations, prepared.prep_time_s,
                       time.perf_counter() - t0)
 
+    def _feedback_dense(self, prepared: PreparedQp, x0: np.ndarray, p: np.ndarray | None,
+                        ubw: np.ndarray, x_gradient: np.ndarray | None, t0: float) -> QpStep:
+        """:meth:`feedback` for qp="daqp": the prepared dense QP's linear term and
+        bounds moved by the new x0, p, control bounds and state gradient; DAQP's
+        factorisations are the preparation's."""
+        qp = prepared.dense
+        if qp is None:
+            return QpStep(np.zeros(self.tr.n_w), False, "linearisation not finite",
+                          finite=False, prep_time_s=prepared.prep_time_s)
+        if self.backend.loaded is not qp:  # another QP was prepared since
+            self.backend.load(qp)
+        d_x0 = np.asarray(x0, float) - prepared.x0
+        f = qp.f + qp.f_x0 @ d_x0
+        shift = qp.a_x0 @ d_x0
+        d_p = None
+        if p is not None and qp.f_p is not None:
+            d_p = np.asarray(p, float) - prepared.p
+            f += qp.f_p @ d_p
+            shift += qp.a_p @ d_p
+        if x_gradient is not None:
+            # A linear cost on x_1..N: through dX = Gamma du + ... (x_0 is fixed).
+            f = f + qp.Gamma.T @ np.asarray(x_gradient, float)[:, 1:].T.ravel()
+        cols = self._dense.u_cols
+        hu = ubw[cols] - prepared.w[self.kept][cols]
+        sol = self.backend.solve(f, qp.lu, hu, qp.la - shift, qp.ha - shift)
+        ok = sol.ok and bool(np.all(np.isfinite(sol.dv)))
+        dw = np.zeros(self.tr.n_w)
+        if ok:
+            dw[self.kept] = self._dense.expand(qp, sol.dv, d_x0, d_p)
+            M = prepared.M
+            if M is not None and M.shape[1]:
+                cond = self._condenser
+                dw[cond.z_cols] = cond.collocation_step(M, dw[cond.xu_cols])
+        return QpStep(dw, ok, sol.status, True, sol.iterations, prepared.prep_time_s,
+                      time.perf_counter() - t0)
+
     def step(self, w: np.ndarray, P: np.ndarray) -> QpStep:
         """Linearise at w (n_w,) for parameters P and solve the QP (module docstring):
         :meth:`prepare` then :meth:`feedback` with P's own x0."""
         return self.feedback(self.prepare(w, P), P[self.tr.p_layout["x0"]])
+
+
+def _finite(*arrays: np.ndarray) -> bool:
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
 
 
 __all__ = ["PreparedQp", "QpStep", "RtiQp", "csc"]
