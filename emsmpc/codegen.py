@@ -182,3 +182,4 @@ class BufferedFunction:
         if self._fb.ret() != 0:
             raise RuntimeError(f"{self.function.name()} returned {self._fb.ret()}")
         return self.outputs
+

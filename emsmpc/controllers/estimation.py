@@ -75,6 +75,7 @@ import casadi as ca
 import numpy as np
 
 from emsmpc.checks import integer, number, positive, vector
+from emsmpc.codegen import BufferedFunction, compiled
 from emsmpc.controllers.base import Measurement
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel
@@ -83,6 +84,10 @@ from emsmpc.ocp.integrators import default_substeps, rk4
 from emsmpc.ocp.problems import Problem
 
 JACOBIAN_MODES = ("auto", "exact", "averaged")
+
+#: s, a transition slower than this in CasADi's VM is compiled to C (K1's takes about
+#: 0.1 ms, L5's 1.3 ms).
+COMPILE_ABOVE_S = 4e-4
 #: Sensor noise (deg on q, deg/s on qd) the estimator assumes unless told otherwise: the
 #: nominal case of the closed-loop test (reference problems: 0.5 deg, 5 deg/s).
 NOMINAL_SENSOR_NOISE_DEG = (0.5, 5.0)
@@ -246,6 +251,9 @@ class DisturbanceEKF:
         self._z_min[2 * nq : nx] = model.x_min[2 * nq :]
         self._z_max[2 * nq : nx] = model.x_max[2 * nq :]
         self.transition = self._build_transition()
+        self.transition_status = "vm"
+        self._call = BufferedFunction(self.transition)
+        self._compile_if_slow()
         self._eye = np.eye(self.nz)
         self.reset(model.state())
         self.build_time_s = time.perf_counter() - t0
@@ -306,7 +314,7 @@ class DisturbanceEKF:
             [z, U, s], ["z", "U", "s"])
         if self.jacobian_mode == "exact":
             return ca.Function(
-                "ekf_transition", ins, [z_next, ca.jacobian(z_next, z)],
+                "ekf_transition", ins, [z_next, ca.densify(ca.jacobian(z_next, z))],
                 names, ["z_next", "A"],
             )
         zs, us, ss = (ca.SX.sym("z", self.nz), ca.SX.sym("u", m.nu),
@@ -316,9 +324,27 @@ class DisturbanceEKF:
         jac = ca.Function("ekf_jc", [zs, us, ss], [ca.jacobian(zdot, zs)])
         return ca.Function(
             "ekf_transition", ins,
-            [z_next, jac(z, U[:, 0], s), jac(z_next, U[:, 1], s)],
+            [z_next, ca.densify(jac(z, U[:, 0], s)), ca.densify(jac(z_next, U[:, 1], s))],
             names, ["z_next", "J_start", "J_end"],
         )
+
+    def _compile_if_slow(self) -> None:
+        """Replace the transition by generated C (compiled once per machine and cached,
+        :mod:`emsmpc.codegen`) when CasADi's VM takes longer than
+        :data:`COMPILE_ABOVE_S` for one evaluation. It is in every sample's
+        measurement-to-command path: on L5 (30 RK4 substeps of 20 states) 1.3 ms in the VM
+        against 0.38 ms compiled (4 s of gcc, once); K1's stays in the VM."""
+        f = self.transition
+        args = [np.zeros(f.size_in(i)) for i in range(f.n_in())]
+        args[0] = np.concatenate([self.model.state(), np.zeros(self.nq)])
+        t0 = time.perf_counter()
+        for _ in range(3):
+            f(*args)
+        if (time.perf_counter() - t0) / 3 <= COMPILE_ABOVE_S:
+            return
+        c = compiled(f)
+        self.transition, self.transition_status = c.function, c.status
+        self._call = BufferedFunction(self.transition)
 
     # -- state -------------------------------------------------------------------------
 
@@ -469,17 +495,19 @@ class DisturbanceEKF:
             u = np.clip(np.nan_to_num(u, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
         if self.variable_delay:
             f = self.delay_fraction if delay_fraction is None else float(delay_fraction)
-            out = self.transition(self._z, u.T, self._known(), f)
+            out = self._call(self._z, u.T, self._known(), f)
         elif delay_fraction is not None and abs(delay_fraction - self.delay_fraction) > 1e-9:
             raise ConfigError(f"this filter was built for delay_fraction "
                               f"{self.delay_fraction:g}; build it with variable_delay=True")
         else:
-            out = self.transition(self._z, u.T, self._known())
-        z_next = np.array(out[0], dtype=float).ravel()
+            out = self._call(self._z, u.T, self._known())
+        nz = self.nz
+        z_next = out[0].copy()
         if self.jacobian_mode == "exact":
-            A = np.array(out[1], dtype=float)
+            A = out[1].reshape(nz, nz, order="F")
         else:
-            A = self._averaged_transition(np.array(out[1]), np.array(out[2]))
+            A = self._averaged_transition(out[1].reshape(nz, nz, order="F"),
+                                          out[2].reshape(nz, nz, order="F"))
         P_next = A @ self._P @ A.T + self.Q
         if not (np.all(np.isfinite(z_next)) and np.all(np.isfinite(P_next))):
             # Keep the last estimate and widen its uncertainty rather than propagate NaN.
