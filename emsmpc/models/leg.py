@@ -77,6 +77,12 @@ from emsmpc.models.subject import JOINT_NAMES, Subject
 RECRUITMENT_ZERO = 1e-4
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    """v clipped to [0, 1] with NaN as 0 (one pass; np.nan_to_num took 80 us here)."""
+    v = np.asarray(v, dtype=float)
+    return np.where(v > 0.0, np.minimum(v, 1.0), 0.0)  # NaN > 0 is False
+
+
 class Recruitment(str, Enum):
     """Which recruitment curve r(u) the ODE uses.
 
@@ -402,7 +408,7 @@ class LegModel:
     def recruited(self, u: np.ndarray) -> np.ndarray:
         """The recruitment r (..., nu) of intensities u (..., nu) by this model's curve
         (u clipped to [0, 1], NaN read as 0)."""
-        u = np.clip(np.nan_to_num(np.asarray(u, dtype=float), nan=0.0), 0.0, 1.0)
+        u = _unit(u)
         if self.recruitment is Recruitment.DIRECT:
             return u
         curve = (recruitment_smooth if self.recruitment is Recruitment.SMOOTH
@@ -416,7 +422,7 @@ class LegModel:
         the piecewise curve, r <= :data:`RECRUITMENT_ZERO` maps to u = 0 (not to any u
         below threshold): an optimiser's zero is zero only to its tolerance, and a
         1e-10 would otherwise switch the channel on at its threshold."""
-        r = np.clip(np.nan_to_num(np.asarray(r, dtype=float), nan=0.0), 0.0, 1.0)
+        r = _unit(r)
         if self.recruitment is Recruitment.DIRECT:
             return r
         if self.recruitment is Recruitment.PIECEWISE:

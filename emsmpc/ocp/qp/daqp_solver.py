@@ -45,10 +45,6 @@ def one_blas_thread() -> Any:
     return _BLAS[0].limit(limits=1, user_api="blas")
 
 
-def _finite(b: np.ndarray) -> np.ndarray:
-    return np.clip(b, -INFINITY, INFINITY)
-
-
 class DaqpDense:
     """One DAQP workspace for a dense QP of a fixed size, reused every sample.
 
@@ -92,8 +88,10 @@ class DaqpDense:
         if info != 0:
             raise np.linalg.LinAlgError("dense QP Hessian singular")
         rows = np.vstack([R_inv, sla.blas.dtrmm(1.0, R_inv, qp.A, side=1)])
-        bu = _finite(np.concatenate([qp.hu, qp.ha]))
-        bl = _finite(np.concatenate([qp.lu, qp.la]))
+        n = qp.H.shape[0]
+        self._bu = np.empty(rows.shape[0])
+        self._bl = np.empty(rows.shape[0])
+        bu, bl = self._bounds(qp.lu, qp.hu, qp.la, qp.ha, n)
         f = R_inv.T @ qp.f
         if self._model is None or self._model_shape != rows.shape:
             self._model = self._daqp.Model()
@@ -108,6 +106,16 @@ class DaqpDense:
         self._R_inv = R_inv
         self.loaded = qp
 
+    def _bounds(self, lu: np.ndarray, hu: np.ndarray, la: np.ndarray, ha: np.ndarray,
+                n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The workspace's upper and lower bounds [du; Gamma_a du], in its buffers."""
+        bu, bl = self._bu, self._bl
+        np.clip(hu, -INFINITY, INFINITY, out=bu[:n])
+        np.clip(ha, -INFINITY, INFINITY, out=bu[n:])
+        np.clip(lu, -INFINITY, INFINITY, out=bl[:n])
+        np.clip(la, -INFINITY, INFINITY, out=bl[n:])
+        return bu, bl
+
     def solve(self, f: np.ndarray | None = None, lu: np.ndarray | None = None,
               hu: np.ndarray | None = None, la: np.ndarray | None = None,
               ha: np.ndarray | None = None) -> QpSolution:
@@ -118,15 +126,14 @@ class DaqpDense:
         if qp is None or self._model is None or self._R_inv is None:
             raise RuntimeError("load() a QP first")
         R_inv = self._R_inv
+        n = qp.H.shape[0]
         if f is not None or lu is not None or hu is not None or la is not None or ha is not None:
-            bu = _finite(np.concatenate([qp.hu if hu is None else hu,
-                                         qp.ha if ha is None else ha]))
-            bl = _finite(np.concatenate([qp.lu if lu is None else lu,
-                                         qp.la if la is None else la]))
+            bu, bl = self._bounds(qp.lu if lu is None else lu, qp.hu if hu is None else hu,
+                                  qp.la if la is None else la, qp.ha if ha is None else ha, n)
             self._model.update(f=R_inv.T @ (qp.f if f is None else f), bupper=bu, blower=bl)
         y, _, flag, info = self._model.solve()
         ok = flag > 0 and y is not None
-        du = R_inv @ np.asarray(y, float) if ok else np.zeros(qp.H.shape[0])
+        du = R_inv @ np.asarray(y, float) if ok else np.zeros(n)
         return QpSolution(du, _STATUS.get(int(flag), f"exit flag {int(flag)}"), bool(ok),
                           int(info.get("iterations", 0)))
 
