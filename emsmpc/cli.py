@@ -312,13 +312,12 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
     if controller == "nmpc":
         if qp is not None:
             raise ConfigError("--qp is for --controller rti; nmpc takes --solver")
-        from emsmpc.controllers.nmpc import NmpcController
-        from emsmpc.ocp.solvers import solver_options
+        from emsmpc.controllers.nmpc import NmpcController, solver_for
 
         name = solver or SIMULATE_DEFAULTS["solver"]
-        if name is None:  # fatrop for multiple shooting, Ipopt for collocation
+        if name is None:  # Gauss-Newton SQP on the RTI QP (nmpc.default_solver)
             return NmpcController(problem, sensor_std=sensor_std, delay_s=delay_s, **extra)
-        return NmpcController(problem, solver=solver_options(name, expand=True),
+        return NmpcController(problem, solver=solver_for(name),
                               sensor_std=sensor_std, delay_s=delay_s, **extra)
     raise ConfigError(f"--controller must be one of ['nmpc', 'rti'], got {controller!r}")
 
@@ -1026,9 +1025,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--qp", metavar="daqp|osqp|NAME",
                    help="rti's QP solver: daqp (the QP condensed onto the controls), osqp, "
                    f"hpipm or an installed qpsolvers backend (default: {d['qp']})")
-    s.add_argument("--solver", choices=["ipopt", "fatrop", "sqp"],
-                   help="nmpc's NLP solver, expanded to SX (default: fatrop for multiple "
-                   "shooting, K1; ipopt for collocation, L5: fatrop did not converge there)")
+    s.add_argument("--solver", choices=["gn", "ipopt", "fatrop", "sqp"],
+                   help="nmpc's solver: gn, Gauss-Newton SQP on the RTI QP (the default: "
+                   "K1 ~8 ms per step, L5 ~60 ms), or an NLP solver expanded to SX")
     s.add_argument("--noise", default=d["noise"], choices=["nominal", "imu"],
                    help="sensor case: nominal 0.5 deg / 5 deg/s; imu 3 deg, a drifting "
                    "bias up to 3 deg and a 25 ms plant delay (default: %(default)s)")

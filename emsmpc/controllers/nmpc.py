@@ -20,9 +20,9 @@ from emsmpc.controllers.receding import (
 )
 from emsmpc.errors import parse_choice
 from emsmpc.ocp.problems import Problem
-from emsmpc.ocp.solvers import FatropOptions, IpoptOptions, NlpSolver, SolverOptions
+from emsmpc.ocp.qp.sqp import GaussNewtonOptions, GaussNewtonSqp
+from emsmpc.ocp.solvers import IpoptOptions, NlpSolver, SolverOptions, solver_options
 from emsmpc.ocp.transcription import (
-    Scheme,
     Transcription,
     TranscriptionOptions,
     controller_transcription,
@@ -30,24 +30,33 @@ from emsmpc.ocp.transcription import (
 )
 
 
-def default_solver(tr: Transcription) -> SolverOptions:
+def default_solver(tr: Transcription) -> GaussNewtonOptions:
     """The NMPC's NLP solver when none is given, by measurement (benchmarks/mpc_step.py,
-    closed loop): fatrop for multiple shooting (K1: 23 ms per step against Ipopt's 26);
-    Ipopt for collocation (L5: 565 ms per step, 26 iterations, where fatrop did not
-    converge in 372 iterations, 12.7 s, from 1 deg off the start, and took 20.7 s per
-    closed-loop step). Both expanded to SX."""
-    if tr.options.scheme is Scheme.COLLOCATION:
-        return IpoptOptions(expand=True)
-    return FatropOptions(expand=True)
+    closed loop, one run): Gauss-Newton SQP on the RTI QP, converged to a step of 1e-6,
+    for both schemes: K1 about 7-9 ms per step against fatrop's 22-30 (Ipopt 26); L5
+    about 50-70 ms against Ipopt's 565 (fatrop did not converge on L5's collocation: 372
+    iterations, 12.7 s from 1 deg off the start). ``solver_for("fatrop")`` and
+    ``solver_for("ipopt")`` give the interior-point solvers, which need no warm start."""
+    return GaussNewtonOptions()
+
+
+def solver_for(name: str) -> SolverOptions | GaussNewtonOptions:
+    """The NMPC's solver options by name: "gn" (:class:`GaussNewtonOptions`), or
+    "ipopt", "fatrop", "sqp" (CasADi's, expanded to SX)."""
+    if name == "gn":
+        return GaussNewtonOptions()
+    return solver_options(name, expand=True)
 
 
 class NmpcController(RecedingHorizonController):
-    """Converged NMPC with Ipopt, fatrop or sqpmethod (see :mod:`emsmpc.ocp.solvers`).
+    """Converged NMPC with Ipopt, fatrop or sqpmethod (see :mod:`emsmpc.ocp.solvers`),
+    or Gauss-Newton SQP on the real-time iteration's QP (:mod:`emsmpc.ocp.qp.sqp`).
 
     Args:
         problem: the reference problem; its settings give N, dt and the weights.
-        solver: solver options (default :func:`default_solver`: fatrop for multiple
-            shooting, Ipopt for collocation).
+        solver: :class:`~emsmpc.ocp.qp.sqp.GaussNewtonOptions` (the default,
+            :func:`default_solver`) or the options of an NLP solver (Ipopt, fatrop,
+            sqpmethod: :func:`solver_for`).
         transcription: default :func:`controller_transcription` (scheme by measured stiffness).
         drive: what the NLP plans (:class:`~emsmpc.controllers.receding.Drive`).
         **kwargs: estimator, sensor_std, safety, deadline_s, offset_free (see the base
@@ -59,7 +68,7 @@ class NmpcController(RecedingHorizonController):
     def __init__(
         self,
         problem: Problem,
-        solver: SolverOptions | None = None,
+        solver: SolverOptions | GaussNewtonOptions | None = None,
         transcription: TranscriptionOptions | None = None,
         drive: Drive | str = Drive.RECRUITMENT,
         **kwargs: Any,
@@ -70,7 +79,17 @@ class NmpcController(RecedingHorizonController):
         self.transcription = transcribe(
             plan_problem, problem.N, transcription or controller_transcription(plan_problem)
         )
-        self.solver = NlpSolver(self.transcription, solver or default_solver(self.transcription))
+        self.solver: NlpSolver | GaussNewtonSqp
+        self._init_solver: NlpSolver | None = None
+        solver = solver or default_solver(self.transcription)
+        if isinstance(solver, GaussNewtonOptions):
+            self.solver = GaussNewtonSqp(self.transcription, solver)
+            # Full Gauss-Newton steps need a warm start: the first one is Ipopt's
+            # converged plan at the start state, before the loop (as RTI's).
+            self._init_solver = NlpSolver(self.transcription, IpoptOptions(expand=True,
+                                                                           tol=1e-8))
+        else:
+            self.solver = NlpSolver(self.transcription, solver)
         self.name = f"nmpc-{self.solver.name}"
         super().__init__(problem, drive=drive, **kwargs)
 
@@ -83,6 +102,17 @@ class NmpcController(RecedingHorizonController):
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
         self._lam_w: np.ndarray | None = None
+
+    def _initialise(self, x0: np.ndarray) -> None:
+        if self._init_solver is None:
+            return
+        tr, m = self.transcription, self.problem.model
+        q_ref, qd_ref = self.reference_window(0.0)
+        u0 = np.zeros(m.nu)
+        P = tr.parameters(x0, q_ref, qd_ref, u0, m.p_nominal)
+        res = self._init_solver.solve(P, tr.reference_guess(x0, q_ref, qd_ref, u0))
+        if res.success:
+            self._w, self._lam_g, self._lam_w = res.w, res.lam_g, res.lam_w
 
     def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
         tr = self.transcription

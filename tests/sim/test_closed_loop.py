@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from emsmpc.controllers.base import FallbackReason, Measurement, Status
-from emsmpc.controllers.nmpc import NmpcController
+from emsmpc.controllers.nmpc import NmpcController, solver_for
 from emsmpc.controllers.receding import Plan
 from emsmpc.controllers.rti import RtiController
 from emsmpc.errors import ConfigError
@@ -251,8 +251,10 @@ def test_invalid_controller_settings_raise_clear_errors(make, match):
         make()
 
 
-def test_nmpc_default_solver_is_fatrop_for_shooting_and_ipopt_for_collocation():
-    """By measurement (mpc_step.md): fatrop did not converge on L5's collocation NLP
-    (372 iterations, 20.7 s per closed-loop step) where Ipopt takes 26 (565 ms)."""
-    assert NmpcController(problems.k1(N=3), deadline_s=RELAXED).solver.name == "fatrop"
-    assert NmpcController(problems.l5(N=2), deadline_s=RELAXED).solver.name == "ipopt"
+def test_nmpc_default_solver_is_gauss_newton_sqp_for_both_schemes():
+    """By measurement (mpc_step.md): the SQP on the RTI QP is several times faster per
+    step than fatrop (K1) and Ipopt (L5); the interior-point solvers stay selectable."""
+    assert NmpcController(problems.k1(N=3), deadline_s=RELAXED).solver.name == "gn"
+    assert NmpcController(problems.l5(N=2), deadline_s=RELAXED).solver.name == "gn"
+    ip = NmpcController(problems.k1(N=3), solver=solver_for("ipopt"), deadline_s=RELAXED)
+    assert ip.solver.name == "ipopt" and ip.name == "nmpc-ipopt"

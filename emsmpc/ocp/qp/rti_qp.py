@@ -118,6 +118,9 @@ class RtiQp:
             linearised over the whole horizon.
         linearisation: see :class:`~emsmpc.ocp.qp.linearisation.Linearisation`.
         osqp_settings: OSQP settings overriding the measured defaults (qp="osqp").
+        rom_bounds: keep the range of motion on q_1..N as QP rows (off for RTI, see the
+            module docstring; on for an SQP iterated to convergence from a warm start,
+            :mod:`~emsmpc.ocp.qp.sqp`).
 
     Attributes:
         kept: (n_v,) positions in w of the QP's variables.
@@ -138,6 +141,7 @@ class RtiQp:
         condense: bool = True,
         linearisation: Linearisation | str = Linearisation.COMPILED,
         osqp_settings: dict | None = None,
+        rom_bounds: bool = False,
     ) -> None:
         check_qp_name(qp)
         linearisation = parse_choice(Linearisation, linearisation, "linearisation")
@@ -203,7 +207,8 @@ class RtiQp:
         assert np.array_equal(self._rows[self._init_rows], tr.g_init_idx[: tr.problem.model.nx])
         lbw, ubw = tr.lbw.copy(), tr.ubw.copy()
         m = tr.problem.model
-        lbw[tr.x_idx[: m.nq]], ubw[tr.x_idx[: m.nq]] = -np.inf, np.inf  # no RoM rows
+        if not rom_bounds:
+            lbw[tr.x_idx[: m.nq]], ubw[tr.x_idx[: m.nq]] = -np.inf, np.inf  # no RoM rows
         if tr.xc_idx is not None:
             for j in range(tr.xc_idx.shape[0] // m.nx):
                 rows = tr.xc_idx[j * m.nx : j * m.nx + m.nq]
@@ -313,9 +318,12 @@ class RtiQp:
                     J_values = np.full(self._J_pattern.nnz, np.nan)
         return g, J_values, q, M, S
 
-    def prepare(self, w: np.ndarray, P: np.ndarray) -> PreparedQp:
+    def prepare(self, w: np.ndarray, P: np.ndarray, *, presolve: bool = True) -> PreparedQp:
         """The preparation phase: linearise and condense at w (n_w,) for P, before the
-        measurement (P's x0 may be a placeholder: :meth:`feedback` replaces it)."""
+        measurement (P's x0 may be a placeholder: :meth:`feedback` replaces it). With
+        qp="daqp" and ``presolve``, the QP is also solved at P's x0, so that the
+        feedback starts from that active set (RTI: P's x0 is the predicted state; an SQP
+        iterating at the same x0 skips it and starts from its last active set)."""
         t0 = time.perf_counter()
         g, J_values, q, M, S = self._linearise(w, P)
         x0 = np.asarray(P[self.tr.p_layout["x0"]], float).copy()
@@ -329,9 +337,8 @@ class RtiQp:
                     if not _finite(dense.H, dense.f, dense.A):
                         raise np.linalg.LinAlgError("dense QP not finite")
                     self.backend.load(dense)
-                    # Solved at the predicted state: the feedback starts from its active
-                    # set.
-                    self.backend.solve()
+                    if presolve:
+                        self.backend.solve()
             except np.linalg.LinAlgError:
                 dense = None
                 g = np.full_like(g, np.nan)
