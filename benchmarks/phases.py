@@ -179,7 +179,7 @@ class _Recorder:
 
 def record_qps(problem, duration: float, **kw) -> tuple[list, RtiController]:
     """The QPs an RTI-OSQP closed loop solves over ``duration`` s (reference loop)."""
-    ctrl = RtiController(problem, deadline_s=RELAXED_S, **kw)
+    ctrl = RtiController(problem, qp="osqp", deadline_s=RELAXED_S, **kw)
     qps: list = []
     ctrl.qp_problem.backend = _Recorder(ctrl.qp_problem.backend, qps)
     ctrl.reset(problem.x0)

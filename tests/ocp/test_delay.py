@@ -169,9 +169,9 @@ def test_the_estimator_driven_by_the_delayed_input_follows_the_delayed_plant(k1)
 def test_rti_prepare_then_feedback_is_the_step_with_the_new_state(k1, backend):
     """The real RTI split: the QP prepared before the measurement (a placeholder x0) and
     fed back with the new state gives the same step as the one built with it (OSQP:
-    bit-identical, the same QP data; DAQP: to rounding, its linear term moved by the
-    state's change); a disturbance estimate that changed in between is taken to first
-    order."""
+    bit-identical, the same QP data; DAQP: within its primal tolerance of 1e-6, its
+    linear term moved by the state's change and the solve started from another active
+    set); a disturbance estimate that changed in between is taken to first order."""
     ctrl = RtiController(k1, qp=backend)
     tr, qp, w = ctrl.transcription, ctrl.qp_problem, ctrl._w
     q_ref, qd_ref = ctrl.reference_window(0.0)
@@ -189,7 +189,7 @@ def test_rti_prepare_then_feedback_is_the_step_with_the_new_state(k1, backend):
     split = qp.feedback(qp.prepare(w, P_a), x_b)
     if backend == "osqp":
         assert np.array_equal(direct.dw, split.dw)
-    np.testing.assert_allclose(split.dw, direct.dw, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(split.dw, direct.dw, rtol=0, atol=1e-6)
     qp.reset()
     direct_p = qp.step(w, tr.parameters(x_b, q_ref, qd_ref, u, p_b))
     qp.reset()

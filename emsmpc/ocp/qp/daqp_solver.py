@@ -7,9 +7,20 @@ set. :class:`DaqpDense` splits those two halves across RTI's phases: :meth:`load
 linearisation's Hc and Gamma_a, :mod:`~emsmpc.ocp.qp.dense`) runs before the measurement,
 :meth:`solve` (the linear term and the bounds the measurement moved) after it.
 
+The activation rows are soft constraints (DAQP's quadratic penalty, weight 1e6 on the
+violation): a linearised activation can cross 0 where the nonlinear one cannot (the
+time constant switches at r = a), and with reciprocal bounds forcing a group's r to 0
+such QPs were infeasible, 1 % of K1's samples fell back and the knee's RMSE rose from
+0.53 to 0.70 deg; soft, no sample falls back and the RMSE is OSQP's (0.53 deg), whose
+tolerance of 1e-3 had absorbed the same infeasibility.
+
 Measured on L5's QP (250 controls, 260 activation rows; 150 QPs of a closed loop, 2
-cores): the set-up with a new Hc and Gamma_a 5.6 ms median; a warm-started solve with a
-new linear term 0.8 ms median (27 iterations) from the previous QP's active set.
+cores): DAQP's own set-up with a new Hc and Gamma_a took 5.6-10 ms, the least-distance
+form by LAPACK and BLAS plus DAQP's set-up on it about 2 ms; a warm-started solve 0.7
+ms from the active set of the previous QP, about 1.3 ms (24 iterations, median) from
+the one solved at the predicted state: the disturbance estimate's change between the
+phases moves the active set the most (18 iterations when only it changes, 12 when only
+the state does).
 """
 
 from __future__ import annotations
@@ -22,6 +33,9 @@ from threadpoolctl import ThreadpoolController
 
 from emsmpc.ocp.qp.backends import QpSolution
 from emsmpc.ocp.qp.dense import DenseQp
+
+#: DAQP's constraint type of a soft row.
+SOFT = 8
 
 #: DAQP's value for an absent bound.
 INFINITY = 1e30
@@ -97,7 +111,10 @@ class DaqpDense:
             self._model = self._daqp.Model()
             self._model.settings = self.settings
             self._model_shape = rows.shape
-            flag, _ = self._model.setup(np.eye(rows.shape[1]), f, rows, bu, bl)
+            # The controls' bounds are hard; the activation rows soft (module docstring).
+            sense = np.concatenate([np.zeros(n, np.int32),
+                                    np.full(rows.shape[0] - n, SOFT, np.int32)])
+            flag, _ = self._model.setup(np.eye(rows.shape[1]), f, rows, bu, bl, sense)
         else:
             flag = self._model.update(f=f, A=rows, bupper=bu, blower=bl)
         if flag < 0:
