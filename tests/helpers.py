@@ -96,3 +96,25 @@ def strict_json(path: Path) -> dict:
         raise AssertionError(f"{path.name} holds {name}: not strict JSON")
 
     return json.loads(path.read_text(), parse_constant=no_constant)
+
+
+def planning_transcription(pb):
+    """The planning transcription a receding-horizon controller builds for ``pb``."""
+    from emsmpc.controllers.receding import planning_problem
+    from emsmpc.ocp.transcription import controller_transcription, transcribe
+
+    plan = planning_problem(pb)
+    return transcribe(plan, pb.N, controller_transcription(plan))
+
+
+def linearisation_point(tr, pb, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """(w, P): a linearisation point off the reference, and the parameters of a later
+    sample (start state, reference window from 0.3 s, previous recruitment 0.1)."""
+    rng = np.random.default_rng(seed)
+    t = 0.3 + pb.dt * np.arange(pb.N + 1)
+    q_ref, qd_ref, _ = pb.reference(t)
+    w0 = tr.reference_guess(pb.x0, q_ref, qd_ref, np.full(pb.model.nu, 0.2))
+    w = np.clip(w0 + 0.05 * rng.normal(size=tr.n_w), tr.lbw, tr.ubw)
+    P = tr.parameters(pb.x0 + 0.01, q_ref, qd_ref, np.full(pb.model.nu, 0.1),
+                      pb.model.p_nominal)
+    return w, P

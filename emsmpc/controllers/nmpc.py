@@ -104,13 +104,10 @@ class NmpcController(RecedingHorizonController):
         self._lam_w: np.ndarray | None = None
 
     def _initialise(self, x0: np.ndarray) -> None:
+        """The Gauss-Newton SQP's first warm start: Ipopt's plan at the start state."""
         if self._init_solver is None:
             return
-        tr, m = self.transcription, self.problem.model
-        q_ref, qd_ref = self.reference_window(0.0)
-        u0 = np.zeros(m.nu)
-        P = tr.parameters(x0, q_ref, qd_ref, u0, m.p_nominal)
-        res = self._init_solver.solve(P, tr.reference_guess(x0, q_ref, qd_ref, u0))
+        res, _ = self._converged_start(self._init_solver, x0)
         if res.success:
             self._w, self._lam_g, self._lam_w = res.w, res.lam_g, res.lam_w
 

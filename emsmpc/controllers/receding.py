@@ -336,6 +336,17 @@ class RecedingHorizonController:
     def _initialise(self, x0: np.ndarray) -> None:
         """Prepare the first plan before the loop starts (no deadline applies here)."""
 
+    def _converged_start(self, solver: Any, x0: np.ndarray) -> tuple[Any, np.ndarray]:
+        """(result, P) of the horizon NLP solved by ``solver`` (an NLP solver built on
+        this controller's transcription) at the start state x0 and time 0, from the
+        reference guess: the first plan of the controllers that iterate from a warm
+        start."""
+        tr, m = self.transcription, self.problem.model
+        q_ref, qd_ref = self.reference_window(0.0)
+        u0 = np.zeros(m.nu)
+        P = tr.parameters(x0, q_ref, qd_ref, u0, m.p_nominal)
+        return solver.solve(P, tr.reference_guess(x0, q_ref, qd_ref, u0)), P
+
     def to_drive(self, u: np.ndarray) -> np.ndarray:
         """Stimulation (..., nu) -> the optimiser's controls (r for the recruitment drive)."""
         u = np.asarray(u, dtype=float)

@@ -142,11 +142,7 @@ class RtiController(RecedingHorizonController):
         (Ipopt, no deadline), so the first real-time step linearises along a good
         trajectory. From a cold guess at u = 0 the linearised recruitment has almost no
         slope below threshold and OSQP hit its iteration limit on the first QP."""
-        tr, m = self.transcription, self.problem.model
-        q_ref, qd_ref = self.reference_window(0.0)
-        u0 = np.zeros(m.nu)
-        P = tr.parameters(x0, q_ref, qd_ref, u0, m.p_nominal)
-        res = self._init_solver.solve(P, tr.reference_guess(x0, q_ref, qd_ref, u0))
+        res, P = self._converged_start(self._init_solver, x0)
         if res.success:
             # One untimed QP at the optimum sets OSQP up and warms its iterates (a cold
             # OSQP needed > 1000 iterations on this QP, a warm one ~50).

@@ -8,32 +8,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from helpers import linearisation_point as _point
+from helpers import planning_transcription as _transcription
 
-from emsmpc.controllers.receding import planning_problem
 from emsmpc.controllers.rti import RtiController
 from emsmpc.errors import ConfigError
 from emsmpc.ocp import problems
 from emsmpc.ocp.qp import RtiQp
-from emsmpc.ocp.transcription import controller_transcription, transcribe
 
 TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 400000, "polishing": True}
-
-
-def _transcription(pb):
-    plan = planning_problem(pb)
-    return transcribe(plan, pb.N, controller_transcription(plan))
-
-
-def _point(tr, pb, seed: int = 3):
-    """A linearisation point off the reference, and parameters of a later sample."""
-    rng = np.random.default_rng(seed)
-    t = 0.3 + pb.dt * np.arange(pb.N + 1)
-    q_ref, qd_ref, _ = pb.reference(t)
-    w0 = tr.reference_guess(pb.x0, q_ref, qd_ref, np.full(pb.model.nu, 0.2))
-    w = np.clip(w0 + 0.05 * rng.normal(size=tr.n_w), tr.lbw, tr.ubw)
-    P = tr.parameters(pb.x0 + 0.01, q_ref, qd_ref, np.full(pb.model.nu, 0.1),
-                      pb.model.p_nominal)
-    return w, P
 
 
 def _small(name):
