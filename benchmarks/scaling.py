@@ -3,8 +3,8 @@
 Question: how does the real-time iteration's cost per sample grow with the horizon N and
 with the number of free joints, and where does it cross the 20 ms sample period?
 
-Every case runs ``RtiController(problem, deadline_s=10.0)`` (OSQP, the default
-transcription) in the closed loop of docs/problems.md exactly as
+Every case runs ``RtiController(problem, qp="osqp", deadline_s=10.0)`` (OSQP, the former
+default; default transcription) in the closed loop of docs/problems.md exactly as
 ``benchmarks/mpc_step.py`` does (``closed_loop``: plant 20 % weaker, piecewise
 recruitment, nominal noise, seed 0); the relaxed deadline makes every sample planned, so
 the distribution is the solver's, not the fallbacks'. Series:
@@ -117,7 +117,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         problem = problems.PROBLEMS[case["problem"]](**kw)
     problem_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ctrl = RtiController(problem, deadline_s=RELAXED_S)
+    ctrl = RtiController(problem, qp="osqp", deadline_s=RELAXED_S)
     build_s = time.perf_counter() - t0
     tag = f"{problem.name} N={problem.N}"
 
@@ -526,7 +526,8 @@ def main() -> None:
         "code": code,
         "environment": {**{v: env.get(v) for v in THREAD_VARS}, "cpu_count": os.cpu_count()},
         "settings": {
-            "controller": "RtiController(problem, deadline_s=10.0): OSQP, default transcription",
+            "controller": ("RtiController(problem, qp='osqp', deadline_s=10.0): OSQP, "
+                           "default transcription"),
             "relaxed_deadline_s": RELAXED_S,
             "sample_period_s": SAMPLE_S,
             "seed": SEED,

@@ -24,7 +24,7 @@ def test_scaling_quick(tmp_path):
     assert set(rows) == {("horizon", "K1", 5), ("horizon", "K1", 10), ("size", "L2", 25)}
     for c in rows.values():
         assert "error" not in c, c.get("error")
-        assert c["steps"] == 5 and c["controller"] == "rti-daqp"
+        assert c["steps"] == 5 and c["controller"] == "rti-osqp"
         assert c["imported_snapshot"], c["package_path"]
         numbers = [c[p][q] for p in PHASES for q in QUANTILES]
         numbers += [*c["warmup_step_ms"].values(), c["controller_build_s"],
