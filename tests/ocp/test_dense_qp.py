@@ -42,16 +42,16 @@ def test_expanded_controls_meet_the_stage_qp_and_its_cost(name):
     zero = np.zeros(pb.model.nx)
     offsets = []
     for _ in range(4):
-        du = rng.normal(size=dense.H.shape[0])
+        du = rng.normal(size=dense.n)
         dv = qp._dense.expand(dense, du, zero)
         np.testing.assert_allclose(J @ dv, -prepared.g, rtol=0, atol=1e-10)
         sparse_cost = 0.5 * dv @ H @ dv + prepared.q @ dv
-        dense_cost = 0.5 * du @ dense.H @ du + dense.f @ du
+        dense_cost = 0.5 * du @ dense.hessian() @ du + dense.f @ du
         offsets.append(sparse_cost - dense_cost)
     assert np.ptp(offsets) < 1e-8 * max(1.0, abs(offsets[0]))
     # The general rows are the activation states of x_1..N, moved by du.
     a = pb.model.slices()["a"]
-    du = rng.normal(size=dense.H.shape[0])
+    du = rng.normal(size=dense.n)
     dv, dv0 = qp._dense.expand(dense, du, zero), qp._dense.expand(dense, 0 * du, zero)
     act = qp._x_pos[a, 1:].T.ravel()
     np.testing.assert_allclose(dense.A @ du, dv[act] - dv0[act], rtol=0, atol=1e-10)

@@ -94,7 +94,7 @@ class DaqpDense:
         with qp's linear term and bounds, to the workspace (the preparation phase).
         Raises numpy's LinAlgError when Hc is not positive definite."""
         try:
-            R = sla.cholesky(qp.H, lower=False, check_finite=False)
+            R = sla.cholesky(qp.H_upper, lower=False, check_finite=False)
         except sla.LinAlgError as exc:
             raise np.linalg.LinAlgError(f"dense QP Hessian not positive definite: {exc}") \
                 from None
@@ -102,7 +102,7 @@ class DaqpDense:
         if info != 0:
             raise np.linalg.LinAlgError("dense QP Hessian singular")
         rows = np.vstack([R_inv, sla.blas.dtrmm(1.0, R_inv, qp.A, side=1)])
-        n = qp.H.shape[0]
+        n = qp.n
         self._bu = np.empty(rows.shape[0])
         self._bl = np.empty(rows.shape[0])
         bu, bl = self._bounds(qp.lu, qp.hu, qp.la, qp.ha, n)
@@ -143,7 +143,7 @@ class DaqpDense:
         if qp is None or self._model is None or self._R_inv is None:
             raise RuntimeError("load() a QP first")
         R_inv = self._R_inv
-        n = qp.H.shape[0]
+        n = qp.n
         if f is not None or lu is not None or hu is not None or la is not None or ha is not None:
             bu, bl = self._bounds(qp.lu if lu is None else lu, qp.hu if hu is None else hu,
                                   qp.la if la is None else la, qp.ha if ha is None else ha, n)

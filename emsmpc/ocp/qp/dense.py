@@ -47,7 +47,8 @@ class DenseQp:
     """One step's QP in the controls (module docstring), at the x0 and p it was built with.
 
     Attributes:
-        H: (n, n) Hc, n = N nu (controls stage-major: u_0, u_1, ...).
+        H_upper: (n, n) Hc's upper triangle (the lower is zero), n = N nu (controls
+            stage-major: u_0, u_1, ...); :meth:`hessian` gives the whole matrix.
         f: (n,) fc.
         A: (m, n) Gamma_a, the activation states' rows.
         lu, hu: (n,) bounds of du; la, ha: (m,) of Gamma_a du.
@@ -59,7 +60,7 @@ class DenseQp:
         v0: (nu,) dv_0; gv: (N, nu) the offsets g_vk; dx0: (nx,) x0 - w_x0.
     """
 
-    H: np.ndarray
+    H_upper: np.ndarray
     f: np.ndarray
     A: np.ndarray
     lu: np.ndarray
@@ -77,6 +78,15 @@ class DenseQp:
     v0: np.ndarray
     gv: np.ndarray
     dx0: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.H_upper.shape[0])
+
+    def hessian(self) -> np.ndarray:
+        """(n, n) Hc, the whole symmetric matrix."""
+        U = self.H_upper
+        return U + np.triu(U, 1).T
 
 
 class ControlCondenser:
@@ -159,7 +169,7 @@ class ControlCondenser:
         E_v = sp.vstack([sp.csr_matrix((nu, self.n)),
                          sp.identity(self.n, format="csr")]).tocsr()
         self._E = sp.vstack([E_v, sp.identity(self.n, format="csr")]).tocsr()
-        self._Hc_oo = np.asarray((self._E.T @ self._H_oo @ self._E).todense())
+        self._Hc_oo_upper = np.triu(np.asarray((self._E.T @ self._H_oo @ self._E).todense()))
         self._lu, self._hu = lbw[self._u_cols], ubw[self._u_cols]
         self._o_cols = oc
         self._checked = False
@@ -203,40 +213,41 @@ class ControlCondenser:
         A_k, B_k = AB[:, :, :nx], AB[:, :, nx:]
         c = -g[self._gap_x]  # (N, nx)
         n_p = 0 if gap_sensitivity is None else gap_sensitivity.shape[2]
-        # One forward recursion for every right-hand side: [du (n) | dx0 (nx) | dp | 1].
-        cols = n + nx + n_p + 1
+        # One forward recursion for every right-hand side, columns [dx0 | dp | 1 | du]:
+        # stage k's rows are zero in the columns of u_k, u_k+1, ..., so the product
+        # runs over a prefix that grows by nu per stage (half the work of the full width).
+        m0 = nx + n_p + 1
+        cols = m0 + n
         X = np.zeros((N + 1, nx, cols))
-        X[0, :, n:n + nx] = np.eye(nx)
-        rhs = np.zeros((N, nx, cols))
+        X[0, :, :nx] = np.eye(nx)
         for k in range(N):
-            rhs[k, :, k * nu:(k + 1) * nu] = B_k[k]
-        if n_p:
-            rhs[:, :, n + nx:n + nx + n_p] = -gap_sensitivity  # g_x moves by S dp
-        rhs[:, :, -1] = c
-        for k in range(N):
-            # Stage k's rows are zero in the columns of u_k, u_k+1, ...: skip them.
-            np.matmul(A_k[k], X[k], out=X[k + 1])
-            X[k + 1] += rhs[k]
+            width = m0 + k * nu
+            np.matmul(A_k[k], X[k, :, :width], out=X[k + 1, :, :width])
+            X[k + 1, :, width:width + nu] = B_k[k]
+            if n_p:
+                X[k + 1, :, nx:nx + n_p] -= gap_sensitivity[k]  # g_x moves by S dp
+            X[k + 1, :, m0 - 1] += c[k]
         X = X[1:].reshape(N * nx, cols)
-        Gamma, Phi = X[:, :n], X[:, n:n + nx]
-        Sigma = X[:, n + nx:n + nx + n_p] if n_p else None
+        Phi, Gamma = X[:, :nx], X[:, m0:]
+        Sigma = X[:, nx:nx + n_p] if n_p else None
         dx0 = -g[self._init_x]
-        xc = X[:, -1] + Phi @ dx0  # with the x0 of this g
+        xc = X[:, m0 - 1] + Phi @ dx0  # with the x0 of this g
         v0, gv = self._offset(g)
         e = np.concatenate([v0, -gv.ravel(), np.zeros(n)])  # (v, u) at du = 0
         # Cost: 1/2 (dX' H_xx dX + 2 dX' H_xo o + o' H_oo o + 2 dX' H_x0 dx0 ...) + q' dv.
         Gw = Gamma[self._w_rows]
+        # Only Hc's upper triangle is formed: the Cholesky reads no more.
         if self._sqrt_w is not None:
             Gs = self._sqrt_w[:, None] * Gw
-            Hc = sla.blas.dsyrk(1.0, Gs, trans=1, lower=1)  # Gs' Gs, lower triangle
-            Hc = Hc + np.tril(Hc, -1).T + self._Hc_oo
+            Hc = sla.blas.dsyrk(1.0, Gs, trans=1, lower=0)  # Gs' Gs, upper triangle
         else:
-            Hc = Gw.T @ (self._H_ww @ Gw) + self._Hc_oo
+            Hc = np.triu(Gw.T @ (self._H_ww @ Gw))
+        Hc += self._Hc_oo_upper
         qx, qo = q[self._x_cols], q[self._o_cols]
         # d/d du of the cost at du = 0, and how it moves with dx0 (xc moves by Phi dx0)
         # and with dp (by Sigma dp): Gamma' H_xx [xc Phi Sigma] + Gamma' q_x + E' (...).
-        Xw = X[self._w_rows, n:]  # [Phi Sigma 1] on the weighted rows
-        Xw = np.concatenate([Xw[:, :-1], (xc[self._w_rows])[:, None]], axis=1)
+        Xw = X[self._w_rows, :m0].copy()  # [Phi Sigma xc] on the weighted rows
+        Xw[:, -1] = xc[self._w_rows]
         HXw = (self._sqrt_w**2)[:, None] * Xw if self._sqrt_w is not None else self._H_ww @ Xw
         GH = Gw.T @ HXw  # (n, nx + np + 1)
         f = GH[:, -1] + Gamma.T @ qx + self._Et(qo + self._H_oo @ e)
@@ -244,7 +255,7 @@ class ControlCondenser:
         f_p = GH[:, nx:nx + n_p] if n_p else None
         if self._coupled:
             cross = self._Et(self._H_ox @ Gamma)  # E' H_ox Gamma
-            Hc = Hc + cross + cross.T
+            Hc += np.triu(cross + cross.T)
             f = f + Gamma.T @ (self._H_xo @ e + self._H_x0 @ dx0) + self._Et(
                 self._H_ox @ xc + self._H_o0 @ dx0)
             f_x0 = f_x0 + Gamma.T @ self._H_x0 + self._Et(self._H_ox @ Phi + self._H_o0)
@@ -253,7 +264,7 @@ class ControlCondenser:
         wu, wx = w[self._u_cols], w[self._x_cols]
         a = self._a_rows
         return DenseQp(
-            H=Hc, f=np.asarray(f).ravel(), A=Gamma[a], lu=self._lu - wu, hu=self._hu - wu,
+            H_upper=Hc, f=np.asarray(f).ravel(), A=Gamma[a], lu=self._lu - wu, hu=self._hu - wu,
             la=self._la - wx[a] - xc[a], ha=self._ha - wx[a] - xc[a],
             f_x0=np.asarray(f_x0), f_p=None if f_p is None else np.asarray(f_p),
             a_x0=Phi[a], a_p=None if Sigma is None else Sigma[a], Gamma=Gamma, Phi=Phi,

@@ -334,7 +334,7 @@ class RtiQp:
             try:
                 with one_blas_thread():
                     dense = self._dense.condense(g, J_values, q, w[self.kept], S)
-                    if not _finite(dense.H, dense.f, dense.A):
+                    if not _finite(dense.H_upper, dense.f, dense.A):
                         raise np.linalg.LinAlgError("dense QP not finite")
                     self.backend.load(dense)
                     if presolve:
