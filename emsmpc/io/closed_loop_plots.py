@@ -425,8 +425,9 @@ def solve_times_figure(trace: ClosedLoopTrace) -> Any:
         h_p = hist(ax, prep, histtype="step", lw=1.6, color="tab:green")
         h_f = hist(ax, feed, histtype="step", lw=1.6, color="tab:purple")
         entries = [
-            (h_p[0], f"preparation (linearise), median {np.median(prep):.2f} ms"),
-            (h_f[0], f"feedback (QP), median {np.median(feed):.2f} ms"),
+            (h_p[0], f"preparation (linearise, condense, QP set-up), "
+                     f"median {np.median(prep):.2f} ms"),
+            (h_f[0], f"feedback (QP solve), median {np.median(feed):.2f} ms"),
             (ax.axvline(deadline, color=_DEADLINE, lw=1.6), f"deadline {deadline:g} ms"),
         ]
         for v, colour in ((prep, "tab:green"), (feed, "tab:purple")):
