@@ -16,8 +16,9 @@ which leaves a dense QP in du alone,
 
     min 1/2 du' Hc du + fc' du   s.t.   lu <= du <= hu,   la <= Gamma_a du <= ha,
 
-with the activation states' bounds as the general rows (Gamma_a: their rows of Gamma)
-and the controls' own bounds as simple bounds. The bounds of v_{k+1} are those of u_k
+with the bounded states as the general rows (Gamma_a: their rows of Gamma; the
+activations, and the range of motion when the QP keeps it) and the controls' own bounds
+as simple bounds. The bounds of v_{k+1} are those of u_k
 (the equality makes them the same variable), so they are not repeated.
 
 Hc, Gamma_a and the constant parts of fc and of the bounds depend only on the
@@ -102,11 +103,13 @@ class ControlCondenser:
         gap_x_rows: (N, nx), gap_v_rows (N, nu): the rows x_{k+1} - ..., v_{k+1} - u_k.
         lbw, ubw: (n_v,) the kept variables' bounds (inf where there is none).
 
+    Every state of x_1..N with a finite bound becomes a general row (the activations;
+    the range of motion too when the QP keeps it); x_0's bounds are not rows, x_0 is the
+    measurement.
+
     Raises:
         ConfigError: the pattern is not that of a multiple-shooting QP (a gap row that
-            touches other stages, a cost coupling x with another stage's x), or a
-            bounded state other than the activations' kind (finite bounds on x_0 are
-            ignored: x_0 is the measurement).
+            touches variables outside its own and the next stage).
     """
 
     def __init__(self, H: sp.spmatrix, J_pattern: sp.csc_matrix, x_pos: np.ndarray,
@@ -152,7 +155,6 @@ class ControlCondenser:
         self._H_oo = H[oc][:, oc].tocsr()
         self._H_x0 = H[xc_][:, self._x0_cols].tocsr()  # dx_1..N with dx_0
         self._H_o0 = H[oc][:, self._x0_cols].tocsr()
-        self._H_00 = H[self._x0_cols][:, self._x0_cols].toarray()
         # Only the weighted rows of dX enter Gamma' H_xx Gamma; a diagonal weight (the
         # tracking costs) makes it one symmetric rank-k product of the scaled rows.
         self._w_rows = np.flatnonzero(np.diff(self._H_xx.indptr) > 0)

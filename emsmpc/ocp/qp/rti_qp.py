@@ -12,6 +12,11 @@ transcription; each :meth:`RtiQp.step` at a linearisation point w and parameters
 * (feedback) solves the QP with a backend (:mod:`emsmpc.ocp.qp.backends`) and returns
   the step dw of the full decision vector.
 
+With qp="daqp" (the default) the preparation goes further: the QP is condensed onto the
+controls (:mod:`emsmpc.ocp.qp.dense`), factored for DAQP and solved once at the
+predicted state (:mod:`emsmpc.ocp.qp.daqp_solver`); the feedback only moves its linear
+term and bounds and continues from that active set.
+
 The new state estimate enters only the initial-state rows x_0 - x0, which are linear in
 x0, so linearising before or after the measurement gives the same QP: :meth:`RtiQp.prepare`
 runs before the measurement (the real RTI split: after the previous command went out),
@@ -23,7 +28,9 @@ over the kept variables v (all of w but the collocation states, when condensed).
 Bounds the QP leaves out: the range of motion on q. In a full-step linearised QP they
 make it infeasible whenever the linear prediction crosses them for every u (measured on
 K1 from a cold start); a controller enforces the RoM instead (the reference check before
-a run, the NMPC's hard bounds, and the safety layer's RoM guard on every output).
+a run, the NMPC's hard bounds, and the safety layer's RoM guard on every output). An
+SQP iterated to convergence from a warm start keeps them (``rom_bounds=True``,
+:mod:`~emsmpc.ocp.qp.sqp`).
 Activation bounds stay: without them the tangent of the recruitment curve lets the
 prediction use negative activation (measured: RMSE 7 deg instead of ~1).
 """
