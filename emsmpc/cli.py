@@ -1027,7 +1027,7 @@ def build_parser() -> argparse.ArgumentParser:
                    f"hpipm or an installed qpsolvers backend (default: {d['qp']})")
     s.add_argument("--solver", choices=["gn", "ipopt", "fatrop", "sqp"],
                    help="nmpc's solver: gn, Gauss-Newton SQP on the RTI QP (the default: "
-                   "K1 ~8 ms per step, L5 ~60 ms), or an NLP solver expanded to SX")
+                   "K1 ~13 ms per step, L5 ~80 ms), or an NLP solver expanded to SX")
     s.add_argument("--noise", default=d["noise"], choices=["nominal", "imu"],
                    help="sensor case: nominal 0.5 deg / 5 deg/s; imu 3 deg, a drifting "
                    "bias up to 3 deg and a 25 ms plant delay (default: %(default)s)")

@@ -85,8 +85,8 @@ from emsmpc.ocp.problems import Problem
 
 JACOBIAN_MODES = ("auto", "exact", "averaged")
 
-#: s, a transition slower than this in CasADi's VM is compiled to C (K1's takes about
-#: 0.1 ms, L5's 1.3 ms).
+#: s, a transition slower than this in CasADi's VM is compiled to C (L5's took 1.3 ms;
+#: K1's stays below it and in the VM).
 COMPILE_ABOVE_S = 4e-4
 #: Sensor noise (deg on q, deg/s on qd) the estimator assumes unless told otherwise: the
 #: nominal case of the closed-loop test (reference problems: 0.5 deg, 5 deg/s).

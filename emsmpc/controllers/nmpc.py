@@ -33,9 +33,9 @@ from emsmpc.ocp.transcription import (
 def default_solver(tr: Transcription) -> GaussNewtonOptions:
     """The NMPC's NLP solver when none is given, by measurement (benchmarks/mpc_step.py,
     closed loop, one run): Gauss-Newton SQP on the RTI QP, converged to a step of 1e-6,
-    for both schemes: K1 about 7-9 ms per step against fatrop's 22-30 (Ipopt 26); L5
-    about 50-70 ms against Ipopt's 565 (fatrop did not converge on L5's collocation: 372
-    iterations, 12.7 s from 1 deg off the start). ``solver_for("fatrop")`` and
+    for both schemes: K1 12.5 ms per step (median) against fatrop's 29.1 and Ipopt's
+    41.7; L5 78.8 ms against Ipopt's 558 (fatrop did not converge on L5's collocation:
+    372 iterations, 12.7 s from 1 deg off the start). ``solver_for("fatrop")`` and
     ``solver_for("ipopt")`` give the interior-point solvers, which need no warm start."""
     return GaussNewtonOptions()
 

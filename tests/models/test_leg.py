@@ -320,3 +320,9 @@ def test_the_direct_variant_is_the_identity_and_bad_values_are_clipped(k1_model)
     np.testing.assert_array_equal(m.stimulation_for(v), v)
     np.testing.assert_array_equal(k1_model.recruited(np.array([np.nan, 2.0])),
                                   k1_model.recruited(np.array([0.0, 1.0])))
+    # NaN and -inf read as 0, +inf as 1, on the output map too (what leaves the toolbox).
+    bad = np.array([[np.nan, np.inf], [-np.inf, -0.5]])
+    good = np.array([[0.0, 1.0], [0.0, 0.0]])
+    np.testing.assert_array_equal(m.stimulation_for(bad), good)
+    np.testing.assert_array_equal(k1_model.stimulation_for(bad), k1_model.stimulation_for(good))
+    np.testing.assert_array_equal(k1_model.recruited(bad), k1_model.recruited(good))

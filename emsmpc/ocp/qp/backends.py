@@ -31,8 +31,9 @@ from emsmpc.errors import ConfigError
 
 #: RTI's QP solver unless told otherwise: DAQP on the QP condensed onto the controls,
 #: set up in the preparation phase (:mod:`emsmpc.ocp.qp.daqp_solver`). Measured in one
-#: closed-loop run each (3 s, 2 cores): L5 step 1.6-1.8 ms median against OSQP's 7.1, K1
-#: 0.34-0.38 ms against 0.85-0.90, the same RMSE to 0.001 deg.
+#: run (benchmarks/mpc_step.py, 10 s closed loops, 2 cores): L5 step 1.66 ms median
+#: against OSQP's 6.86, K1 0.22 against 0.64, the same RMSE to 0.01 deg; the preparation
+#: costs more (L5 10.7 against 3.6 ms).
 DEFAULT_QP = "daqp"
 
 #: Largest primal residual of an OSQP iterate stopped at its iteration limit that is

@@ -224,6 +224,16 @@ class StageCondenser:
         """(N, nx) where each stage's gap rows x_{k+1} - x_end sit in the condensed g."""
         return self._c_gap_x
 
+    @property
+    def rate_rows_c(self) -> np.ndarray:
+        """(N, nu) where each stage's rows v_{k+1} - u_k sit in the condensed g."""
+        return self._c_gap_v
+
+    @property
+    def init_rows_c(self) -> np.ndarray:
+        """(nx + nu,) where the rows x_0 - x0, v_0 - u_prev sit in the condensed g."""
+        return self._c_init
+
     def collocation_step(self, M: np.ndarray, dxu: np.ndarray) -> np.ndarray:
         """dz (N, nz) from M of :meth:`condense` and dxu (N, nx + nu) per stage."""
         return -(M[:, :, 0] + np.einsum("kij,kj->ki", M[:, :, 1:], dxu))

@@ -81,6 +81,7 @@ class DaqpDense:
         self._daqp = daqp
         self.settings = {**DAQP_SETTINGS, **(settings or {})}
         self._model = None
+        self._model_shape: tuple[int, int] | None = None
         self._R_inv: np.ndarray | None = None
         self.loaded: DenseQp | None = None
 

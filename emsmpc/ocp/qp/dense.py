@@ -189,8 +189,8 @@ class ControlCondenser:
         return self._u_cols
 
     def _Et(self, r: np.ndarray) -> np.ndarray:
-        """E' r for r on (v, u) (rows): v_{k+1} and u_k are both du_k; v_0 is fixed."""
-        r = np.asarray(r.todense()) if sp.issparse(r) else r
+        """E' r for r (an array) on (v, u) (rows): v_{k+1} and u_k are both du_k; v_0 is
+        fixed."""
         nv = self.nu * (self.N + 1)
         return r[self.nu:nv] + r[nv:]
 

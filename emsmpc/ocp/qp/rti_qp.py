@@ -236,7 +236,7 @@ class RtiQp:
             cond = self._condenser
             self._dense = ControlCondenser(
                 H_kept, J_pattern, self._x_pos, np.searchsorted(self.kept, tr.v_idx),
-                self._u_pos, cond._c_init, cond._c_gap_x, cond._c_gap_v,
+                self._u_pos, cond.init_rows_c, cond.gap_rows_c, cond.rate_rows_c,
                 self._lbw, self._ubw)
             self.backend = DaqpDense()
         elif qp == "osqp":
