@@ -1,5 +1,5 @@
-"""Data flows one way: models -> ocp -> sensing -> controllers -> sim / devices -> runtime ->
-io / studies / cli / benchmarks.
+"""Data flows one way: models -> ocp -> sensing -> controllers -> embedded -> sim / devices ->
+runtime -> io / studies / cli / benchmarks (embedded: a controller's step generated as C).
 
 Parses every module's imports and fails on one that points up the chain, and checks that
 each kind of code lives in its layer: the closed-loop scenario in sim, the QP of a
@@ -15,8 +15,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "emsmpc"
 LAYERS = [
-    "errors", "checks", "codegen", "models", "ocp", "sensing", "controllers", "sim", "devices",
-    "runtime", "io", "studies", "cli",
+    "errors", "checks", "codegen", "models", "ocp", "sensing", "controllers", "embedded", "sim",
+    "devices", "runtime", "io", "studies", "cli",
 ]
 
 

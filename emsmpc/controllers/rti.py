@@ -102,6 +102,12 @@ class RtiController(RecedingHorizonController):
                 "compile_fell_back": qp.compile_fell_back,
                 "compile_time_s": qp.compile_time_s, "qp_variables": qp.n_v}
 
+    @property
+    def trajectory(self) -> np.ndarray | None:
+        """(n_w,) a copy of the decision vector the next preparation shifts (the last
+        solution; after :meth:`reset`, the converged initial plan), or None before it."""
+        return None if self._w is None else self._w.copy()
+
     def _reset_solver(self) -> None:
         self._w: np.ndarray | None = None
         self._prepared: tuple[float, PreparedQp] | None = None

@@ -160,3 +160,15 @@ def test_runtime_loop_quick(tmp_path):
         assert r["steps"] > 0 and r["out_of_profile"] == 0 and r["jitter_ms"]["median"] > 0
     assert data["soak"]["steps"] == 3000 and data["soak"]["out_of_profile"] == 0
     assert (tmp_path / "runtime_loop_quick.md").read_text().startswith("# The real-time runner")
+
+
+def test_c_step_quick(tmp_path):
+    """The C-step benchmark builds K1's step, replays a short loop through the harness
+    and reports both routes' phases; the C step solved every sample and agreed with the
+    Python controller."""
+    data = run_quick("c_step", tmp_path)
+    (r,) = data["problems"]
+    assert r["problem"] == "K1" and r["c_status_ok"] == r["samples"] == 10
+    assert r["u_diff_max"] < 1e-4
+    assert r["c_feedback_ms"]["median"] > 0 and r["python_feedback_ms"]["median"] > 0
+    assert (tmp_path / "c_step_quick.png").stat().st_size > 1000
