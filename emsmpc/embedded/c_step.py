@@ -22,6 +22,7 @@ import logging
 import os
 import shutil
 import subprocess
+import tempfile
 import time
 from dataclasses import dataclass
 from importlib import resources
@@ -40,6 +41,9 @@ FLAGS: tuple[str, ...] = ("-O2",)
 
 #: The hand-written C of the step, shipped with the package.
 RUNTIME_FILES = ("emsmpc_rti.c", "emsmpc_rti.h", "emsmpc_harness.c")
+
+#: The built library and harness, in the build folder.
+LIBRARY, HARNESS = "libemsmpc_rti.so", "emsmpc_harness"
 
 #: Status codes of emsmpc_rti_feedback (emsmpc_rti.h).
 STATUS = {0: "ok", 1: "fallback: QP failed", 2: "fallback: not prepared", 3: "error",
@@ -113,37 +117,57 @@ def build(fns: StepFunctions, folder: Path | None = None,
     cc = c_compiler()
     if cc is None:
         raise RuntimeError("no C compiler (set CC, or install gcc): the C step needs one")
-    staging = Path(cache_dir()) / f"c_step_staging_{os.getpid()}"
-    shutil.rmtree(staging, ignore_errors=True)
-    write_sources(fns, staging)
-    text = "".join(p.read_text() for p in sorted(staging.iterdir()) if p.is_file())
-    key = hashlib.sha256((text + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
-    target = Path(folder) if folder is not None else Path(cache_dir()) / f"c_step_{key}"
-    lib, harness = target / "libemsmpc_rti.so", target / "emsmpc_harness"
-    if lib.exists() and harness.exists() and (target / "key").read_text() == key:
+    with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+        write_sources(fns, Path(tmp))
+        text = "".join(p.read_text() for p in sorted(Path(tmp).iterdir()) if p.is_file())
+        key = hashlib.sha256((text + " ".join(flags) + ca.__version__).encode()).hexdigest()
+        key = key[:16]
+        target = Path(folder) if folder is not None else Path(cache_dir()) / f"c_step_{key}"
+        if _complete(target, key):
+            return BuiltStep(target, target / LIBRARY, target / HARNESS, 0.0)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        staging = target.parent / f".{target.name}.{os.getpid()}.part"
         shutil.rmtree(staging, ignore_errors=True)
-        return BuiltStep(target, lib, harness, 0.0)
-    target.mkdir(parents=True, exist_ok=True)
-    for p in staging.iterdir():
-        shutil.move(str(p), target / p.name)
-    shutil.rmtree(staging, ignore_errors=True)
-    inc, libdir = casadi_dir() / "include", casadi_dir()
-    common = [*flags, "-I", str(target), "-I", str(inc)]
-    link = ["-L", str(libdir), "-ldaqp", f"-Wl,-rpath,{libdir}", "-lm"]
-    objects = [str(target / f"{name}.o") for name in ("emsmpc_step_gen", "emsmpc_rti")]
-    log.info("compiling the C step in %s (once per machine; seconds to a minute) ...", target)
+        shutil.copytree(tmp, staging)
+    # Compiled in the staging folder, then renamed into place: parallel processes (the
+    # test workers) may build the same step at once, and none may load a half-built one.
     t0 = time.perf_counter()
-    compiles = [[cc, *common, "-fPIC", "-c", str(target / f"{Path(o).stem}.c"), "-o", o]
+    _compile(cc, staging, flags)
+    (staging / "key").write_text(key)
+    if target.exists() and not _complete(target, key):
+        shutil.rmtree(target, ignore_errors=True)  # a stale or broken build
+    try:
+        os.rename(staging, target)
+    except OSError:  # another process finished first: use its build
+        shutil.rmtree(staging, ignore_errors=True)
+        if not _complete(target, key):
+            raise
+    return BuiltStep(target, target / LIBRARY, target / HARNESS, time.perf_counter() - t0)
+
+
+def _complete(folder: Path, key: str) -> bool:
+    """Whether ``folder`` holds a finished build of the sources hashed to ``key``."""
+    stamp = folder / "key"
+    return (stamp.is_file() and stamp.read_text() == key and (folder / LIBRARY).is_file()
+            and (folder / HARNESS).is_file())
+
+
+def _compile(cc: str, folder: Path, flags: tuple[str, ...]) -> None:
+    """The library and the harness from the sources in ``folder``, against DAQP."""
+    inc, libdir = casadi_dir() / "include", casadi_dir()
+    common = [*flags, "-I", str(folder), "-I", str(inc)]
+    link = ["-L", str(libdir), "-ldaqp", f"-Wl,-rpath,{libdir}", "-lm"]
+    objects = [str(folder / f"{name}.o") for name in ("emsmpc_step_gen", "emsmpc_rti")]
+    log.info("compiling the C step in %s (once per machine; seconds to a minute) ...", folder)
+    compiles = [[cc, *common, "-fPIC", "-c", str(folder / f"{Path(o).stem}.c"), "-o", o]
                 for o in objects]
-    for cmd in (*compiles, [cc, "-shared", *objects, "-o", str(lib), *link],
-                [cc, *common, *objects, str(target / "emsmpc_harness.c"), "-o", str(harness),
-                 *link]):
+    for cmd in (*compiles, [cc, "-shared", *objects, "-o", str(folder / LIBRARY), *link],
+                [cc, *common, *objects, str(folder / "emsmpc_harness.c"), "-o",
+                 str(folder / HARNESS), *link]):
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode != 0:
             first = (run.stderr.strip().splitlines() or ["(no output)"])[0]
             raise RuntimeError(f"compiling the C step failed: {first}")
-    (target / "key").write_text(key)
-    return BuiltStep(target, lib, harness, time.perf_counter() - t0)
 
 
 _D = ctypes.POINTER(ctypes.c_double)

@@ -237,9 +237,13 @@ int emsmpc_rti_feedback(emsmpc_rti* s, const double* x_hat, const double* p_hat,
     } else {
       write_bounds(s, s->la_fb, s->ha_fb);
       s->qp.f = s->f_fb;
-      update_ldp(UPDATE_v + UPDATE_d, &s->work);
-      s->work.reuse_ind = 0; /* the right-hand side changed */
-      daqp_solve(&s->res, &s->work);
+      if (update_ldp(UPDATE_v + UPDATE_d, &s->work) < 0) {
+        s->res.exitflag = EXIT_INFEASIBLE; /* bounds crossed: not solved */
+        s->res.iter = 0;
+      } else {
+        s->work.reuse_ind = 0; /* the right-hand side changed */
+        daqp_solve(&s->res, &s->work);
+      }
       s->qp.f = s->f;
       s->iterations = s->res.iter;
       s->exitflag = s->res.exitflag;
