@@ -9,6 +9,10 @@ no BLAS). Reported per problem (all samples after the first):
 - the preparation and feedback phases' wall times of both, min/median/p90/p99/max (ms);
 - the C step's agreement with the Python controller's stimulation (max and p99 of the
   per-sample largest difference, in normalised intensity) and its DAQP iterations;
+- where the C preparation's time goes: the generated stage data (shift, linearisation),
+  the stage QP (collocation elimination by LAPACK, HPIPM's stage blocks), HPIPM's
+  condensing, the least-distance form (LAPACK), DAQP's update, the solve at the
+  predicted state;
 - the C step's compile time (0 when cached) and its source size.
 
 Durations: K1 10 s, L5 5 s; ``--quick``: K1 0.2 s (writes ``c_step_quick.*``).
@@ -26,7 +30,7 @@ from _common import machine_info, quantiles_ms, script_parser, write_results
 
 from emsmpc.controllers.rti import RtiController
 from emsmpc.embedded.c_step import build
-from emsmpc.embedded.replay import Recorder, run_harness
+from emsmpc.embedded.replay import PHASES, Recorder, run_harness
 from emsmpc.embedded.step_functions import StepFunctions
 from emsmpc.ocp import problems
 from emsmpc.sim.closed_loop import closed_loop
@@ -55,6 +59,8 @@ def measure(name: str, duration: float) -> dict:
         "python_feedback_ms": quantiles_ms(trace.feedback_time_s[1:]),
         "c_prep_ms": quantiles_ms(c["prep_s"][1:]),
         "c_feedback_ms": quantiles_ms(c["feedback_s"][1:]),
+        "c_prep_phases_ms": {name: float(1e3 * np.median(c["phases_s"][1:, i]))
+                             for i, name in enumerate(PHASES)},
         "c_iterations_median": float(np.median(c["iterations"][1:])),
         "c_status_ok": int(np.sum(c["status"] == 0)),
         "u_diff_max": float(diff.max()) if diff.size else 0.0,
@@ -86,7 +92,13 @@ def markdown(res: dict, path: Path) -> None:
                      f"{r['u_diff_p99']:.1e} / {r['u_diff_max']:.1e} | "
                      f"{r['compile_time_s']:.1f} | {r['source_kb']:.0f} |")
     lines += ["", "Stimulation differences are in normalised intensity (1 = the device's "
-              "full scale, 130 mA on the RehaStim2 profile)."]
+              "full scale, 130 mA on the RehaStim2 profile).", "",
+              "The C preparation's phases (median, ms):", "",
+              "| phase | " + " | ".join(r["problem"] for r in res["problems"]) + " |",
+              "|---|" + "---|" * len(res["problems"])]
+    for name in PHASES:
+        lines.append(f"| {name} | " + " | ".join(f"{r['c_prep_phases_ms'][name]:.3f}"
+                                                for r in res["problems"]) + " |")
     path.write_text("\n".join(lines) + "\n")
 
 

@@ -17,6 +17,10 @@ import numpy as np
 
 from emsmpc.controllers.rti import RtiController
 
+#: The preparation's phases the harness reports (emsmpc_rti.h), in order.
+PHASES = ("stage data", "stage QP", "condensing", "least-distance form", "DAQP update",
+          "solve at prediction")
+
 
 class Recorder:
     """Records ``ctrl``'s inputs from now on (module docstring).
@@ -75,7 +79,8 @@ def harness_input(rec: Recorder, path: Path, u_last: np.ndarray | None = None) -
 
 def run_harness(harness: Path, rec: Recorder, folder: Path) -> dict[str, np.ndarray]:
     """Run the C harness on ``rec``'s samples: u (S, nu), status (S,), iterations (S,),
-    prep_s and feedback_s (S,) wall times."""
+    prep_s and feedback_s (S,) wall times, and phases_s (S, 6): the preparation's
+    phases (emsmpc_rti.h)."""
     folder = Path(folder)
     n = harness_input(rec, folder / "harness_in.bin")
     run = subprocess.run([str(harness), str(folder / "harness_in.bin"),
@@ -83,10 +88,10 @@ def run_harness(harness: Path, rec: Recorder, folder: Path) -> dict[str, np.ndar
     if run.returncode != 0:
         raise RuntimeError(f"the C harness failed: {run.stderr.strip()}")
     nu = rec.ctrl.problem.model.nu
-    out = np.fromfile(folder / "harness_out.bin").reshape(n, nu + 4)
+    out = np.fromfile(folder / "harness_out.bin").reshape(n, nu + 4 + len(PHASES))
     return {"u": out[:, :nu], "status": out[:, nu].astype(int),
             "iterations": out[:, nu + 1].astype(int), "prep_s": out[:, nu + 2],
-            "feedback_s": out[:, nu + 3]}
+            "feedback_s": out[:, nu + 3], "phases_s": out[:, nu + 4:]}
 
 
-__all__ = ["Recorder", "harness_input", "run_harness"]
+__all__ = ["PHASES", "Recorder", "harness_input", "run_harness"]

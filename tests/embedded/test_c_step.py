@@ -21,12 +21,12 @@ from emsmpc.embedded.c_step import STATUS, CStep, build
 from emsmpc.embedded.replay import Recorder, run_harness
 from emsmpc.embedded.step_functions import StepFunctions
 from emsmpc.errors import ConfigError
-from emsmpc.ocp.problems import k1
+from emsmpc.ocp.problems import k1, l5
 from emsmpc.sim.closed_loop import closed_loop
 
 #: Intensity agreement of the two routes: DAQP's C library in the casadi wheel is an
 #: older release than its Python package, and where a soft activation row is active the
-#: two stop at different slacks (measured: at most 1.7e-5, i.e. 2 uA on a 130 mA scale).
+#: two stop at different slacks.
 U_TOL = 1e-4
 
 
@@ -57,33 +57,54 @@ def replay(built, fns, rec):
     return np.array([u for u, _ in out]), np.array([st for _, st in out])
 
 
-def test_prepare_builds_the_python_qp(k1_problem):
-    """The generated preparation's dense QP equals RtiQp's (numpy and BLAS) at a point
-    off the reference: Hessian, linear term, rows, bounds and their sensitivities."""
-    ctrl = RtiController(k1_problem)
+def qp_step_against_python(problem):
+    """The C step's solution after one prepare and feedback at a point off the reference,
+    and RtiQp's (numpy and BLAS condensing, DAQP's Python interface) at the same point:
+    (C solution, Python solution, scale)."""
+    ctrl = RtiController(problem)
     fns = StepFunctions(ctrl)
+    built = build(fns)
     tr = ctrl.transcription
-    w_sol, P0 = linearisation_point(tr, k1_problem)
+    w_sol, P0 = linearisation_point(tr, problem)
     lay, m, N = tr.p_layout, tr.problem.model, tr.N
     q_ref = P0[lay["q_ref"]].reshape(N + 1, m.nq)
     qd_ref = P0[lay["qd_ref"]].reshape(N + 1, m.nq)
     r_prev, p = P0[lay["u_prev"]], P0[lay["p"]]
-    out = dict(zip(fns.prepare.name_out(),
-                   fns.prepare(w_sol, q_ref.T, qd_ref.T, r_prev, p), strict=True))
     w = np.clip(tr.shift(w_sol)[0], tr.lbw, tr.ubw)
-    P = tr.parameters(tr.unpack(w)[0][0], q_ref, qd_ref, r_prev, p)
-    dense = ctrl.qp_problem.prepare(w, P).dense
-    n, mrows = fns.dims.n, fns.dims.m
-    np.testing.assert_array_equal(np.asarray(out["w"]).ravel(), w)
-    pairs = [("H", dense.hessian()), ("f", dense.f), ("la", dense.la), ("ha", dense.ha),
-             ("lu", dense.lu), ("hu", dense.hu), ("F_x", dense.f_x0), ("F_p", dense.f_p),
-             ("A_x", dense.a_x0)]
-    for name, ref in pairs:
-        got = np.asarray(out[name].full()).reshape(np.shape(ref))
-        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max(),
-                                   err_msg=name)
-    A = np.asarray(out["A"].full()).reshape(n, mrows).T  # DAQP's row-major (m, n)
-    np.testing.assert_allclose(A, dense.A, atol=1e-12)
+    x0 = tr.unpack(w)[0][0]
+    rng = np.random.default_rng(5)
+    x_hat = np.clip(x0 + 0.01 * rng.standard_normal(m.nx), problem.x_min, problem.x_max)
+    p_hat = p + 0.01 * rng.standard_normal(p.size)
+    qp = ctrl.qp_problem
+    qp.reset()
+    step = qp.feedback(qp.prepare(w, tr.parameters(x0, q_ref, qd_ref, r_prev, p)), x_hat,
+                       p_hat)
+    u_last = ctrl.to_stimulation(r_prev)  # the C step maps it back to r_prev
+    c = CStep(built, fns.dims, w_sol, u_last)
+    assert c.prepare(q_ref, qd_ref, p) == 0
+    _, status = c.feedback(x_hat, p_hat)
+    assert status == 0 and step.success
+    out = c.solution
+    c.close()
+    return out, w + step.dw, np.abs(w + step.dw).max()
+
+
+def test_c_step_solves_the_python_qp_k1(k1_problem):
+    """Multiple shooting (K1): HPIPM's condensing, LAPACK's least-distance form and
+    DAQP's C library give RtiQp's step on the whole decision vector."""
+    got, ref, scale = qp_step_against_python(k1_problem)
+    np.testing.assert_allclose(got, ref, atol=1e-10 * scale)  # measured 3e-14
+
+
+@pytest.mark.slow
+def test_c_step_solves_the_python_qp_l5():
+    """Collocation (L5: 40 collocation states per interval, eliminated by LAPACK's LU in C,
+    recovered after the solve): the same step as RtiQp's on the whole decision vector, to
+    the soft activation rows' slack: at this point a row is violated (by 8.6e-6 in C,
+    1.3e-6 in Python), where the two DAQP releases' soft penalties differ (measured
+    difference 1.9e-4)."""
+    got, ref, scale = qp_step_against_python(l5())
+    np.testing.assert_allclose(got, ref, atol=5e-4 * scale)
 
 
 def test_c_step_gives_the_python_controllers_stimulation(k1_step):

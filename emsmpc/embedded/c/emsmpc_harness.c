@@ -7,7 +7,8 @@
  * row-major), p (EMSMPC_NP, for the preparation), x_hat (EMSMPC_NX) and p_hat
  * (EMSMPC_NP, for the feedback).
  * OUTPUT (doubles): per sample u (EMSMPC_NU), the status, DAQP's iterations, the
- * preparation's and the feedback's wall time (s, CLOCK_MONOTONIC).
+ * preparation's and the feedback's wall time (s, CLOCK_MONOTONIC), and the
+ * preparation's phases (EMSMPC_N_PHASES, s; see emsmpc_rti.h).
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -17,7 +18,7 @@
 
 #define REF ((EMSMPC_N + 1) * EMSMPC_NQ)
 #define PER_SAMPLE (2 * REF + EMSMPC_NP + EMSMPC_NX + EMSMPC_NP)
-#define OUT_PER_SAMPLE (EMSMPC_NU + 4)
+#define OUT_PER_SAMPLE (EMSMPC_NU + 4 + EMSMPC_N_PHASES)
 
 static double now(void) {
   struct timespec t;
@@ -32,6 +33,7 @@ int main(int argc, char** argv) {
   double count, w_init[EMSMPC_NW], u_last[EMSMPC_NU], sample[PER_SAMPLE];
   double result[OUT_PER_SAMPLE];
   long k, n;
+  int i;
   emsmpc_rti* s;
   if (argc != 3) {
     fprintf(stderr, "usage: %s INPUT OUTPUT\n", argv[0]);
@@ -73,6 +75,7 @@ int main(int argc, char** argv) {
     result[EMSMPC_NU + 1] = emsmpc_rti_iterations(s);
     result[EMSMPC_NU + 2] = t1 - t0;
     result[EMSMPC_NU + 3] = t2 - t1;
+    for (i = 0; i < EMSMPC_N_PHASES; ++i) result[EMSMPC_NU + 4 + i] = emsmpc_rti_phases(s)[i];
     fwrite(result, sizeof(double), OUT_PER_SAMPLE, out);
   }
   emsmpc_rti_free(s);

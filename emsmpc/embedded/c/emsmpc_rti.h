@@ -3,9 +3,9 @@
  * One sample of a 20 ms stimulation period is two calls:
  *
  *   emsmpc_rti_prepare(s, q_ref, qd_ref, p)   after the last command went out: shift the
- *                                             last solution, linearise, condense, factor
- *                                             the QP (DAQP) and solve it at the predicted
- *                                             state;
+ *                                             last solution, linearise, condense (HPIPM),
+ *                                             factor the QP (DAQP) and solve it at the
+ *                                             predicted state;
  *   emsmpc_rti_feedback(s, x_hat, p_hat, u)   when the state estimate arrives: move the
  *                                             QP's linear term and bounds, solve from the
  *                                             prepared active set, write the stimulation.
@@ -17,7 +17,7 @@
  * (EMSMPC_NP), x_hat (EMSMPC_NX), u (EMSMPC_NU).
  *
  * Memory: emsmpc_rti_create allocates everything once (the QP's matrices, CasADi's work
- * vectors, DAQP's workspace); prepare and feedback allocate nothing.
+ * vectors, HPIPM's and DAQP's workspaces); prepare and feedback allocate nothing.
  */
 #ifndef EMSMPC_RTI_H
 #define EMSMPC_RTI_H
@@ -57,6 +57,17 @@ int emsmpc_rti_exitflag(const emsmpc_rti* s);
  * the recruitment before the output map) of the last successful feedback. */
 const double* emsmpc_rti_w(const emsmpc_rti* s);
 const double* emsmpc_rti_r(const emsmpc_rti* s);
+
+/* The decision vector (EMSMPC_NW) the next preparation shifts: after a successful
+ * feedback the linearisation point plus the QP's step, after a failed one the point. */
+const double* emsmpc_rti_solution(const emsmpc_rti* s);
+
+/* The last preparation's phases, s (built with -DEMSMPC_TIMING; zeros otherwise): the
+ * generated stage data (shift, linearisation, cost gradient), the stage QP (collocation
+ * elimination, HPIPM's stage blocks), HPIPM's condensing, the least-distance form
+ * (LAPACK), DAQP's update, and the solve at the predicted state. */
+#define EMSMPC_N_PHASES 6
+const double* emsmpc_rti_phases(const emsmpc_rti* s);
 
 #ifdef __cplusplus
 }

@@ -42,8 +42,11 @@ INFINITY = 1e30
 
 #: DAQP settings: its defaults, with more iterations allowed (a cold start on L5 took up
 #: to 120) and without the proximal term, since Hc is positive definite (the controls'
-#: own weights).
-DAQP_SETTINGS: dict[str, float] = {"iter_limit": 2000, "eps_prox": 0.0}
+#: own weights). The soft rows' rho (penalty 1/rho on the violation) and the pivot
+#: tolerance are DAQP 0.11's defaults, stated because older releases differ (the C step,
+#: :mod:`emsmpc.embedded`, sets the same in the C library of the casadi wheel).
+DAQP_SETTINGS: dict[str, float] = {"iter_limit": 2000, "eps_prox": 0.0, "rho_soft": 1e-6,
+                                   "pivot_tol": 1e-8}
 
 
 _BLAS: list[ThreadpoolController] = []
