@@ -796,6 +796,63 @@ def _emg(args: argparse.Namespace) -> int:
 BENCH_DEFAULT = ("phases", "mpc_step", "scaling", "peers", "headline")
 
 
+def _cstep(args: argparse.Namespace) -> int:
+    """``emsmpc cstep``: the default RTI controller's step as C in --out: the sources, the
+    first linearisation point (w_init.txt), a README.txt, and (unless --sources-only) the
+    library and the timing harness compiled for this machine. Exit code 0, 1 if the
+    compile failed, 2 on bad input."""
+    import shlex
+
+    import numpy as np
+
+    from emsmpc.codegen import c_compiler
+    from emsmpc.controllers.rti import RtiController
+    from emsmpc.embedded import StepFunctions, build, write_sources
+    from emsmpc.embedded.c_step import check_folder, compile_commands
+
+    problem = _build_problem(args.problem, args.subject, args.exercise, args.knee_sign)
+    out = Path(args.out or f"emsmpc-out/cstep-{problem.name.lower()}")
+    try:
+        check_folder(out)  # before the controller's build: bad input costs nothing
+    except FileExistsError as exc:
+        raise ConfigError(f"--out: {exc}") from None
+    print(f"{problem.name}: building the RTI controller and its converged first plan ...",
+          flush=True)
+    ctrl = RtiController(problem)
+    fns = StepFunctions(ctrl)
+    try:
+        if args.sources_only:
+            write_sources(fns, out)
+        else:
+            built = build(fns, out)
+            print(f"compiled in {built.compile_time_s:.1f} s: {built.library}, "
+                  f"{built.harness}")
+    except FileExistsError as exc:
+        raise ConfigError(f"--out: {exc}") from None
+    except RuntimeError as exc:
+        print(f"emsmpc cstep: {exc}", file=sys.stderr)
+        return 1
+    w_init = ctrl.trajectory
+    np.savetxt(out / "w_init.txt", w_init, fmt="%.17g")
+    d = fns.dims
+    cmds = compile_commands(c_compiler() or "cc", Path("."))
+    (out / "README.txt").write_text("\n".join([
+        f"emsmpc's RTI step for {problem.name}, generated as C (docs/embedded.md of emsmpc).",
+        "",
+        f"Sizes: N = {d.N} stages, nx = {d.nx} states, nu = {d.nu} muscle groups, nq = "
+        f"{d.nq} joints, np = {d.np_} model parameters, n_w = {d.n_w} decision variables.",
+        "API: emsmpc_rti.h (create with w_init.txt's values, then prepare and feedback "
+        "every sample).",
+        "w_init.txt: the first linearisation point, the controller's converged plan from "
+        "its start state (one value per line).",
+        "",
+        "Built here with (in this folder; the libraries are the casadi wheel's):",
+        *("  " + shlex.join(c) for c in cmds), ""]))
+    print(f"wrote the C step for {problem.name} to {out} (sizes: N {d.N}, nx {d.nx}, nu "
+          f"{d.nu}, n_w {d.n_w}; see README.txt)")
+    return 0
+
+
 def _benchmarks_dir() -> Path:
     import emsmpc
 
@@ -1217,6 +1274,25 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated time in s (default: %(default)g)")
     _add_subject_and_exercise(dm)
     dm.set_defaults(func=_demo)
+
+    cs = sub.add_parser(
+        "cstep",
+        help="the RTI controller's step as C (no Python): sources, library, timing harness",
+        description="Generates the default RTI controller's step for a problem as C "
+        "(emsmpc_rti.h: emsmpc_rti_prepare and emsmpc_rti_feedback every sample, no "
+        "allocation in the loop) with its first linearisation point (w_init.txt) and, "
+        "unless --sources-only, compiles the library and the timing harness against the "
+        "casadi wheel's HPIPM, BLASFEO, DAQP and LAPACK. Exit code 0, 1 if the compile "
+        "failed, 2 on bad input.",
+    )
+    cs.add_argument("--problem", required=True, metavar="K1|L5", help="the reference problem")
+    _add_subject_and_exercise(cs)
+    cs.add_argument("--out", metavar="DIR",
+                    help="directory for the C step (default: emsmpc-out/cstep-<problem>); "
+                    "it must be new, empty or hold an earlier C step")
+    cs.add_argument("--sources-only", action="store_true",
+                    help="write the sources without compiling them (for another target)")
+    cs.set_defaults(func=_cstep)
 
     b = sub.add_parser(
         "bench",

@@ -51,6 +51,11 @@ RUNTIME_FILES = ("emsmpc_rti.c", "emsmpc_rti.h", "emsmpc_harness.c")
 #: The built library and harness, in the build folder.
 LIBRARY, HARNESS = "libemsmpc_rti.so", "emsmpc_harness"
 
+#: Every file a build writes into its folder (a folder holding others is not replaced).
+_OUTPUTS = {"emsmpc_step_gen.c", "emsmpc_step_gen.h", "emsmpc_dims.h", "emsmpc_data.h",
+            "emsmpc_rti.c", "emsmpc_rti.h", "emsmpc_harness.c", "emsmpc_step_gen.o",
+            "emsmpc_rti.o", LIBRARY, HARNESS, "key", "w_init.txt", "README.txt"}
+
 #: Status codes of emsmpc_rti_feedback (emsmpc_rti.h).
 STATUS = {0: "ok", 1: "fallback: QP failed", 2: "fallback: not prepared", 3: "error",
           4: "fallback: non-finite estimate"}
@@ -115,9 +120,24 @@ def _data_header(fns: StepFunctions) -> str:
     return "\n".join(lines)
 
 
-def write_sources(fns: StepFunctions, folder: Path) -> list[Path]:
-    """Write the C step of ``fns`` into ``folder`` (created); returns the files."""
+def check_folder(folder: Path) -> None:
+    """Raise FileExistsError when ``folder`` holds files other than a C step's (a C step
+    is only written into a new or empty folder, or over an earlier C step)."""
     folder = Path(folder)
+    if folder.exists() and any(p.name not in _OUTPUTS for p in folder.iterdir()):
+        raise FileExistsError(f"{folder} exists and holds other files: choose an empty or "
+                              "new folder for the C step")
+
+
+def write_sources(fns: StepFunctions, folder: Path) -> list[Path]:
+    """Write the C step of ``fns`` into ``folder`` (created; a C step written there before
+    is replaced); returns the files.
+
+    Raises:
+        FileExistsError: ``folder`` holds files other than a C step's.
+    """
+    folder = Path(folder)
+    check_folder(folder)
     folder.mkdir(parents=True, exist_ok=True)
     gen = ca.CodeGenerator("emsmpc_step_gen.c", {"with_header": True})
     for f in (fns.stage_data, fns.output, fns.drive):
@@ -144,33 +164,42 @@ class BuiltStep:
 
 def build(fns: StepFunctions, folder: Path | None = None,
           flags: tuple[str, ...] = FLAGS) -> BuiltStep:
-    """Write and compile the C step (cached by a hash of the sources and flags).
+    """Write and compile the C step.
+
+    Without ``folder`` the build is cached (``cache_dir()/c_step_<hash of the sources and
+    flags>``): built once per machine, found again by the next process. With ``folder``
+    the sources are written and compiled there, replacing a C step built there before.
 
     Raises:
         RuntimeError: no C compiler, or the compile failed (its first error line).
+        FileExistsError: ``folder`` exists and holds files other than a C step's.
     """
     cc = c_compiler()
     if cc is None:
         raise RuntimeError("no C compiler (set CC, or install gcc): the C step needs one")
+    t0 = time.perf_counter()
+    if folder is not None:
+        target = Path(folder)
+        write_sources(fns, target)
+        key = _key(target, flags)
+        _compile(cc, target, flags)
+        (target / "key").write_text(key)
+        return BuiltStep(target, target / LIBRARY, target / HARNESS, time.perf_counter() - t0)
     with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
         write_sources(fns, Path(tmp))
-        text = "".join(p.read_text() for p in sorted(Path(tmp).iterdir()) if p.is_file())
-        key = hashlib.sha256((text + " ".join(flags) + ca.__version__).encode()).hexdigest()
-        key = key[:16]
-        target = Path(folder) if folder is not None else Path(cache_dir()) / f"c_step_{key}"
+        key = _key(Path(tmp), flags)
+        target = Path(cache_dir()) / f"c_step_{key}"
         if _complete(target, key):
             return BuiltStep(target, target / LIBRARY, target / HARNESS, 0.0)
-        target.parent.mkdir(parents=True, exist_ok=True)
         staging = target.parent / f".{target.name}.{os.getpid()}.part"
         shutil.rmtree(staging, ignore_errors=True)
         shutil.copytree(tmp, staging)
     # Compiled in the staging folder, then renamed into place: parallel processes (the
     # test workers) may build the same step at once, and none may load a half-built one.
-    t0 = time.perf_counter()
     _compile(cc, staging, flags)
     (staging / "key").write_text(key)
     if target.exists() and not _complete(target, key):
-        shutil.rmtree(target, ignore_errors=True)  # a stale or broken build
+        shutil.rmtree(target, ignore_errors=True)  # a stale or broken cached build
     try:
         os.rename(staging, target)
     except OSError:  # another process finished first: use its build
@@ -180,6 +209,13 @@ def build(fns: StepFunctions, folder: Path | None = None,
     return BuiltStep(target, target / LIBRARY, target / HARNESS, time.perf_counter() - t0)
 
 
+def _key(folder: Path, flags: tuple[str, ...]) -> str:
+    """A hash of the sources in ``folder``, the flags and CasADi's version."""
+    text = "".join(p.read_text() for p in sorted(folder.iterdir())
+                   if p.is_file() and p.suffix in (".c", ".h"))
+    return hashlib.sha256((text + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
+
+
 def _complete(folder: Path, key: str) -> bool:
     """Whether ``folder`` holds a finished build of the sources hashed to ``key``."""
     stamp = folder / "key"
@@ -187,19 +223,25 @@ def _complete(folder: Path, key: str) -> bool:
             and (folder / HARNESS).is_file())
 
 
-def _compile(cc: str, folder: Path, flags: tuple[str, ...]) -> None:
-    """The library and the harness from the sources in ``folder``, against DAQP."""
+def compile_commands(cc: str, folder: Path, flags: tuple[str, ...] = FLAGS) -> list[list[str]]:
+    """The compiler calls that build the library and the harness from the sources in
+    ``folder`` against the casadi wheel's libraries (what :func:`build` runs)."""
     inc, libdir = casadi_dir() / "include", casadi_dir()
     common = [*flags, "-DEMSMPC_TIMING", "-I", str(folder), "-I", str(inc)]
     link = ["-L", str(libdir), "-lhpipm", "-lblasfeo", "-ldaqp", "-lcasadi-tp-openblas",
             f"-Wl,-rpath,{libdir}", "-lm"]
     objects = [str(folder / f"{name}.o") for name in ("emsmpc_step_gen", "emsmpc_rti")]
-    log.info("compiling the C step in %s (once per machine; seconds to a minute) ...", folder)
     compiles = [[cc, *common, "-fPIC", "-c", str(folder / f"{Path(o).stem}.c"), "-o", o]
                 for o in objects]
-    for cmd in (*compiles, [cc, "-shared", *objects, "-o", str(folder / LIBRARY), *link],
-                [cc, *common, *objects, str(folder / "emsmpc_harness.c"), "-o",
-                 str(folder / HARNESS), *link]):
+    return [*compiles, [cc, "-shared", *objects, "-o", str(folder / LIBRARY), *link],
+            [cc, *common, *objects, str(folder / "emsmpc_harness.c"), "-o",
+             str(folder / HARNESS), *link]]
+
+
+def _compile(cc: str, folder: Path, flags: tuple[str, ...]) -> None:
+    """The library and the harness from the sources in ``folder``."""
+    log.info("compiling the C step in %s (once per machine; seconds) ...", folder)
+    for cmd in compile_commands(cc, folder, flags):
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode != 0:
             first = (run.stderr.strip().splitlines() or ["(no output)"])[0]
@@ -296,4 +338,5 @@ class CStep:
         return int(self._lib.emsmpc_rti_exitflag(self._s))
 
 
-__all__ = ["FLAGS", "STATUS", "BuiltStep", "CStep", "build", "casadi_dir", "write_sources"]
+__all__ = ["FLAGS", "STATUS", "BuiltStep", "CStep", "build", "casadi_dir",
+           "check_folder", "compile_commands", "write_sources"]

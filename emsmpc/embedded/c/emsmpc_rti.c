@@ -80,7 +80,7 @@ struct emsmpc_rti {
   double du[EMSMPC_NDU], lam[N_BOUNDS], dx0[EMSMPC_NX], x_in[EMSMPC_NX];
   double r_out[EMSMPC_NU], u_last[EMSMPC_NU], hold_on[EMSMPC_NU], hold_idle[EMSMPC_NU];
   double ds[NS], duk[EMSMPC_NU];
-  int prepared, daqp_ready, iterations, exitflag;
+  int prepared, daqp_ready, casadi_ready, iterations, exitflag;
   double phase_s[EMSMPC_N_PHASES];
   /* HPIPM */
   struct d_ocp_qp_dim dim;
@@ -242,6 +242,7 @@ emsmpc_rti* emsmpc_rti_create(const double* w_init, const double* u_last) {
   s->mem[F_STAGE] = emsmpc_stage_data_checkout();
   s->mem[F_OUTPUT] = emsmpc_output_checkout();
   s->mem[F_DRIVE] = emsmpc_drive_checkout();
+  s->casadi_ready = 1;
   memcpy(s->w_sol, w_init, sizeof(s->w_sol));
   for (k = 0; k < EMSMPC_NU; ++k) s->u_last[k] = u_last ? u_last[k] : 0.0;
   /* The controls' bounds are hard, the activation rows soft (a linearised activation
@@ -269,7 +270,7 @@ void emsmpc_rti_free(emsmpc_rti* s) {
     free_daqp_workspace(&s->work);
     free_daqp_ldp(&s->work);
   }
-  if (s->mem[F_DRIVE] || s->mem[F_OUTPUT] || s->mem[F_STAGE] || s->wk) {
+  if (s->casadi_ready) {
     emsmpc_stage_data_release(s->mem[F_STAGE]);
     emsmpc_output_release(s->mem[F_OUTPUT]);
     emsmpc_drive_release(s->mem[F_DRIVE]);
