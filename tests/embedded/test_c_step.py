@@ -10,6 +10,8 @@ same data at every sample.
 
 from __future__ import annotations
 
+import subprocess
+
 import numpy as np
 import pytest
 from helpers import linearisation_point
@@ -179,3 +181,20 @@ def test_refuses_what_the_generated_step_does_not_cover(k1_problem, kwargs, fiel
     ctrl = RtiController(k1_problem, qp="osqp", **kwargs)
     with pytest.raises(ConfigError, match=field):
         StepFunctions(ctrl)
+
+
+def test_the_hand_written_c_is_warning_free_c99(k1_step):
+    """emsmpc_rti.c and the harness compile as strict C99 with -Wall -Wextra -Werror (the
+    generated headers of a build; the libraries' headers as system headers): a missing
+    prototype, an implicit declaration, an unused variable fail here, not on a target."""
+    _, _, built, _, _ = k1_step
+    from emsmpc.codegen import c_compiler
+    from emsmpc.embedded.c_step import casadi_dir
+
+    for name in ("emsmpc_rti.c", "emsmpc_harness.c"):
+        run = subprocess.run(
+            [c_compiler(), "-std=c99", "-DEMSMPC_TIMING", "-Wall", "-Wextra", "-Werror",
+             "-fsyntax-only", "-I", str(built.folder), "-isystem",
+             str(casadi_dir() / "include"), str(built.folder / name)],
+            capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr

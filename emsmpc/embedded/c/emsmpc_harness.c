@@ -10,6 +10,7 @@
  * preparation's and the feedback's wall time (s, CLOCK_MONOTONIC), and the
  * preparation's phases (EMSMPC_N_PHASES, s; see emsmpc_rti.h).
  */
+#define _POSIX_C_SOURCE 200112L /* clock_gettime under -std=c99 */
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>

@@ -23,6 +23,7 @@
  * set. HPIPM expands the solution onto the stages; the collocation states follow from
  * the elimination's M.
  */
+#define _POSIX_C_SOURCE 200112L /* clock_gettime under -std=c99 */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -45,6 +46,21 @@
 #include "emsmpc_data.h"
 #include "emsmpc_rti.h"
 #include "emsmpc_step_gen.h"
+
+/* LAPACK and BLAS (Fortran interface): the casadi wheel's OpenBLAS. */
+extern void dgetrf_(const int* m, const int* n, double* a, const int* lda, int* ipiv,
+                    int* info);
+extern void dgetrs_(const char* trans, const int* n, const int* nrhs, const double* a,
+                    const int* lda, const int* ipiv, double* b, const int* ldb, int* info);
+extern void dgemm_(const char* ta, const char* tb, const int* m, const int* n, const int* k,
+                   const double* alpha, const double* a, const int* lda, const double* b,
+                   const int* ldb, const double* beta, double* c, const int* ldc);
+extern void dpotrf_(const char* uplo, const int* n, double* a, const int* lda, int* info);
+extern void dtrtri_(const char* uplo, const char* diag, const int* n, double* a,
+                    const int* lda, int* info);
+extern void dtrmm_(const char* side, const char* uplo, const char* transa, const char* diag,
+                   const int* m, const int* n, const double* alpha, const double* a,
+                   const int* lda, double* b, const int* ldb);
 
 #define NS (EMSMPC_NX + EMSMPC_NU)            /* stage state (x_k, v_k) */
 #define NXU (EMSMPC_NX + EMSMPC_NU)
@@ -409,21 +425,6 @@ static void dense_vectors(emsmpc_rti* s) {
     s->bupper[n + i] = clip_inf(s->d_ug[i]);
   }
 }
-
-/* LAPACK and BLAS (Fortran interface): the casadi wheel's OpenBLAS. */
-extern void dgetrf_(const int* m, const int* n, double* a, const int* lda, int* ipiv,
-                    int* info);
-extern void dgetrs_(const char* trans, const int* n, const int* nrhs, const double* a,
-                    const int* lda, const int* ipiv, double* b, const int* ldb, int* info);
-extern void dgemm_(const char* ta, const char* tb, const int* m, const int* n, const int* k,
-                   const double* alpha, const double* a, const int* lda, const double* b,
-                   const int* ldb, const double* beta, double* c, const int* ldc);
-extern void dpotrf_(const char* uplo, const int* n, double* a, const int* lda, int* info);
-extern void dtrtri_(const char* uplo, const char* diag, const int* n, double* a,
-                    const int* lda, int* info);
-extern void dtrmm_(const char* side, const char* uplo, const char* transa, const char* diag,
-                   const int* m, const int* n, const double* alpha, const double* a,
-                   const int* lda, double* b, const int* ldb);
 
 /* The dense QP's matrices into the least-distance rows: H = L L' (Cholesky), R = L', so
  * R^-1 row-major is L^-1 column-major (dtrtri) and C R^-1 = C L^-T (dtrmm). Returns 0,
