@@ -1,9 +1,11 @@
 """A controller's real-time step as generated C, for a target without Python.
 
-:mod:`~emsmpc.embedded.step_functions` builds the RTI step's CasADi Functions (the
-preparation, the feedback, the expansion, the output map) from a controller;
-:mod:`~emsmpc.embedded.c_step` writes them as C with the step's API and a timing
-harness, compiles them against DAQP and calls the library from Python.
+:mod:`~emsmpc.embedded.step_functions` builds, from an RTI controller, the step's
+generated parts (the stage data, the output map and its inverse) and its QP's
+constants; :mod:`~emsmpc.embedded.c_step` writes them with the hand-written C step (the
+API, HPIPM's condensing, LAPACK, DAQP) and a timing harness, compiles them and calls the
+library from Python; :mod:`~emsmpc.embedded.replay` records a Python controller's inputs
+and replays them through the harness.
 """
 
 from emsmpc.embedded.c_step import STATUS, BuiltStep, CStep, build, write_sources

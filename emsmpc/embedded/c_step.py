@@ -275,7 +275,7 @@ class CStep:
         lib.emsmpc_rti_feedback.argtypes = [ctypes.c_void_p, _D, _D, _D]
         for name in ("emsmpc_rti_iterations", "emsmpc_rti_exitflag"):
             getattr(lib, name).argtypes = [ctypes.c_void_p]
-        for name in ("emsmpc_rti_w", "emsmpc_rti_r", "emsmpc_rti_solution"):
+        for name in ("emsmpc_rti_w", "emsmpc_rti_solution"):
             getattr(lib, name).argtypes = [ctypes.c_void_p]
             getattr(lib, name).restype = _D
         self._lib, self.dims = lib, dims

@@ -84,6 +84,7 @@ def qp_step_against_python(problem):
     u_last = ctrl.to_stimulation(r_prev)  # the C step maps it back to r_prev
     c = CStep(built, fns.dims, w_sol, u_last)
     assert c.prepare(q_ref, qd_ref, p) == 0
+    np.testing.assert_array_equal(c.w, w)  # the shifted, clipped linearisation point
     _, status = c.feedback(x_hat, p_hat)
     assert status == 0 and step.success
     out = c.solution

@@ -12,7 +12,8 @@
  *
  * Units: SI and radians (q_ref rad, qd_ref rad/s); u is the normalised stimulation
  * intensity per muscle group in [0, u_cap], within the safety layer's ceiling and rate
- * limit whatever the solver did. Array shapes are the macros of emsmpc_dims.h (generated
+ * limit whatever the solver did (a failed, unprepared or non-finite sample ramps down
+ * and says so in the status). Array shapes are the macros of emsmpc_dims.h (generated
  * for one problem): q_ref and qd_ref row-major (EMSMPC_N + 1, EMSMPC_NQ), p and p_hat
  * (EMSMPC_NP), x_hat (EMSMPC_NX), u (EMSMPC_NU).
  *
