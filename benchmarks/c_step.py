@@ -3,8 +3,11 @@
 For each reference problem the default RTI controller (DAQP) runs the closed loop of
 docs/problems.md (plant 20 % weaker, nominal noise, seed 0, relaxed deadline) in Python,
 its per-sample inputs recorded; the compiled C harness then replays them through the C
-step (the CasADi-generated preparation and feedback around DAQP's C library, no Python,
-no BLAS). Reported per problem (all samples after the first):
+step, no Python. The C step is built twice where the tuned libraries are installed: once
+against the casadi wheel's HPIPM/BLASFEO and OpenBLAS (generic builds), once against the
+tuned ones (acados's HPIPM/BLASFEO for AVX2, scipy-openblas32's OpenBLAS); the harness
+replays the samples through each, alternating. Reported per problem and build (all
+samples after the first):
 
 - the preparation and feedback phases' wall times of both, min/median/p90/p99/max (ms);
 - the C step's agreement with the Python controller's stimulation (max and p99 of the
@@ -30,6 +33,7 @@ from _common import machine_info, quantiles_ms, script_parser, write_results
 
 from emsmpc.controllers.rti import RtiController
 from emsmpc.embedded.c_step import build
+from emsmpc.embedded.libraries import Libraries, libraries
 from emsmpc.embedded.replay import PHASES, Recorder, run_harness
 from emsmpc.embedded.step_functions import StepFunctions
 from emsmpc.ocp import problems
@@ -38,67 +42,120 @@ from emsmpc.sim.closed_loop import closed_loop
 RELAXED_S = 10.0
 
 
+#: How each QP route solves the feedback's QP.
+QP_NAMES = {"daqp": "DAQP on the fully condensed QP (active set prepared at the predicted "
+                    "state)",
+            "hpipm": "HPIPM's Riccati IPM on the QP partially condensed onto 8 blocks "
+                     "(phases after 'condensing' do not apply)"}
+
+#: Harness passes per build, alternating between the builds (the machine's speed drifts
+#: between runs: alternating shares the drift).
+PASSES = 2
+
+
+def builds() -> list[tuple[str, Libraries, str]]:
+    """(label, libraries, QP solver) of every C build measured: the casadi wheel's
+    libraries and the tuned ones where installed and different, each with DAQP and with
+    HPIPM's IPM."""
+    sets = [("casadi", libraries("casadi", "casadi"))]
+    tuned = libraries()
+    if (tuned.hpipm, tuned.lapack) != ("casadi", "casadi"):
+        sets.append(("tuned", tuned))
+    else:
+        print("no tuned libraries installed (pip install -e '.[tuned]', and the acados "
+              "extra for HPIPM/BLASFEO): the C step with the casadi wheel's only")
+    return [(f"{name} {qp}", libs, qp) for name, libs in sets for qp in ("daqp", "hpipm")]
+
+
+def c_results(runs: list[dict], trace_u: np.ndarray) -> dict:
+    """One build's harness passes pooled: timings, phases, iterations, agreement."""
+    cat = {k: np.concatenate([r[k][1:] for r in runs]) for k in ("prep_s", "feedback_s",
+                                                                 "iterations")}
+    phases = np.vstack([r["phases_s"][1:] for r in runs])
+    diff = np.max(np.abs(runs[0]["u"] - trace_u), axis=1)[1:]
+    return {
+        "prep_ms": quantiles_ms(cat["prep_s"]), "feedback_ms": quantiles_ms(cat["feedback_s"]),
+        "prep_phases_ms": {name: float(1e3 * np.median(phases[:, i]))
+                           for i, name in enumerate(PHASES)},
+        "iterations_median": float(np.median(cat["iterations"])),
+        "status_ok": int(np.sum(runs[0]["status"] == 0)),
+        "same_u_every_pass": bool(all(np.array_equal(r["u"], runs[0]["u"]) for r in runs)),
+        "u_diff_max": float(diff.max()) if diff.size else 0.0,
+        "u_diff_p99": float(np.percentile(diff, 99)) if diff.size else 0.0,
+        "u_diff_median": float(np.median(diff)) if diff.size else 0.0,
+        "_times": {"prep": cat["prep_s"].tolist(), "feedback": cat["feedback_s"].tolist()},
+    }
+
+
 def measure(name: str, duration: float) -> dict:
     problem = getattr(problems, name.lower())()
     ctrl = RtiController(problem, deadline_s=RELAXED_S)
     fns = StepFunctions(ctrl)
-    print(f"{name}: building the C step ...", flush=True)
-    built = build(fns)
+    built = {}
+    for label, libs, qp in builds():
+        print(f"{name}: building the C step ({qp}) against {libs.label} ...", flush=True)
+        built[label] = build(fns, libs=libs, qp=qp)
     rec = Recorder(ctrl)
     print(f"{name}: Python closed loop, {duration:g} s ...", flush=True)
     trace = closed_loop(problem, ctrl, duration=duration, seed=0)
+    runs: dict[str, list[dict]] = {label: [] for label in built}
     with tempfile.TemporaryDirectory() as tmp:
-        c = run_harness(built.harness, rec, Path(tmp))
-    diff = np.max(np.abs(c["u"] - trace.u), axis=1)[1:]
-    src = sum(p.stat().st_size for p in built.folder.glob("*.[ch]"))
+        for k in range(PASSES):
+            for label, b in built.items():
+                print(f"{name}: harness pass {k + 1}/{PASSES}, {label} ...", flush=True)
+                runs[label].append(run_harness(b.harness, rec, Path(tmp)))
+    any_build = next(iter(built.values()))
+    src = sum(p.stat().st_size for p in any_build.folder.glob("*.[ch]"))
     return {
         "problem": name, "duration_s": duration, "samples": int(trace.u.shape[0]),
-        "dims": {k: int(v) for k, v in vars(fns.dims).items()},
-        "compile_time_s": built.compile_time_s, "source_kb": src / 1e3,
+        "dims": {k: int(v) for k, v in vars(fns.dims).items()}, "source_kb": src / 1e3,
         "python_prep_ms": quantiles_ms(trace.prep_time_s[1:]),
         "python_feedback_ms": quantiles_ms(trace.feedback_time_s[1:]),
-        "c_prep_ms": quantiles_ms(c["prep_s"][1:]),
-        "c_feedback_ms": quantiles_ms(c["feedback_s"][1:]),
-        "c_prep_phases_ms": {name: float(1e3 * np.median(c["phases_s"][1:, i]))
-                             for i, name in enumerate(PHASES)},
-        "c_iterations_median": float(np.median(c["iterations"][1:])),
-        "c_status_ok": int(np.sum(c["status"] == 0)),
-        "u_diff_max": float(diff.max()) if diff.size else 0.0,
-        "u_diff_p99": float(np.percentile(diff, 99)) if diff.size else 0.0,
-        "u_diff_median": float(np.median(diff)) if diff.size else 0.0,
+        "builds": [{"build": label, "libraries": b.libraries.label, "qp": b.qp,
+                    "compile_time_s": b.compile_time_s, **c_results(runs[label], trace.u)}
+                   for label, b in built.items()],
         "_times": {"python_prep": trace.prep_time_s[1:].tolist(),
-                   "python_feedback": trace.feedback_time_s[1:].tolist(),
-                   "c_prep": c["prep_s"][1:].tolist(), "c_feedback": c["feedback_s"][1:].tolist()},
+                   "python_feedback": trace.feedback_time_s[1:].tolist()},
     }
 
 
 def markdown(res: dict, path: Path) -> None:
+    names = [b["build"] for b in res["problems"][0]["builds"]]
     lines = ["# The RTI step as generated C against the Python step", "",
              f"Machine: {res['machine']['processor']}, casadi {res['machine']['casadi']}; one "
-             "run, the same recorded samples for both (relaxed deadline).", "",
-             "| problem | phase | Python median / p99 (ms) | C median / p99 (ms) |",
-             "|---|---|---|---|"]
+             f"run, the same recorded samples for every route (relaxed deadline); each C "
+             f"build replayed {PASSES} times, alternating, pooled.", "",
+             "C builds:", ""]
+    lines += [f"- **{b['build']}**: QP by {QP_NAMES[b['qp']]}; {b['libraries']}"
+              for b in res["problems"][0]["builds"]]
+    lines += ["", "| problem | phase | Python median / p99 (ms) | "
+              + " | ".join(f"C, {n}: median / p99 (ms)" for n in names) + " |",
+              "|---|---|---|" + "---|" * len(names)]
     for r in res["problems"]:
         for phase in ("prep", "feedback"):
-            py, c = r[f"python_{phase}_ms"], r[f"c_{phase}_ms"]
+            py = r[f"python_{phase}_ms"]
+            cs = [b[f"{phase}_ms"] for b in r["builds"]]
             lines.append(f"| {r['problem']} | {phase} | {py['median']:.3f} / {py['p99']:.3f} | "
-                         f"{c['median']:.3f} / {c['p99']:.3f} |")
-    lines += ["", "| problem | samples | C solved | DAQP iterations (median) | "
-              "stimulation difference median / p99 / max | compile (s) | source (kB) |",
-              "|---|---|---|---|---|---|---|"]
+                         + " | ".join(f"{c['median']:.3f} / {c['p99']:.3f}" for c in cs) + " |")
+    lines += ["", "| problem | C build | samples | solved | QP iterations (median) | "
+              "stimulation difference median / p99 / max | compile (s; 0: cached) | source (kB) |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in res["problems"]:
-        lines.append(f"| {r['problem']} | {r['samples']} | {r['c_status_ok']} | "
-                     f"{r['c_iterations_median']:.0f} | {r['u_diff_median']:.1e} / "
-                     f"{r['u_diff_p99']:.1e} / {r['u_diff_max']:.1e} | "
-                     f"{r['compile_time_s']:.1f} | {r['source_kb']:.0f} |")
-    lines += ["", "Stimulation differences are in normalised intensity (1 = the device's "
-              "full scale, 130 mA on the RehaStim2 profile).", "",
-              "The C preparation's phases (median, ms):", "",
-              "| phase | " + " | ".join(r["problem"] for r in res["problems"]) + " |",
-              "|---|" + "---|" * len(res["problems"])]
+        for b in r["builds"]:
+            lines.append(f"| {r['problem']} | {b['build']} | {r['samples']} | {b['status_ok']} | "
+                         f"{b['iterations_median']:.0f} | {b['u_diff_median']:.1e} / "
+                         f"{b['u_diff_p99']:.1e} / {b['u_diff_max']:.1e} | "
+                         f"{b['compile_time_s']:.1f} | {r['source_kb']:.0f} |")
+    lines += ["", "Stimulation differences (against the Python controller's) are in "
+              "normalised intensity (1 = the device's full scale, 130 mA on the RehaStim2 "
+              "profile).", "", "The C preparation's phases (median, ms):", "",
+              "| phase | " + " | ".join(f"{r['problem']} {n}" for r in res["problems"]
+                                       for n in names) + " |",
+              "|---|" + "---|" * (len(names) * len(res["problems"]))]
     for name in PHASES:
-        lines.append(f"| {name} | " + " | ".join(f"{r['c_prep_phases_ms'][name]:.3f}"
-                                                for r in res["problems"]) + " |")
+        lines.append(f"| {name} | " + " | ".join(f"{b['prep_phases_ms'][name]:.3f}"
+                                                for r in res["problems"]
+                                                for b in r["builds"]) + " |")
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -112,20 +169,32 @@ def plot(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(res["problems"]), figsize=(5 * len(res["problems"]), 3.6),
+    n_box = 2 * (1 + len(res["problems"][0]["builds"]))
+    fig, axes = plt.subplots(1, len(res["problems"]),
+                             figsize=(0.75 * n_box * len(res["problems"]) + 1, 4.2),
                              squeeze=False)
     for ax, r in zip(axes[0], res["problems"], strict=True):
-        t = r["_times"]
-        data = [np.asarray(t[k]) * 1e3 for k in ("python_prep", "c_prep", "python_feedback",
-                                                  "c_feedback")]
+        data, labels = [], []
+        for phase in ("prep", "feedback"):
+            data.append(np.asarray(r["_times"][f"python_{phase}"]) * 1e3)
+            labels.append("Python")
+            for b in r["builds"]:
+                data.append(np.asarray(b["_times"][phase]) * 1e3)
+                libs, qp = b["build"].split()
+                labels.append(f"C {libs}\n{qp.upper()}")
         ax.boxplot(data, showfliers=True, whis=(1, 99))
-        ax.set_xticks([1, 2, 3, 4], ["Python\nprep", "C\nprep", "Python\nfeedback",
-                                     "C\nfeedback"])
+        ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
+        half = len(labels) // 2
+        ax.axvline(half + 0.5, color="0.5", lw=0.8)
+        for x, text in ((0.25, "preparation"), (0.75, "feedback")):
+            ax.text(x, 1.01, text, transform=ax.transAxes, ha="center", va="bottom",
+                    fontsize=9)
         ax.set_yscale("log")
         ax.set_ylabel("wall time per sample (ms)")
-        ax.set_title(f"{r['problem']}: {r['samples']} samples")
+        ax.set_title(f"{r['problem']}: {r['samples']} samples", pad=16)
         ax.grid(True, which="both", axis="y", alpha=0.3)
-    fig.suptitle("RTI step phases, Python vs generated C (whiskers: p1-p99)")
+    fig.suptitle("RTI step phases: Python, and C with DAQP or HPIPM's IPM against the casadi "
+                 "wheel's or tuned libraries (whiskers: p1-p99)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -141,6 +210,8 @@ def main() -> None:
     plot(res, args.out / f"{stem}.png")
     for r in res["problems"]:
         r.pop("_times")
+        for b in r["builds"]:
+            b.pop("_times")
     write_results(res, args.out, "c_step", args.quick, markdown)
 
 

@@ -46,6 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from emsmpc.checks import integer, number
+from emsmpc.embedded.c_step import QP_CHOICES
+from emsmpc.embedded.libraries import HPIPM_CHOICES, LAPACK_CHOICES
 from emsmpc.errors import ConfigError, EmsmpcError, ModelError
 from emsmpc.models import LowerLimb, Posture
 from emsmpc.ocp.qp.backends import DEFAULT_QP
@@ -808,7 +810,10 @@ def _cstep(args: argparse.Namespace) -> int:
     from emsmpc.codegen import c_compiler
     from emsmpc.controllers.rti import RtiController
     from emsmpc.embedded import StepFunctions, build, write_sources
-    from emsmpc.embedded.c_step import check_folder, compile_commands
+    from emsmpc.embedded.c_step import check_folder, compile_commands, qp_choice
+    from emsmpc.embedded.libraries import libraries
+
+    libs = libraries(args.hpipm, args.lapack)  # before the build: names what is missing
 
     problem = _build_problem(args.problem, args.subject, args.exercise, args.knee_sign)
     out = Path(args.out or f"emsmpc-out/cstep-{problem.name.lower()}")
@@ -820,13 +825,14 @@ def _cstep(args: argparse.Namespace) -> int:
           flush=True)
     ctrl = RtiController(problem)
     fns = StepFunctions(ctrl)
+    qp = qp_choice(args.qp, libs, fns.dims)
     try:
         if args.sources_only:
-            write_sources(fns, out)
+            write_sources(fns, out, qp)
         else:
-            built = build(fns, out)
-            print(f"compiled in {built.compile_time_s:.1f} s: {built.library}, "
-                  f"{built.harness}")
+            built = build(fns, out, libs=libs, qp=qp)
+            print(f"compiled in {built.compile_time_s:.1f} s against {libs.label}: "
+                  f"{built.library}, {built.harness}")
     except FileExistsError as exc:
         raise ConfigError(f"--out: {exc}") from None
     except RuntimeError as exc:
@@ -835,7 +841,7 @@ def _cstep(args: argparse.Namespace) -> int:
     w_init = ctrl.trajectory
     np.savetxt(out / "w_init.txt", w_init, fmt="%.17g")
     d = fns.dims
-    cmds = compile_commands(c_compiler() or "cc", Path("."))
+    cmds = compile_commands(c_compiler() or "cc", Path("."), libs=libs)
     (out / "README.txt").write_text("\n".join([
         f"emsmpc's RTI step for {problem.name}, generated as C (docs/embedded.md of emsmpc).",
         "",
@@ -846,7 +852,8 @@ def _cstep(args: argparse.Namespace) -> int:
         "w_init.txt: the first linearisation point, the controller's converged plan from "
         "its start state (one value per line).",
         "",
-        "Built here with (in this folder; the libraries are the casadi wheel's):",
+        f"QP solver: {qp} (emsmpc_dims.h: EMSMPC_QP_HPIPM {int(qp == 'hpipm')}).",
+        f"Built here with (in this folder), against {libs.label}:",
         *("  " + shlex.join(c) for c in cmds), ""]))
     print(f"wrote the C step for {problem.name} to {out} (sizes: N {d.N}, nx {d.nx}, nu "
           f"{d.nu}, n_w {d.n_w}; see README.txt)")
@@ -1281,9 +1288,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Generates the default RTI controller's step for a problem as C "
         "(emsmpc_rti.h: emsmpc_rti_prepare and emsmpc_rti_feedback every sample, no "
         "allocation in the loop) with its first linearisation point (w_init.txt) and, "
-        "unless --sources-only, compiles the library and the timing harness against the "
-        "casadi wheel's HPIPM, BLASFEO, DAQP and LAPACK. Exit code 0, 1 if the compile "
-        "failed, 2 on bad input.",
+        "unless --sources-only, compiles the library and the timing harness against "
+        "HPIPM, BLASFEO, DAQP and LAPACK: the processor-tuned builds where installed "
+        "(acados's HPIPM and BLASFEO, scipy-openblas32's OpenBLAS), else the casadi "
+        "wheel's. Exit code 0, 1 if the compile failed, 2 on bad input.",
     )
     cs.add_argument("--problem", required=True, metavar="K1|L5", help="the reference problem")
     _add_subject_and_exercise(cs)
@@ -1292,6 +1300,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "it must be new, empty or hold an earlier C step")
     cs.add_argument("--sources-only", action="store_true",
                     help="write the sources without compiling them (for another target)")
+    cs.add_argument("--hpipm", default="auto", choices=HPIPM_CHOICES,
+                    help="HPIPM and BLASFEO: acados's (built for AVX2), the casadi wheel's "
+                    "(generic), or auto (acados's where installed and supported; default)")
+    cs.add_argument("--lapack", default="auto", choices=LAPACK_CHOICES,
+                    help="LAPACK and BLAS: scipy-openblas32's OpenBLAS, the casadi wheel's, "
+                    "or auto (scipy-openblas32's where installed; default)")
+    cs.add_argument("--qp", default="auto", choices=QP_CHOICES,
+                    help="the feedback's QP solver: DAQP on the condensed QP, HPIPM's "
+                    "Riccati interior point on the partially condensed one, or auto "
+                    "(HPIPM with acados's BLASFEO on a QP of 100 or more condensed "
+                    "variables, else DAQP; default)")
     cs.set_defaults(func=_cstep)
 
     b = sub.add_parser(

@@ -163,12 +163,24 @@ def test_runtime_loop_quick(tmp_path):
 
 
 def test_c_step_quick(tmp_path):
-    """The C-step benchmark builds K1's step, replays a short loop through the harness
-    and reports both routes' phases; the C step solved every sample and agreed with the
-    Python controller."""
+    """The C-step benchmark builds K1's step against the casadi wheel's libraries and the
+    tuned ones (scipy-openblas32 is in the dev extra), each with DAQP and with HPIPM's
+    IPM, replays a short loop through the harness and reports every route's phases;
+    each C build solved every sample, gave the same stimulation on every pass and agreed
+    with the Python controller."""
+    from emsmpc.embedded.libraries import libraries
+
     data = run_quick("c_step", tmp_path)
     (r,) = data["problems"]
-    assert r["problem"] == "K1" and r["c_status_ok"] == r["samples"] == 10
-    assert r["u_diff_max"] < 1e-4
-    assert r["c_feedback_ms"]["median"] > 0 and r["python_feedback_ms"]["median"] > 0
+    tuned = libraries()
+    sets = ["casadi"] + ([] if (tuned.hpipm, tuned.lapack) == ("casadi", "casadi")
+                         else ["tuned"])
+    want = [f"{name} {qp}" for name in sets for qp in ("daqp", "hpipm")]
+    assert [b["build"] for b in r["builds"]] == want
+    assert r["problem"] == "K1" and r["samples"] == 10
+    for b in r["builds"]:
+        assert b["status_ok"] == r["samples"] and b["same_u_every_pass"]
+        assert b["u_diff_max"] < 1e-4 and b["feedback_ms"]["median"] > 0
+    assert r["python_feedback_ms"]["median"] > 0
+    assert "C, tuned daqp" in (tmp_path / "c_step_quick.md").read_text() or sets == ["casadi"]
     assert (tmp_path / "c_step_quick.png").stat().st_size > 1000

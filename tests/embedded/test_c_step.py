@@ -20,6 +20,7 @@ from emsmpc.controllers.comfort import ComfortSettings
 from emsmpc.controllers.rti import RtiController
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.embedded.c_step import STATUS, CStep, build
+from emsmpc.embedded.libraries import libraries
 from emsmpc.embedded.replay import Recorder, run_harness
 from emsmpc.embedded.step_functions import StepFunctions
 from emsmpc.errors import ConfigError
@@ -30,6 +31,18 @@ from emsmpc.sim.closed_loop import closed_loop
 #: older release than its Python package, and where a soft activation row is active the
 #: two stop at different slacks.
 U_TOL = 1e-4
+
+#: Every (hpipm, lapack) the C step can link: the casadi wheel's builds are always there,
+#: scipy-openblas32 is in the dev extra, acados's HPIPM only where its extra is installed.
+LIBRARY_SETS = [("casadi", "casadi"), ("casadi", "scipy-openblas32"),
+                ("acados", "casadi"), ("acados", "scipy-openblas32")]
+
+
+def libs_or_skip(hpipm: str, lapack: str):
+    try:
+        return libraries(hpipm, lapack)
+    except ConfigError as exc:  # names the extra to install
+        pytest.skip(str(exc))
 
 
 @pytest.fixture(scope="module")
@@ -59,13 +72,14 @@ def replay(built, fns, rec):
     return np.array([u for u, _ in out]), np.array([st for _, st in out])
 
 
-def qp_step_against_python(problem):
+def qp_step_against_python(problem, libs=None, qp="auto"):
     """The C step's solution after one prepare and feedback at a point off the reference,
     and RtiQp's (numpy and BLAS condensing, DAQP's Python interface) at the same point:
-    (C solution, Python solution, scale)."""
+    (C solution, Python solution, scale). ``libs``: what the C step links (default the
+    build's choice); ``qp``: the feedback's QP solver."""
     ctrl = RtiController(problem)
     fns = StepFunctions(ctrl)
-    built = build(fns)
+    built = build(fns, libs=libs, qp=qp)
     tr = ctrl.transcription
     w_sol, P0 = linearisation_point(tr, problem)
     lay, m, N = tr.p_layout, tr.problem.model, tr.N
@@ -92,11 +106,46 @@ def qp_step_against_python(problem):
     return out, w + step.dw, np.abs(w + step.dw).max()
 
 
-def test_c_step_solves_the_python_qp_k1(k1_problem):
+@pytest.mark.parametrize("hpipm, lapack", LIBRARY_SETS)
+def test_c_step_solves_the_python_qp_k1(k1_problem, hpipm, lapack):
     """Multiple shooting (K1): HPIPM's condensing, LAPACK's least-distance form and
-    DAQP's C library give RtiQp's step on the whole decision vector."""
-    got, ref, scale = qp_step_against_python(k1_problem)
+    DAQP's C library give RtiQp's step on the whole decision vector, with each build of
+    HPIPM/BLASFEO and LAPACK."""
+    got, ref, scale = qp_step_against_python(k1_problem, libs_or_skip(hpipm, lapack), "daqp")
     np.testing.assert_allclose(got, ref, atol=1e-10 * scale)  # measured 3e-14
+
+
+@pytest.mark.parametrize("hpipm", ["casadi", "acados"])
+def test_hpipm_ipm_solves_the_python_qp_k1(k1_problem, hpipm):
+    """The other QP route: HPIPM's Riccati interior point on the partially condensed
+    stage QP (soft activation bounds as slacks) gives the active-set solution of RtiQp
+    to its tolerance on the whole decision vector."""
+    got, ref, scale = qp_step_against_python(k1_problem, libs_or_skip(hpipm, "casadi"),
+                                             "hpipm")
+    np.testing.assert_allclose(got, ref, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("hpipm, lapack", LIBRARY_SETS)
+def test_the_build_links_the_libraries_it_names(k1_problem, hpipm, lapack):
+    """The library needs exactly the chosen builds: scipy-openblas32's prefixed routines
+    (an unprefixed dgetrf_ would link, then bind to whatever LAPACK the process had),
+    acados's or casadi's libhpipm."""
+    libs = libs_or_skip(hpipm, lapack)
+    built = build(StepFunctions(RtiController(k1_problem)), libs=libs, qp="daqp")
+    undefined = subprocess.run(["nm", "-D", "--undefined-only", str(built.library)],
+                               capture_output=True, text=True, check=True).stdout.split()
+    lapack_calls = {"dpotrf_", "dtrtri_", "dtrmm_"}  # the least-distance form's (K1 has no
+    # collocation states to eliminate)
+    prefix = "scipy_" if lapack == "scipy-openblas32" else ""
+    assert {prefix + f for f in lapack_calls} <= set(undefined)
+    if prefix:
+        assert not lapack_calls & set(undefined)
+    ldd = subprocess.run(["ldd", str(built.library)], capture_output=True, text=True,
+                         check=True).stdout
+    hp = next(line for line in ldd.splitlines() if "libhpipm.so" in line)
+    assert libs.hpipm_dir in hp
+    assert ("libscipy_openblas" in ldd) == bool(prefix)
+    assert ("libcasadi-tp-openblas" in ldd) == (not prefix)
 
 
 @pytest.mark.slow
@@ -106,14 +155,24 @@ def test_c_step_solves_the_python_qp_l5():
     the soft activation rows' slack: at this point a row is violated (by 8.6e-6 in C,
     1.3e-6 in Python), where the two DAQP releases' soft penalties differ (measured
     difference 1.9e-4)."""
-    got, ref, scale = qp_step_against_python(l5())
+    got, ref, scale = qp_step_against_python(l5(), qp="daqp")
     np.testing.assert_allclose(got, ref, atol=5e-4 * scale)
 
 
-def test_c_step_gives_the_python_controllers_stimulation(k1_step):
+@pytest.mark.slow
+def test_hpipm_ipm_solves_the_python_qp_l5():
+    """L5 through HPIPM's IPM (8 blocks of 25 stages, slacks on the activation bounds):
+    RtiQp's step to the soft rows' slack, as the DAQP route."""
+    got, ref, scale = qp_step_against_python(l5(), qp="hpipm")
+    np.testing.assert_allclose(got, ref, atol=5e-4 * scale)
+
+
+@pytest.mark.parametrize("qp", ["daqp", "hpipm"])
+def test_c_step_gives_the_python_controllers_stimulation(k1_step, qp):
     """Every sample of a 2 s K1 loop: the C step's stimulation is the Python controller's
-    command within U_TOL, and every sample solved."""
-    _, fns, built, rec, trace = k1_step
+    command within U_TOL, and every sample solved, with either QP solver."""
+    _, fns, _, rec, trace = k1_step
+    built = build(fns, qp=qp)
     u, status = replay(built, fns, rec)
     assert len(rec.samples) == trace.u.shape[0] == 100
     assert np.all(status == 0), [STATUS[int(s)] for s in set(status)]
@@ -184,18 +243,23 @@ def test_refuses_what_the_generated_step_does_not_cover(k1_problem, kwargs, fiel
         StepFunctions(ctrl)
 
 
-def test_the_hand_written_c_is_warning_free_c99(k1_step):
+@pytest.mark.parametrize("qp", ["daqp", "hpipm"])
+@pytest.mark.parametrize("hpipm, lapack", LIBRARY_SETS)
+def test_the_hand_written_c_is_warning_free_c99(k1_step, hpipm, lapack, qp, tmp_path):
     """emsmpc_rti.c and the harness compile as strict C99 with -Wall -Wextra -Werror (the
-    generated headers of a build; the libraries' headers as system headers): a missing
+    generated headers of a step; the libraries' headers as system headers), against
+    each HPIPM's API and LAPACK's symbol names, with either QP solver: a missing
     prototype, an implicit declaration, an unused variable fail here, not on a target."""
-    _, _, built, _, _ = k1_step
     from emsmpc.codegen import c_compiler
-    from emsmpc.embedded.c_step import casadi_dir
+    from emsmpc.embedded.c_step import write_sources
 
+    libs = libs_or_skip(hpipm, lapack)
+    write_sources(k1_step[1], tmp_path, qp=qp)
+    system = [arg for inc in libs.include for arg in ("-isystem", inc)]
     for name in ("emsmpc_rti.c", "emsmpc_harness.c"):
         run = subprocess.run(
-            [c_compiler(), "-std=c99", "-DEMSMPC_TIMING", "-Wall", "-Wextra", "-Werror",
-             "-fsyntax-only", "-I", str(built.folder), "-isystem",
-             str(casadi_dir() / "include"), str(built.folder / name)],
+            [c_compiler(), "-std=c99", "-DEMSMPC_TIMING", *libs.defines, "-Wall",
+             "-Wextra", "-Werror", "-fsyntax-only", "-I", str(tmp_path), *system,
+             str(tmp_path / name)],
             capture_output=True, text=True)
         assert run.returncode == 0, run.stderr

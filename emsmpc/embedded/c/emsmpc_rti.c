@@ -9,7 +9,15 @@
  *   dx_{k+1} = A_k dx_k + B_k du_k + S_k dp + c_k,   dv_{k+1} = du_k + (u_k - v_{k+1}),
  *
  * with the cost's constant Hessian blocks (emsmpc_data.h). s_0 is not a variable (the
- * estimate and the previous control): it enters b_0 and r_0. HPIPM condenses this QP
+ * estimate and the previous control): it enters b_0 and r_0. Then one of two routes
+ * (EMSMPC_QP_HPIPM in emsmpc_dims.h):
+ *
+ * HPIPM's interior point (1): HPIPM condenses the stage QP partially onto EMSMPC_N2
+ * blocks (the matrices in the preparation, the right-hand side in the feedback), the
+ * activation bounds soft through slacks, and solves it by its Riccati IPM, warm-started
+ * from the last solution.
+ *
+ * DAQP (0): HPIPM condenses this QP
  * onto the controls (all of it in the preparation; its right-hand side again in the
  * feedback, when dx_0 and dp are known) to the dense QP
  *
@@ -20,8 +28,10 @@
  * plain-loop factorisation 10 ms, BLASFEO's triangular solves in the casadi wheel's
  * generic build 12 ms, LAPACK 4 ms). DAQP is set up once (it allocates there), its rows
  * renormalised in place every preparation, and every solve starts from the last active
- * set. HPIPM expands the solution onto the stages; the collocation states follow from
- * the elimination's M.
+ * set.
+ *
+ * Either way HPIPM expands the solution onto the stages; the collocation states follow
+ * from the elimination's M.
  */
 #define _POSIX_C_SOURCE 200112L /* clock_gettime under -std=c99 */
 #include <math.h>
@@ -31,6 +41,18 @@
 #include <time.h>
 #endif
 
+#include "emsmpc_data.h"
+#include "emsmpc_rti.h"
+#include "emsmpc_step_gen.h"
+
+#include <blasfeo_d_aux.h>
+#include <hpipm_d_ocp_qp.h>
+#include <hpipm_d_ocp_qp_dim.h>
+#include <hpipm_d_ocp_qp_sol.h>
+#if EMSMPC_QP_HPIPM
+#include <hpipm_d_ocp_qp_ipm.h>
+#include <hpipm_d_part_cond.h>
+#else
 #include <daqp/api.h>
 #include <daqp/auxiliary.h>
 #include <daqp/daqp.h>
@@ -39,15 +61,24 @@
 #include <hpipm_d_dense_qp.h>
 #include <hpipm_d_dense_qp_dim.h>
 #include <hpipm_d_dense_qp_sol.h>
-#include <hpipm_d_ocp_qp.h>
-#include <hpipm_d_ocp_qp_dim.h>
-#include <hpipm_d_ocp_qp_sol.h>
+#endif
 
-#include "emsmpc_data.h"
-#include "emsmpc_rti.h"
-#include "emsmpc_step_gen.h"
-
-/* LAPACK and BLAS (Fortran interface): the casadi wheel's OpenBLAS. */
+/* LAPACK and BLAS (Fortran interface). BLAS_SYMBOL_PREFIX is the prefix of the library's
+ * symbols: empty for the casadi wheel's OpenBLAS or a system LAPACK, scipy_ for the
+ * scipy-openblas32 package's OpenBLAS (the build passes it; emsmpc.embedded.c_step). */
+#ifndef BLAS_SYMBOL_PREFIX
+#define BLAS_SYMBOL_PREFIX
+#endif
+#define EMSMPC_CAT2(a, b) a##b
+#define EMSMPC_CAT(a, b) EMSMPC_CAT2(a, b)
+#define EMSMPC_F77(name) EMSMPC_CAT(BLAS_SYMBOL_PREFIX, name)
+#define dgetrf_ EMSMPC_F77(dgetrf_)
+#define dgetrs_ EMSMPC_F77(dgetrs_)
+#define dgemm_ EMSMPC_F77(dgemm_)
+#define dpotrf_ EMSMPC_F77(dpotrf_)
+#define dtrtri_ EMSMPC_F77(dtrtri_)
+#define dtrmm_ EMSMPC_F77(dtrmm_)
+#define openblas_set_num_threads EMSMPC_F77(openblas_set_num_threads)
 extern void dgetrf_(const int* m, const int* n, double* a, const int* lda, int* ipiv,
                     int* info);
 extern void dgetrs_(const char* trans, const int* n, const int* nrhs, const double* a,
@@ -67,6 +98,8 @@ extern void dtrmm_(const char* side, const char* uplo, const char* transa, const
 #define N_BOUNDS (EMSMPC_NDU + EMSMPC_NA)
 #define NZ1 (EMSMPC_NZ > 0 ? EMSMPC_NZ : 1)  /* arrays of zero length are not C */
 #define NE (1 + NXU + EMSMPC_NP)             /* columns of a stage's E and F */
+#define N_HPIPM_MEM 12                         /* HPIPM's memory blocks */
+#define BIG 1e20                               /* a bound at least this large is none */
 
 struct emsmpc_rti {
   /* the linearisation point, the last solution, and the stage data at the point */
@@ -83,6 +116,11 @@ struct emsmpc_rti {
   double A[NS * NS], B[NS * EMSMPC_NU], b[EMSMPC_N][NS], r0[EMSMPC_NU];
   double q[NS], lbx[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1], ubx[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
   double lbu[EMSMPC_NU], ubu[EMSMPC_NU];
+#if EMSMPC_QP_HPIPM
+  /* the bounds' masks (0: no bound), the soft activation bounds' penalties */
+  double lbx_mask[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1], ubx_mask[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
+  double lbu_mask[EMSMPC_NU], ubu_mask[EMSMPC_NU];
+#else
   /* the dense QP from HPIPM: C (m, n) column-major, g, the bounds (H goes straight into
    * the rows below, where its Cholesky factor is formed) */
   double g[EMSMPC_NDU], C[EMSMPC_NA * EMSMPC_NDU];
@@ -93,25 +131,39 @@ struct emsmpc_rti {
   double rows[N_BOUNDS * EMSMPC_NDU], v[EMSMPC_NDU], y[EMSMPC_NDU];
   double bupper[N_BOUNDS], blower[N_BOUNDS];
   int sense[N_BOUNDS];
-  double du[EMSMPC_NDU], lam[N_BOUNDS], dx0[EMSMPC_NX], x_in[EMSMPC_NX];
+  double du[EMSMPC_NDU], lam[N_BOUNDS];
+#endif
+  double dx0[EMSMPC_NX], x_in[EMSMPC_NX];
   double r_out[EMSMPC_NU], u_last[EMSMPC_NU], hold_on[EMSMPC_NU], hold_idle[EMSMPC_NU];
   double ds[NS], duk[EMSMPC_NU];
   int prepared, daqp_ready, casadi_ready, iterations, exitflag;
   double phase_s[EMSMPC_N_PHASES];
-  /* HPIPM */
+  /* HPIPM: the stage QP and its solution */
   struct d_ocp_qp_dim dim;
   struct d_ocp_qp qp;
   struct d_ocp_qp_sol sol;
+#if EMSMPC_QP_HPIPM
+  /* partially condensed onto EMSMPC_N2 blocks, solved by HPIPM's Riccati IPM */
+  struct d_ocp_qp_dim dim2;
+  struct d_ocp_qp qp2;
+  struct d_ocp_qp_sol sol2;
+  struct d_part_cond_qp_arg parg;
+  struct d_part_cond_qp_ws pws;
+  struct d_ocp_qp_ipm_arg iarg;
+  struct d_ocp_qp_ipm_ws iws;
+  int warm; /* the last solve succeeded: start the next from its solution */
+#else
+  /* condensed fully, solved by DAQP */
   struct d_dense_qp_dim ddim;
   struct d_dense_qp dqp;
   struct d_dense_qp_sol dsol;
   struct d_cond_qp_arg arg;
   struct d_cond_qp_ws ws;
-  void* hpipm_mem[8];
-  /* DAQP */
   DAQPProblem daqp;
   DAQPWorkspace work;
   DAQPResult res;
+#endif
+  void* hpipm_mem[N_HPIPM_MEM];
   /* CasADi's work vectors, sized for the largest function */
   const casadi_real** argv;
   casadi_real** resv;
@@ -152,8 +204,13 @@ static int call(emsmpc_rti* s, int which, casadi_fn fn, const double** in, int n
 }
 
 static double clip_inf(double v) {
-  if (v > DAQP_INF) return DAQP_INF;
-  if (v < -DAQP_INF) return -DAQP_INF;
+#if EMSMPC_QP_HPIPM
+  const double inf = BIG; /* masked where it is reached (set_stages) */
+#else
+  const double inf = DAQP_INF;
+#endif
+  if (v > inf) return inf;
+  if (v < -inf) return -inf;
   return v;
 }
 
@@ -163,6 +220,70 @@ static void* hpipm_alloc(emsmpc_rti* s, int slot, hpipm_size_t size) {
 }
 
 /* ------------------------------------------------------------------ construction */
+
+#if EMSMPC_QP_HPIPM
+/* HPIPM's settings for the IPM, measured on L5's recorded samples (acados's AVX2
+ * BLASFEO): SPEED_ABS with tolerances 1e-8 took 10.7 iterations and gave the first
+ * control to 2e-6 of DAQP's; SPEED took 14.2; warm-starting primal and dual from the
+ * last solution 8.3; partial condensing onto 8 blocks of N = 25 1.44 ms against 1.82 ms
+ * uncondensed and 6.7 ms fully condensed. */
+#define IPM_TOL 1e-8
+#define IPM_ITER_MAX 50
+/* The soft activation bounds' quadratic penalty on their slacks (as the Python route's
+ * DAQP soft rows: 1/rho_soft, rho_soft = 1e-6). */
+#define SOFT_PENALTY 1e6
+
+static int setup_ipm(emsmpc_rti* s) {
+  int bs[EMSMPC_N + 1], iter_max = IPM_ITER_MAX, warm = 2;
+  double tol = IPM_TOL;
+  void* m;
+  d_part_cond_qp_compute_block_size(EMSMPC_N, EMSMPC_N2, bs);
+  if (!(m = hpipm_alloc(s, 3, d_ocp_qp_dim_memsize(EMSMPC_N2)))) return 1;
+  d_ocp_qp_dim_create(EMSMPC_N2, &s->dim2, m);
+  d_part_cond_qp_compute_dim(&s->dim, bs, &s->dim2);
+  if (!(m = hpipm_alloc(s, 4, d_part_cond_qp_arg_memsize(EMSMPC_N2)))) return 1;
+  d_part_cond_qp_arg_create(EMSMPC_N2, &s->parg, m);
+  d_part_cond_qp_arg_set_default(&s->parg);
+  if (!(m = hpipm_alloc(s, 5, d_part_cond_qp_ws_memsize(&s->dim, bs, &s->dim2, &s->parg))))
+    return 1;
+  d_part_cond_qp_ws_create(&s->dim, bs, &s->dim2, &s->parg, &s->pws, m);
+  if (!(m = hpipm_alloc(s, 6, d_ocp_qp_memsize(&s->dim2)))) return 1;
+  d_ocp_qp_create(&s->dim2, &s->qp2, m);
+  if (!(m = hpipm_alloc(s, 7, d_ocp_qp_sol_memsize(&s->dim2)))) return 1;
+  d_ocp_qp_sol_create(&s->dim2, &s->sol2, m);
+  if (!(m = hpipm_alloc(s, 8, d_ocp_qp_ipm_arg_memsize(&s->dim2)))) return 1;
+  d_ocp_qp_ipm_arg_create(&s->dim2, &s->iarg, m);
+  d_ocp_qp_ipm_arg_set_default(SPEED_ABS, &s->iarg);
+  d_ocp_qp_ipm_arg_set_tol_stat(&tol, &s->iarg);
+  d_ocp_qp_ipm_arg_set_tol_eq(&tol, &s->iarg);
+  d_ocp_qp_ipm_arg_set_tol_ineq(&tol, &s->iarg);
+  d_ocp_qp_ipm_arg_set_tol_comp(&tol, &s->iarg);
+  d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &s->iarg);
+  d_ocp_qp_ipm_arg_set_warm_start(&warm, &s->iarg);
+  if (!(m = hpipm_alloc(s, 9, d_ocp_qp_ipm_ws_memsize(&s->dim2, &s->iarg)))) return 1;
+  d_ocp_qp_ipm_ws_create(&s->dim2, &s->iarg, &s->iws, m);
+  return 0;
+}
+
+/* Stage k's activation bounds soft: slack i on box bound nbu + i (HPIPM orders a stage's
+ * box bounds u first, then x), quadratic penalty, slacks >= 0. */
+static void soft_bounds(emsmpc_rti* s, int k, int nbu) {
+  int i, idxs[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
+  double Z[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1], zero[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
+  for (i = 0; i < EMSMPC_NBX; ++i) {
+    idxs[i] = nbu + i;
+    Z[i] = SOFT_PENALTY;
+    zero[i] = 0.0;
+  }
+  d_ocp_qp_set_idxs(k, idxs, &s->qp);
+  d_ocp_qp_set_Zl(k, Z, &s->qp);
+  d_ocp_qp_set_Zu(k, Z, &s->qp);
+  d_ocp_qp_set_zl(k, zero, &s->qp);
+  d_ocp_qp_set_zu(k, zero, &s->qp);
+  d_ocp_qp_set_lls(k, zero, &s->qp);
+  d_ocp_qp_set_lus(k, zero, &s->qp);
+}
+#endif
 
 static int setup_hpipm(emsmpc_rti* s) {
   int nx[EMSMPC_N + 1], nu[EMSMPC_N + 1], nbx[EMSMPC_N + 1], nbu[EMSMPC_N + 1];
@@ -175,15 +296,28 @@ static int setup_hpipm(emsmpc_rti* s) {
     nbu[k] = nu[k];
     nbx[k] = k == 0 ? 0 : EMSMPC_NBX;
     ng[k] = 0;
-    nsl[k] = 0;
+    /* The activation bounds are soft (a linearised activation can cross 0 where the
+     * nonlinear one cannot): slacks in HPIPM's IPM, DAQP's soft rows otherwise. */
+    nsl[k] = EMSMPC_QP_HPIPM ? nbx[k] : 0;
   }
   if (!(m = hpipm_alloc(s, 0, d_ocp_qp_dim_memsize(EMSMPC_N)))) return 1;
   d_ocp_qp_dim_create(EMSMPC_N, &s->dim, m);
+#ifdef EMSMPC_HPIPM_SPLIT_SLACKS
+  /* HPIPM releases after the casadi wheel's split the slack counts (nsbx, nsbu, nsg). */
+  {
+    int none[EMSMPC_N + 1] = {0};
+    d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, nsl, none, none, &s->dim);
+  }
+#else
   d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, nsl, &s->dim);
+#endif
   if (!(m = hpipm_alloc(s, 1, d_ocp_qp_memsize(&s->dim)))) return 1;
   d_ocp_qp_create(&s->dim, &s->qp, m);
   if (!(m = hpipm_alloc(s, 2, d_ocp_qp_sol_memsize(&s->dim)))) return 1;
   d_ocp_qp_sol_create(&s->dim, &s->sol, m);
+#if EMSMPC_QP_HPIPM
+  if (setup_ipm(s)) return 1;
+#else
   if (!(m = hpipm_alloc(s, 3, d_dense_qp_dim_memsize()))) return 1;
   d_dense_qp_dim_create(&s->ddim, m);
   d_cond_qp_compute_dim(&s->dim, &s->ddim);
@@ -202,6 +336,7 @@ static int setup_hpipm(emsmpc_rti* s) {
   d_cond_qp_arg_set_comp_dual_sol_ineq(0, &s->arg);
   if (!(m = hpipm_alloc(s, 7, d_cond_qp_ws_memsize(&s->dim, &s->arg)))) return 1;
   d_cond_qp_ws_create(&s->dim, &s->arg, &s->ws, m);
+#endif
   /* The constants: the cost's Hessian blocks and which bounds there are. */
   for (i = 0; i < EMSMPC_NU; ++i) idxbu[i] = i;
   for (i = 0; i < EMSMPC_NBX; ++i) idxbx[i] = emsmpc_x_bounded[i];
@@ -214,6 +349,9 @@ static int setup_hpipm(emsmpc_rti* s) {
       d_ocp_qp_set_Q(k, (double*)(emsmpc_Q + k * NS * NS), &s->qp);
       if (k < EMSMPC_N) d_ocp_qp_set_S(k, (double*)(emsmpc_S + k * EMSMPC_NU * NS), &s->qp);
       if (EMSMPC_NBX > 0) d_ocp_qp_set_idxbx(k, idxbx, &s->qp);
+#if EMSMPC_QP_HPIPM
+      if (EMSMPC_NBX > 0) soft_bounds(s, k, nbu[k]);
+#endif
     }
   }
   return 0;
@@ -261,6 +399,7 @@ emsmpc_rti* emsmpc_rti_create(const double* w_init, const double* u_last) {
   s->casadi_ready = 1;
   memcpy(s->w_sol, w_init, sizeof(s->w_sol));
   for (k = 0; k < EMSMPC_NU; ++k) s->u_last[k] = u_last ? u_last[k] : 0.0;
+#if !EMSMPC_QP_HPIPM
   /* The controls' bounds are hard, the activation rows soft (a linearised activation
    * can cross 0 where the nonlinear one cannot). */
   for (k = 0; k < N_BOUNDS; ++k) s->sense[k] = k < EMSMPC_NDU ? 0 : SOFT;
@@ -276,16 +415,19 @@ emsmpc_rti* emsmpc_rti_create(const double* w_init, const double* u_last) {
   s->daqp.sense = s->sense;
   s->res.x = s->y;
   s->res.lam = s->lam;
+#endif
   return s;
 }
 
 void emsmpc_rti_free(emsmpc_rti* s) {
   int i;
   if (!s) return;
+#if !EMSMPC_QP_HPIPM
   if (s->daqp_ready) {
     free_daqp_workspace(&s->work);
     free_daqp_ldp(&s->work);
   }
+#endif
   if (s->casadi_ready) {
     emsmpc_stage_data_release(s->mem[F_STAGE]);
     emsmpc_output_release(s->mem[F_OUTPUT]);
@@ -294,7 +436,7 @@ void emsmpc_rti_free(emsmpc_rti* s) {
     emsmpc_output_decref();
     emsmpc_drive_decref();
   }
-  for (i = 0; i < 8; ++i) free(s->hpipm_mem[i]);
+  for (i = 0; i < N_HPIPM_MEM; ++i) free(s->hpipm_mem[i]);
   free(s->argv);
   free(s->resv);
   free(s->iw);
@@ -383,6 +525,14 @@ static void set_stages(emsmpc_rti* s) {
     if (k > 0) d_ocp_qp_set_r(k, s->duk, &s->qp);
     d_ocp_qp_set_lbu(k, s->lbu, &s->qp);
     d_ocp_qp_set_ubu(k, s->ubu, &s->qp);
+#if EMSMPC_QP_HPIPM
+    for (i = 0; i < EMSMPC_NU; ++i) {
+      s->lbu_mask[i] = s->lbu[i] > -BIG;
+      s->ubu_mask[i] = s->ubu[i] < BIG;
+    }
+    d_ocp_qp_set_lbu_mask(k, s->lbu_mask, &s->qp);
+    d_ocp_qp_set_ubu_mask(k, s->ubu_mask, &s->qp);
+#endif
   }
   for (k = 1; k <= EMSMPC_N; ++k) {
     for (i = 0; i < EMSMPC_NX; ++i) s->q[i] = s->grad[emsmpc_x_idx[k * EMSMPC_NX + i]];
@@ -397,10 +547,19 @@ static void set_stages(emsmpc_rti* s) {
     if (EMSMPC_NBX > 0) {
       d_ocp_qp_set_lbx(k, s->lbx, &s->qp);
       d_ocp_qp_set_ubx(k, s->ubx, &s->qp);
+#if EMSMPC_QP_HPIPM
+      for (i = 0; i < EMSMPC_NBX; ++i) {
+        s->lbx_mask[i] = s->lbx[i] > -BIG;
+        s->ubx_mask[i] = s->ubx[i] < BIG;
+      }
+      d_ocp_qp_set_lbx_mask(k, s->lbx_mask, &s->qp);
+      d_ocp_qp_set_ubx_mask(k, s->ubx_mask, &s->qp);
+#endif
     }
   }
 }
 
+#if !EMSMPC_QP_HPIPM
 /* The dense QP's vectors into DAQP's: v = R^-T g (R^-1 upper, the rows' first n), the
  * bounds of du (HPIPM: box bound i is on variable idxb[i]) and of C du. */
 static void dense_vectors(emsmpc_rti* s) {
@@ -462,6 +621,7 @@ static void primal(emsmpc_rti* s) {
     s->du[i] = acc;
   }
 }
+#endif
 
 /* The last feedback's solution (HPIPM expanded it onto the stages) onto the whole
  * decision vector: w_sol = w + dw, the collocation states from Mz. */
@@ -521,6 +681,14 @@ int emsmpc_rti_prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
   for (flag = 0; flag < EMSMPC_NX; ++flag) s->x0_pred[flag] = s->w[emsmpc_x_idx[flag]];
   memcpy(s->p_pred, p, sizeof(s->p_pred));
   set_stages(s);
+#if EMSMPC_QP_HPIPM
+  (void)zero;
+  MARK(s, 1, t0);
+  /* The partially condensed QP's matrices; its vectors follow in the feedback. */
+  d_part_cond_qp_cond_lhs(&s->qp, &s->qp2, &s->parg, &s->pws);
+  MARK(s, 2, t0);
+  s->phase_s[3] = s->phase_s[4] = s->phase_s[5] = 0.0;
+#else
   set_rhs(s, zero, zero); /* at the predicted state: dx0 = 0, dp = 0 */
   MARK(s, 1, t0);
   d_cond_qp_cond(&s->qp, &s->dqp, &s->arg, &s->ws);
@@ -553,6 +721,7 @@ int emsmpc_rti_prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
   /* Solved at the predicted state: the feedback starts from this active set. */
   daqp_solve(&s->res, &s->work);
   MARK(s, 5, t0);
+#endif
   s->prepared = 1;
   return EMSMPC_OK;
 }
@@ -568,8 +737,61 @@ static void ramp_down(emsmpc_rti* s, double* u) {
   }
 }
 
+/* The feedback's QP after set_rhs: solved and expanded onto the stages (s->sol);
+ * returns 1 when solved. Records the iterations and the solver's exit flag. */
+#if EMSMPC_QP_HPIPM
+static int solve(emsmpc_rti* s) {
+  int k, status, iter, ok, warm;
+  d_part_cond_qp_cond_rhs(&s->qp, &s->qp2, &s->parg, &s->pws);
+  /* From the last solution where it succeeded (primal and dual), else from HPIPM's own
+   * initial point: a failed solve's iterate is no start. */
+  warm = s->warm ? 2 : 0;
+  d_ocp_qp_ipm_arg_set_warm_start(&warm, &s->iarg);
+  d_ocp_qp_ipm_solve(&s->qp2, &s->sol2, &s->iarg, &s->iws);
+  d_ocp_qp_ipm_get_status(&s->iws, &status);
+  d_ocp_qp_ipm_get_iter(&s->iws, &iter);
+  s->iterations = iter;
+  s->exitflag = status;
+  ok = status == SUCCESS;
+  if (ok) {
+#ifdef EMSMPC_HPIPM_EXPAND_WITH_QP
+    d_part_cond_qp_expand_sol(&s->qp, &s->qp2, &s->sol2, &s->sol, &s->parg, &s->pws);
+#else
+    d_part_cond_qp_expand_sol(&s->qp, &s->sol2, &s->sol, &s->parg, &s->pws);
+#endif
+    d_ocp_qp_sol_get_u(0, &s->sol, s->duk);
+    for (k = 0; k < EMSMPC_NU; ++k) ok = ok && isfinite(s->duk[k]);
+  }
+  s->warm = ok;
+  return ok;
+}
+#else
+static int solve(emsmpc_rti* s) {
+  int k;
+  d_cond_qp_cond_rhs(&s->qp, &s->dqp, &s->arg, &s->ws);
+  dense_vectors(s);
+  if (update_ldp(UPDATE_v + UPDATE_d, &s->work) < 0) {
+    s->res.exitflag = EXIT_INFEASIBLE; /* bounds crossed: not solved */
+    s->res.iter = 0;
+  } else {
+    s->work.reuse_ind = 0; /* the right-hand side changed */
+    daqp_solve(&s->res, &s->work);
+  }
+  s->iterations = s->res.iter;
+  s->exitflag = s->res.exitflag;
+  if (s->res.exitflag > 0) primal(s);
+  for (k = 0; k < EMSMPC_NDU && s->res.exitflag > 0; ++k)
+    if (!isfinite(s->du[k])) s->res.exitflag = -100;
+  if (s->res.exitflag <= 0) return 0;
+  /* onto the stages (HPIPM's variable order) */
+  blasfeo_pack_dvec(EMSMPC_NDU, s->du, 1, s->dsol.v, 0); /* in every HPIPM */
+  d_cond_qp_expand_sol(&s->qp, &s->dsol, &s->sol, &s->arg, &s->ws);
+  return 1;
+}
+#endif
+
 int emsmpc_rti_feedback(emsmpc_rti* s, const double* x_hat, const double* p_hat, double* u) {
-  int k, status = EMSMPC_OK, finite = 1;
+  int k, ok, status = EMSMPC_OK, finite = 1;
   double dp[EMSMPC_NP];
   for (k = 0; k < EMSMPC_NX; ++k) finite = finite && isfinite(x_hat[k]);
   for (k = 0; k < EMSMPC_NP; ++k) finite = finite && isfinite(p_hat[k]);
@@ -593,26 +815,10 @@ int emsmpc_rti_feedback(emsmpc_rti* s, const double* x_hat, const double* p_hat,
     }
     for (k = 0; k < EMSMPC_NP; ++k) dp[k] = p_hat[k] - s->p_pred[k];
     set_rhs(s, s->dx0, dp);
-    d_cond_qp_cond_rhs(&s->qp, &s->dqp, &s->arg, &s->ws);
-    dense_vectors(s);
-    if (update_ldp(UPDATE_v + UPDATE_d, &s->work) < 0) {
-      s->res.exitflag = EXIT_INFEASIBLE; /* bounds crossed: not solved */
-      s->res.iter = 0;
-    } else {
-      s->work.reuse_ind = 0; /* the right-hand side changed */
-      daqp_solve(&s->res, &s->work);
-    }
-    s->iterations = s->res.iter;
-    s->exitflag = s->res.exitflag;
-    if (s->res.exitflag > 0) primal(s);
-    for (k = 0; k < EMSMPC_NDU && s->res.exitflag > 0; ++k)
-      if (!isfinite(s->du[k])) s->res.exitflag = -100;
-    if (s->res.exitflag > 0) {
+    ok = solve(s);
+    if (ok) {
       const double* oin[4] = {s->r_out, s->u_last, s->hold_on, s->hold_idle};
       double* oout[3] = {u, s->hold_on, s->hold_idle};
-      /* u_0 from the dense solution (HPIPM's variable order) */
-      d_dense_qp_sol_set_v(s->du, &s->dsol);
-      d_cond_qp_expand_sol(&s->qp, &s->dsol, &s->sol, &s->arg, &s->ws);
       d_ocp_qp_sol_get_u(0, &s->sol, s->duk);
       for (k = 0; k < EMSMPC_NU; ++k) s->r_out[k] = s->w[emsmpc_u_idx[k]] + s->duk[k];
       if (call(s, F_OUTPUT, emsmpc_output, oin, 4, oout, 3)) {

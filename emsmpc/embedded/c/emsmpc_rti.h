@@ -3,12 +3,14 @@
  * One sample of a 20 ms stimulation period is two calls:
  *
  *   emsmpc_rti_prepare(s, q_ref, qd_ref, p)   after the last command went out: shift the
- *                                             last solution, linearise, condense (HPIPM),
- *                                             factor the QP (DAQP) and solve it at the
- *                                             predicted state;
+ *                                             last solution, linearise, condense (HPIPM);
+ *                                             with DAQP (EMSMPC_QP_HPIPM 0) also factor
+ *                                             the QP and solve it at the predicted state;
  *   emsmpc_rti_feedback(s, x_hat, p_hat, u)   when the state estimate arrives: move the
- *                                             QP's linear term and bounds, solve from the
- *                                             prepared active set, write the stimulation.
+ *                                             QP's linear term and bounds, solve (DAQP
+ *                                             from the prepared active set, or HPIPM's
+ *                                             interior point from the last solution),
+ *                                             write the stimulation.
  *
  * Units: SI and radians (q_ref rad, qd_ref rad/s); u is the normalised stimulation
  * intensity per muscle group in [0, u_cap], within the safety layer's ceiling and rate
@@ -50,7 +52,8 @@ int emsmpc_rti_prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
 /* The feedback phase: writes u (EMSMPC_NU) and returns a status above. */
 int emsmpc_rti_feedback(emsmpc_rti* s, const double* x_hat, const double* p_hat, double* u);
 
-/* DAQP's iterations and exit flag of the last feedback solve. */
+/* The QP solver's iterations and exit flag of the last feedback solve (DAQP: > 0
+ * solved; HPIPM: 0 solved). */
 int emsmpc_rti_iterations(const emsmpc_rti* s);
 int emsmpc_rti_exitflag(const emsmpc_rti* s);
 
@@ -65,8 +68,9 @@ const double* emsmpc_rti_solution(const emsmpc_rti* s);
 
 /* The last preparation's phases, s (built with -DEMSMPC_TIMING; zeros otherwise): the
  * generated stage data (shift, linearisation, cost gradient), the stage QP (collocation
- * elimination, HPIPM's stage blocks), HPIPM's condensing, the least-distance form
- * (LAPACK), DAQP's update, and the solve at the predicted state. */
+ * elimination, HPIPM's stage blocks), HPIPM's condensing (partial with HPIPM's IPM), and
+ * with DAQP the least-distance form (LAPACK), DAQP's update and the solve at the
+ * predicted state (zeros with HPIPM's IPM). */
 #define EMSMPC_N_PHASES 6
 const double* emsmpc_rti_phases(const emsmpc_rti* s);
 
