@@ -286,13 +286,15 @@ SIMULATE_DEFAULTS = {"problem": "K1", "controller": "rti", "qp": DEFAULT_QP, "so
 def _build_controller(problem, controller: str, qp: str | None, solver: str | None,
                       sensor_std: tuple[float, float] | None = None,
                       delay_s: float | None = None, delay_estimation: bool = False,
-                      reciprocal: bool = False, coactivation: float = 0.0):
+                      reciprocal: bool = False, coactivation: float = 0.0,
+                      c_step: bool = False):
     """The closed-loop controller by name: ``rti`` (RtiController with the QP solver
     ``qp``) or ``nmpc`` (NmpcController with the NLP solver ``solver``, expanded to SX),
     its estimator assuming ``sensor_std`` (rad, rad/s), compensating ``delay_s`` (s;
     None: the problem's), estimating it online (``delay_estimation``), with reciprocal
-    inhibition and a co-activation cost of weight ``coactivation`` (rti). ConfigError
-    for an unknown name or an option of the other controller."""
+    inhibition and a co-activation cost of weight ``coactivation`` (rti), its QP solved
+    by the compiled C step (``c_step``, rti). ConfigError for an unknown name or an
+    option of the other controller."""
     extra: dict = {}
     if delay_estimation:
         extra["delay_estimation"] = True
@@ -305,8 +307,18 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
         if reciprocal or coactivation:
             extra["comfort"] = ComfortSettings(reciprocal=reciprocal,
                                                coactivation=coactivation)
-        return RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std,
+        ctrl = RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std,
                              delay_s=delay_s, **extra)
+        if c_step:
+            from emsmpc.embedded.qp_backend import use_c_step
+
+            try:
+                use_c_step(ctrl)
+            except RuntimeError as exc:  # no compiler, or the compile failed
+                raise ConfigError(f"--c-step: {exc}") from None
+        return ctrl
+    if c_step:
+        raise ConfigError("--c-step is for --controller rti (the C step is an RTI step)")
     if reciprocal:
         raise ConfigError("--reciprocal is for --controller rti (it bounds the QP per stage)")
     if coactivation:
@@ -403,7 +415,8 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
                                    sensor_std, ctrl_delay,
                                    getattr(args, "delay_estimation", False),
                                    getattr(args, "reciprocal", False),
-                                   getattr(args, "coactivation", 0.0))
+                                   getattr(args, "coactivation", 0.0),
+                                   getattr(args, "c_step", False))
     if not quiet:
         how = ("IMUs -> calibration -> IMU inverse kinematics" if sensing == "imu"
                else "joint sensor")
@@ -654,7 +667,7 @@ def _run(args: argparse.Namespace) -> int:
         print(problem.description)
         print(f"building the {args.controller} controller ...", flush=True)
     controller = _build_controller(problem, args.controller, args.qp, None,
-                                   (case.q_std, case.qd_std))
+                                   (case.q_std, case.qd_std), c_step=args.c_step)
     clock = VirtualClock() if args.virtual_clock else MonotonicClock()
     log_path = out / LOG_NAME
     progress = None if quiet else ProgressPrinter(problem.model.free_joints,
@@ -1089,6 +1102,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--qp", metavar="daqp|osqp|NAME",
                    help="rti's QP solver: daqp (the QP condensed onto the controls), osqp, "
                    f"hpipm or an installed qpsolvers backend (default: {d['qp']})")
+    s.add_argument("--c-step", action="store_true",
+                   help="rti: linearise, condense and solve the QP in the compiled C step "
+                   "(emsmpc cstep; built once per machine), the processor-tuned libraries "
+                   "where installed")
     s.add_argument("--solver", choices=["gn", "ipopt", "fatrop", "sqp"],
                    help="nmpc's solver: gn, Gauss-Newton SQP on the RTI QP (the default: "
                    "K1 ~13 ms per step, L5 ~80 ms), or an NLP solver expanded to SX")
@@ -1175,6 +1192,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the controller (default: %(default)s)")
     r.add_argument("--qp", metavar="daqp|osqp|NAME",
                    help=f"rti's QP solver (default: {DEFAULT_QP})")
+    r.add_argument("--c-step", action="store_true",
+                   help="rti: the QP linearised, condensed and solved by the compiled C step")
     r.add_argument("--noise", default="nominal", choices=["nominal", "imu"],
                    help="--source sim: the sensor case of the plant (default: %(default)s)")
     r.add_argument("--seed", type=int, default=0, metavar="N",

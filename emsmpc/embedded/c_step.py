@@ -318,6 +318,23 @@ def _ptr(a: np.ndarray) -> ctypes._Pointer:
     return a.ctypes.data_as(_D)
 
 
+class _Buffer:
+    """A fixed input or output array of the C API and its pointer, made once (ctypes
+    conversions per call cost more than the K1 feedback itself)."""
+
+    def __init__(self, name: str, shape: tuple[int, ...]) -> None:
+        self.name, self.shape = name, shape
+        self.array = np.zeros(shape)
+        self.ptr = _ptr(self.array)
+
+    def set(self, value: np.ndarray) -> ctypes._Pointer:
+        value = np.asarray(value, float)
+        if value.shape != self.shape:
+            raise ValueError(f"{self.name} must have shape {self.shape}, got {value.shape}")
+        self.array[...] = value
+        return self.ptr
+
+
 class CStep:
     """The compiled C step called from Python: one ``emsmpc_rti`` state.
 
@@ -335,14 +352,21 @@ class CStep:
         # In a namespace of its own when its HPIPM is not the one casadi uses (loader).
         lib = load(built.library, built.libraries.hpipm_dir)
         self._lib, self.dims = lib, dims
-        w0 = np.ascontiguousarray(w_init, float)
-        u0 = np.zeros(dims.nu) if u_last is None else np.ascontiguousarray(u_last, float)
-        if w0.shape != (dims.n_w,) or u0.shape != (dims.nu,):
-            raise ValueError(f"w_init must have shape ({dims.n_w},) and u_last ({dims.nu},)")
-        self._s = lib.emsmpc_rti_create(_ptr(w0), _ptr(u0))
+        d = dims
+        window = (d.N + 1, d.nq)
+        self._in = {name: _Buffer(name, shape) for name, shape in (
+            ("w", (d.n_w,)), ("u_last", (d.nu,)), ("r_prev", (d.nu,)), ("q_ref", window),
+            ("qd_ref", window), ("p", (d.np_,)), ("x_hat", (d.nx,)), ("p_hat", (d.np_,)))}
+        w0 = self._in["w"].set(w_init)
+        u0 = self._in["u_last"].set(np.zeros(d.nu) if u_last is None else u_last)
+        self._u = _Buffer("u", (d.nu,))
+        self._s = lib.emsmpc_rti_create(w0, u0)
         if not self._s:
             raise RuntimeError("emsmpc_rti_create failed: out of memory, or HPIPM's "
                                "condensed QP does not have the generated sizes")
+        # Views of the state's own arrays (fixed for its life).
+        self._w_view = np.ctypeslib.as_array(lib.emsmpc_rti_w(self._s), (d.n_w,))
+        self._sol_view = np.ctypeslib.as_array(lib.emsmpc_rti_solution(self._s), (d.n_w,))
 
     def close(self) -> None:
         if self._s:
@@ -355,35 +379,42 @@ class CStep:
     def prepare(self, q_ref: np.ndarray, qd_ref: np.ndarray, p: np.ndarray) -> int:
         """The preparation phase for the reference window (N+1, nq) rad and rad/s and the
         disturbance estimate p (np,); returns the status code."""
-        d = self.dims
-        args = [np.ascontiguousarray(a, float) for a in (q_ref, qd_ref, p)]
-        if args[0].shape != (d.N + 1, d.nq) or args[1].shape != (d.N + 1, d.nq) \
-                or args[2].shape != (d.np_,):
-            raise ValueError(f"q_ref, qd_ref must have shape ({d.N + 1}, {d.nq}), p ({d.np_},)")
-        return int(self._lib.emsmpc_rti_prepare(self._s, *map(_ptr, args)))
+        b = self._in
+        return int(self._lib.emsmpc_rti_prepare(self._s, b["q_ref"].set(q_ref),
+                                                b["qd_ref"].set(qd_ref), b["p"].set(p)))
+
+    def prepare_at(self, w: np.ndarray, r_prev: np.ndarray, q_ref: np.ndarray,
+                   qd_ref: np.ndarray, p: np.ndarray) -> int:
+        """The preparation at the linearisation point w (n_w,) as it is (no shift, no
+        clip), with the previous control's recruitment r_prev (nu,); the rest as
+        :meth:`prepare`. For a caller that keeps the trajectory (the Python controller
+        with this step as its QP: :mod:`emsmpc.embedded.qp_backend`)."""
+        b = self._in
+        return int(self._lib.emsmpc_rti_prepare_at(
+            self._s, b["w"].set(w), b["r_prev"].set(r_prev), b["q_ref"].set(q_ref),
+            b["qd_ref"].set(qd_ref), b["p"].set(p)))
 
     def feedback(self, x_hat: np.ndarray, p_hat: np.ndarray) -> tuple[np.ndarray, int]:
         """(u (nu,), status): the stimulation for the state estimate x_hat (nx,) and the
         disturbance estimate p_hat (np,)."""
-        d = self.dims
-        x = np.ascontiguousarray(x_hat, float)
-        p = np.ascontiguousarray(p_hat, float)
-        if x.shape != (d.nx,) or p.shape != (d.np_,):
-            raise ValueError(f"x_hat must have shape ({d.nx},), p_hat ({d.np_},)")
-        u = np.zeros(d.nu)
-        status = int(self._lib.emsmpc_rti_feedback(self._s, _ptr(x), _ptr(p), _ptr(u)))
-        return u, status
+        b = self._in
+        status = int(self._lib.emsmpc_rti_feedback(self._s, b["x_hat"].set(x_hat),
+                                                   b["p_hat"].set(p_hat), self._u.ptr))
+        return self._u.array.copy(), status
 
     @property
     def w(self) -> np.ndarray:
         """(n_w,) the current linearisation point (a copy)."""
-        return np.ctypeslib.as_array(self._lib.emsmpc_rti_w(self._s), (self.dims.n_w,)).copy()
+        return self._w_view.copy()
 
     @property
     def solution(self) -> np.ndarray:
         """(n_w,) a copy of the decision vector the next preparation shifts."""
-        return np.ctypeslib.as_array(self._lib.emsmpc_rti_solution(self._s),
-                                     (self.dims.n_w,)).copy()
+        return self._sol_view.copy()
+
+    def step_from(self, w: np.ndarray) -> np.ndarray:
+        """(n_w,) the solution minus w: the QP's step from the linearisation point w."""
+        return self._sol_view - w
 
     @property
     def iterations(self) -> int:

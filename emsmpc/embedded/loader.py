@@ -28,6 +28,7 @@ SIGNATURES: dict[str, tuple[type | None, list[type]]] = {
     "emsmpc_rti_create": (_P, [_D, _D]),
     "emsmpc_rti_free": (None, [_P]),
     "emsmpc_rti_prepare": (ctypes.c_int, [_P, _D, _D, _D]),
+    "emsmpc_rti_prepare_at": (ctypes.c_int, [_P, _D, _D, _D, _D, _D]),
     "emsmpc_rti_feedback": (ctypes.c_int, [_P, _D, _D, _D]),
     "emsmpc_rti_iterations": (ctypes.c_int, [_P]),
     "emsmpc_rti_exitflag": (ctypes.c_int, [_P]),

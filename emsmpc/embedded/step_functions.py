@@ -7,7 +7,8 @@ The Python controller builds each sample's QP with numpy and BLAS
 bounds):
 
 * ``stage_data`` (the preparation's generated part): the previous solution shifted by one
-  stage and clipped into the bounds, the horizon's parameters (reference window,
+  stage and clipped into the bounds (or, with ``shift`` 0, the given point as it is),
+  the horizon's parameters (reference window,
   previous recruitment, disturbance estimate), every interval's dynamics linearised, and
   the cost gradient:
   the Jacobians from which the C step eliminates the collocation states (LAPACK), which
@@ -20,9 +21,9 @@ bounds):
   safety layer's static ceiling and rate limit, NaN -> 0; and ``drive``, its inverse
   for the next horizon's previous control.
 
-The C step (:mod:`emsmpc.embedded.c_step`) condenses that stage QP onto the controls with
-HPIPM's condensing (BLASFEO) and solves it with DAQP, both C libraries of the casadi
-wheel: the numbers of the Python route by other code (tested against it).
+The C step (:mod:`emsmpc.embedded.c_step`) condenses that stage QP with HPIPM's
+condensing (BLASFEO) and solves it with DAQP or HPIPM's interior point: the numbers of
+the Python route by other code (tested against it).
 
 Not in the generated step (the caller's, in C): the state estimator, the delay
 compensation, the comfort terms of the QP (reciprocal bounds, co-activation cost) and
@@ -117,8 +118,10 @@ class StepFunctions:
         qd_ref = ca.MX.sym("qd_ref", nq, N + 1)
         r_prev = ca.MX.sym("r_prev", nu)
         p_pred = ca.MX.sym("p", n_p)
+        shift = ca.MX.sym("shift")  # 1: RTI's shift and clip; 0: linearise at w_sol itself
         shift_src = np.rint(tr.shift(np.arange(tr.n_w, dtype=float))[0]).astype(int)
-        w = ca.fmin(ca.fmax(w_sol[shift_src.tolist()], tr.lbw), tr.ubw)
+        w = ca.if_else(shift, ca.fmin(ca.fmax(w_sol[shift_src.tolist()], tr.lbw), tr.ubw),
+                       w_sol)
         P = ca.MX.zeros(lay["p"].stop)
         P[lay["x0"]] = w[tr.x_idx[:, 0].tolist()]
         P[lay["q_ref"]] = ca.vec(q_ref)
@@ -135,9 +138,10 @@ class StepFunctions:
         w_s, P_s = tr.nlp["x"], tr.nlp["p"]
         grad = ca.Function("grad", [w_s, P_s], [ca.gradient(tr.nlp["f"], w_s)])(w, P)
         self.stage_data = ca.Function(
-            "emsmpc_stage_data", [w_sol, q_ref, qd_ref, r_prev, p_pred],
+            "emsmpc_stage_data", [w_sol, q_ref, qd_ref, r_prev, p_pred, shift],
             [w, E, Jz, Rz, F, grad],
-            ["w_sol", "q_ref", "qd_ref", "r_prev", "p"], ["w", "E", "Jz", "Rz", "F", "grad"])
+            ["w_sol", "q_ref", "qd_ref", "r_prev", "p", "shift"],
+            ["w", "E", "Jz", "Rz", "F", "grad"])
 
         # -- the cost's constant Hessian, stage by stage ----------------------------------
         H = ca.Function("H", [w_s, P_s], [ca.hessian(tr.nlp["f"], w_s)[0]]).expand()(

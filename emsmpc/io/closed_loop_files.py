@@ -179,6 +179,8 @@ def trace_summary_text(trace: ClosedLoopTrace) -> str:
         how = {"compiled": "generated C, compiled for this run",
                "cached": "generated C, from the cache"}.get(
             status, f"CasADi's virtual machine ({status}): slower than generated C")
+        if status.startswith("c-step"):  # emsmpc.embedded.qp_backend: QP and all in C
+            how = "the compiled C step" + status.removeprefix("c-step")
         lines.append(f"linearisation: {how}")
     if m.get("verdict", "ok") != "ok":
         banner = "FAILED RUN: " + "; ".join(m["verdict_reasons"])

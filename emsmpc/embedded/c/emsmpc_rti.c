@@ -660,21 +660,16 @@ static void expand(emsmpc_rti* s) {
 
 /* ------------------------------------------------------------------ the two phases */
 
-int emsmpc_rti_prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
-                       const double* p) {
+/* The preparation at s->w_sol (shifted and clipped when shift is 1) with the previous
+ * control s->r_prev. */
+static int prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
+                   const double* p, double shift, double t0) {
   int flag;
   static const double zero[EMSMPC_NX + EMSMPC_NP] = {0};
-  double t0 = now_s();
-  s->prepared = 0;
   {
-    const double* in[1] = {s->u_last};
-    double* out[1] = {s->r_prev};
-    if (call(s, F_DRIVE, emsmpc_drive, in, 1, out, 1)) return EMSMPC_ERROR;
-  }
-  {
-    const double* in[5] = {s->w_sol, q_ref, qd_ref, s->r_prev, p};
+    const double* in[6] = {s->w_sol, q_ref, qd_ref, s->r_prev, p, &shift};
     double* out[6] = {s->w, s->E, s->Jz, s->Rz, s->F, s->grad};
-    if (call(s, F_STAGE, emsmpc_stage_data, in, 5, out, 6)) return EMSMPC_ERROR;
+    if (call(s, F_STAGE, emsmpc_stage_data, in, 6, out, 6)) return EMSMPC_ERROR;
   }
   MARK(s, 0, t0);
   if (eliminate(s)) return EMSMPC_ERROR; /* a singular collocation block */
@@ -724,6 +719,27 @@ int emsmpc_rti_prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
 #endif
   s->prepared = 1;
   return EMSMPC_OK;
+}
+
+int emsmpc_rti_prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
+                       const double* p) {
+  double t0 = now_s();
+  s->prepared = 0;
+  {
+    const double* in[1] = {s->u_last};
+    double* out[1] = {s->r_prev};
+    if (call(s, F_DRIVE, emsmpc_drive, in, 1, out, 1)) return EMSMPC_ERROR;
+  }
+  return prepare(s, q_ref, qd_ref, p, 1.0, t0);
+}
+
+int emsmpc_rti_prepare_at(emsmpc_rti* s, const double* w, const double* r_prev,
+                          const double* q_ref, const double* qd_ref, const double* p) {
+  double t0 = now_s();
+  s->prepared = 0;
+  memcpy(s->w_sol, w, sizeof(s->w_sol));
+  memcpy(s->r_prev, r_prev, sizeof(s->r_prev));
+  return prepare(s, q_ref, qd_ref, p, 0.0, t0);
 }
 
 /* The safety layer's ramp to zero from the last output: max(u_last - ramp, 0), within

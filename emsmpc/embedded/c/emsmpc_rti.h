@@ -49,6 +49,12 @@ void emsmpc_rti_free(emsmpc_rti* s);
 int emsmpc_rti_prepare(emsmpc_rti* s, const double* q_ref, const double* qd_ref,
                        const double* p);
 
+/* The preparation at a given linearisation point w (EMSMPC_NW, not shifted or clipped)
+ * with the previous control's recruitment r_prev (EMSMPC_NU): for a caller that keeps
+ * the trajectory itself (emsmpc's Python controller with the C step as its QP). */
+int emsmpc_rti_prepare_at(emsmpc_rti* s, const double* w, const double* r_prev,
+                          const double* q_ref, const double* qd_ref, const double* p);
+
 /* The feedback phase: writes u (EMSMPC_NU) and returns a status above. */
 int emsmpc_rti_feedback(emsmpc_rti* s, const double* x_hat, const double* p_hat, double* u);
 
