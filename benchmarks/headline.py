@@ -62,30 +62,38 @@ def table(peers: dict | None) -> list[str]:
         return ["(peers.json missing: run benchmarks/peers.py)"]
     lines = ["| problem | peer | peer step median | emsmpc RTI step median | peer / emsmpc "
              "| compute per sample median, peer / emsmpc | peer over 20 ms | RMSE deg peer / "
-             "emsmpc (worst joint, same window) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "emsmpc (worst joint, same window) | emsmpc with the C step: step, per sample "
+             "median |",
+             "|---|---|---|---|---|---|---|---|---|"]
     cases = {(c["problem"], c["controller"]): c for c in peers["cases"]}
     for h in peers["headline"]:
         c = cases.get((h["problem"], h["peer"]), {})
         over = (f"{c['steps_over_20ms']}/{c['steps_after_warmup']}"
                 if "steps_over_20ms" in c else "-")
         if "ratio_median_step" not in h:
-            lines.append(f"| {h['problem']} | {h['peer']} | {h['peer_outcome']} | | | | | |")
+            lines.append(f"| {h['problem']} | {h['peer']} | {h['peer_outcome']} | | | | | | |")
             continue
         ratio = _ratio(h)
         per_sample = "-"
         if "peer_median_per_sample_ms" in h:  # peers.json before the RTI split lacks it
             a, b = h["peer_median_per_sample_ms"], h["rti_median_per_sample_ms"]
             per_sample = f"{a:{'.1f' if a >= 10 else '.2f'}} / {b:.2f} ms"
+        c_step = "-"
+        if "c_step_median_step_ms_same_window" in h:  # peers.json with the C step case
+            c_step = (f"{h['c_step_median_step_ms_same_window']:.2f}, "
+                      f"{h['c_step_median_per_sample_ms_same_window']:.2f} ms")
         lines.append(
             f"| {h['problem']} | {h['peer']} | "
             f"{h['peer_median_step_ms']:{'.1f' if h['peer_median_step_ms'] >= 10 else '.2f'}} ms | "
             f"{h['rti_median_step_ms_same_window']:.2f} ms | {ratio} | {per_sample} | {over} | "
-            f"{h['peer_rmse_deg_worst']:.2f} / {h['rti_rmse_deg_same_window_worst']:.2f} |")
+            f"{h['peer_rmse_deg_worst']:.2f} / {h['rti_rmse_deg_same_window_worst']:.2f} | "
+            f"{c_step} |")
     lines += ["", "Step: the optimiser's time between measurement and command. emsmpc's and "
               "acados's RTI prepare the next QP (linearise, condense) after sending a "
               "command, so their step is the feedback phase; 'compute per sample' adds "
-              "that preparation (for the Ipopt peers it is the step)."]
+              "that preparation (for the Ipopt peers it is the step). The last column is "
+              "the same emsmpc controller with its QP in the compiled C step, in the same "
+              "run."]
     acados = peers.get("acados", {})
     if acados and not acados.get("available", True):
         lines += ["", f"{acados['reason']}: not in this run."]

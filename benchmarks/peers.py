@@ -6,8 +6,11 @@ state/disturbance estimator (EKF), the fallbacks, the RoM guard and the safety l
 are the same code and only the optimiser differs:
 
 - "emsmpc RTI": ``RtiController(problem, deadline_s=10)`` as shipped (one Gauss-Newton
-  QP per sample, OSQP; K1 multiple shooting with 1 RK4 step, L5 Radau collocation of
+  QP per sample, DAQP; K1 multiple shooting with 1 RK4 step, L5 Radau collocation of
   degree 2 with the collocation states condensed out);
+- "emsmpc RTI, C step": the same controller with its QP in the compiled C step
+  (``use_c_step``: linearisation, condensing and QP in C, the processor-tuned libraries
+  where installed); not a peer: its figures are columns of the headline rows;
 - "do-mpc": do-mpc's ``MPC`` with its defaults (orthogonal collocation, Radau degree 2,
   Ipopt + MUMPS) on emsmpc's planning problem;
 - "Opti MS + Ipopt": ``casadi.Opti``, multiple shooting with RK4
@@ -91,6 +94,7 @@ from _peer_controllers import (
 
 from emsmpc.controllers.receding import planning_problem
 from emsmpc.controllers.rti import RtiController
+from emsmpc.embedded.qp_backend import use_c_step
 from emsmpc.ocp import problems
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
 from emsmpc.ocp.transcription import Scheme, TranscriptionOptions, transcribe
@@ -99,7 +103,11 @@ from emsmpc.sim.closed_loop import closed_loop
 ROOT = Path(__file__).resolve().parents[1]
 RELAXED_S = 10.0  # s, deadline: every sample is planned
 RTI, DOMPC, OPTI, ACADOS = "emsmpc RTI", "do-mpc", "Opti MS + Ipopt", "acados RTI"
+#: emsmpc's RTI controller with the compiled C step as its QP (emsmpc.embedded.qp_backend).
+RTI_C = "emsmpc RTI, C step"
 CONTROLLERS = (RTI, DOMPC, OPTI)
+#: emsmpc's own controllers (not peers: no agreement check, no headline row of their own).
+EMSMPC = (RTI, RTI_C)
 #: Every peer, in the order of the tables (acados only when installed).
 PEERS = (ACADOS, DOMPC, OPTI)
 #: Opti's ``expand``: on K1 SX is twice as fast per step (measured, 23 vs 43 ms); on L5
@@ -120,19 +128,22 @@ def cases(quick: bool, acados: bool = False) -> list[Case]:
     """The runs of a full or a quick benchmark, in order (RTI first per problem, then
     acados when ``acados``)."""
     if quick:
-        durations = {"K1": {RTI: 0.2, ACADOS: 0.2, DOMPC: 0.2, OPTI: 0.2},
-                     "L5": {RTI: 0.1, ACADOS: 0.1, DOMPC: 0.1}}  # Opti's L5 build: ~30 s
+        durations = {"K1": {RTI: 0.2, RTI_C: 0.2, ACADOS: 0.2, DOMPC: 0.2, OPTI: 0.2},
+                     "L5": {RTI: 0.1, RTI_C: 0.1, ACADOS: 0.1, DOMPC: 0.1}}  # Opti's L5: ~30 s
     else:
-        durations = {"K1": {RTI: 5.0, ACADOS: 5.0, DOMPC: 5.0, OPTI: 5.0},
-                     "L5": {RTI: 5.0, ACADOS: 5.0, DOMPC: 1.0, OPTI: 0.1}}
+        durations = {"K1": {RTI: 5.0, RTI_C: 5.0, ACADOS: 5.0, DOMPC: 5.0, OPTI: 5.0},
+                     "L5": {RTI: 5.0, RTI_C: 5.0, ACADOS: 5.0, DOMPC: 1.0, OPTI: 0.1}}
     return [Case(p, c, d) for p, per in durations.items() for c, d in per.items()
             if acados or c != ACADOS]
 
 
 def build(problem: problems.Problem, label: str) -> Any:
     """The controller ``label`` for ``problem``, deadline relaxed to :data:`RELAXED_S`."""
-    if label == RTI:
-        return RtiController(problem, deadline_s=RELAXED_S)
+    if label in EMSMPC:
+        ctrl = RtiController(problem, deadline_s=RELAXED_S)
+        if label == RTI_C:
+            use_c_step(ctrl)  # compiled once per machine (cached)
+        return ctrl
     if label == DOMPC:
         return DoMpcController(problem, deadline_s=RELAXED_S)
     if label == ACADOS:
@@ -150,12 +161,12 @@ def windowed_rmse_deg(trace: Any, t_end: float) -> dict[str, float]:
 
 def describe(ctrl: Any, label: str) -> dict[str, Any]:
     """Formulation facts of a built controller: discretisation, NLP/QP size."""
-    if label == RTI:
+    if label in EMSMPC:
         tr = ctrl.transcription
         scheme = tr.options.scheme.value
         disc = (f"multiple shooting, {tr.substeps} RK4 substep(s)" if scheme == "ms" else
                 f"{tr.options.points} collocation, degree {tr.options.degree}, condensed")
-        return {"method": "RTI: one Gauss-Newton QP per sample (OSQP)",
+        return {"method": f"RTI: one Gauss-Newton QP per sample ({ctrl.name})",
                 "discretisation": disc, "n_w": tr.n_w, "n_g": int(tr.lbg.size)}
     if label == ACADOS:
         disc = {"IRK": f"IRK Gauss-Radau IIA, {ctrl.stages} stages, 1 step",
@@ -249,7 +260,7 @@ def summarise(problem: problems.Problem, ctrl: Any, trace: Any, label: str,
                                                                0.0)),
         "steps_prepared_early": int(early.sum()),
     }
-    if label in (RTI, ACADOS):
+    if label in (*EMSMPC, ACADOS):
         res["prep_ms"] = quantiles_ms(trace.prep_time_s[1:])
         res["feedback_ms"] = quantiles_ms(trace.feedback_time_s[1:])
     if label == ACADOS:
@@ -263,7 +274,7 @@ def summarise(problem: problems.Problem, ctrl: Any, trace: Any, label: str,
         res["qp_iterations"] = ({"median": float(np.median(its)), "max": float(its.max())}
                                 if its.size else None)
         res["acados_status_counts"] = dict(Counter(e["status"] for e in ctrl.solver_log))
-    elif label != RTI:
+    elif label not in EMSMPC:
         log = ctrl.solver_log[1:]
         res["ipopt_wall_ms"] = quantiles_ms(np.array([e["solver_wall_s"] for e in log]))
         res["outside_ipopt_ms"] = quantiles_ms(np.array(
@@ -356,6 +367,23 @@ def headline(res: dict[str, Any], traces: dict[tuple[str, str], Any]) -> list[di
                     "peer_fallbacks": sum(c["fallbacks_by_reason"].values()),
                     "rti_fallbacks": sum(rti["fallbacks_by_reason"].values()),
                 })
+                c_rti = by.get((name, RTI_C))
+                if c_rti and c_rti["outcome"] == "completed":
+                    # The same controller with its QP in the compiled C step.
+                    c_trace = traces[(name, RTI_C)]
+                    c_win = c_trace.solve_time_s[1:n_win]
+                    c_per = c_win + np.where(np.asarray(c_trace.prep_early[1:n_win], bool),
+                                             c_trace.prep_time_s[1:n_win], 0.0)
+                    row.update({
+                        "c_step_controller": c_rti["method"],
+                        "c_step_median_step_ms": c_rti["step_ms"]["median"],
+                        "c_step_median_step_ms_same_window": quantiles_ms(c_win)["median"],
+                        "c_step_median_per_sample_ms": c_rti["compute_per_sample_ms"]["median"],
+                        "c_step_median_per_sample_ms_same_window": quantiles_ms(c_per)["median"],
+                        "c_step_rmse_deg_same_window_worst": max(
+                            windowed_rmse_deg(c_trace, c["duration_s"]).values()),
+                        "ratio_median_step_c": c["step_ms"]["median"] / c_rti["step_ms"]["median"],
+                    })
             rows.append(row)
     return rows
 
@@ -432,6 +460,22 @@ def write_markdown(res: dict[str, Any], path: Path) -> None:
             f"({h['peer_worst_joint']}) | {h['rti_rmse_deg_worst']:.2f} ({h['rti_worst_joint']}) "
             f"| {h['rti_rmse_deg_same_window_worst']:.2f} | {h['peer_fallbacks']} / "
             f"{h['rti_fallbacks']} |")
+    c_rows = [h for h in res["headline"] if "c_step_median_step_ms" in h]
+    if c_rows:
+        lines += ["", "emsmpc's RTI with its QP in the compiled C step, in the same run "
+                  "(step and per sample over the peer's window):", "",
+                  "| problem | peer | C step controller | C step median ms | ratio peer / C "
+                  "step | per sample ms peer / C step | C step RMSE deg (worst, peer's "
+                  "window) |", "|---|---|---|---|---|---|---|"]
+        for h in c_rows:
+            lines.append(
+                f"| {h['problem']} | {h['peer']} | {h['c_step_controller']} | "
+                f"{h['c_step_median_step_ms_same_window']:.2f} | "
+                f"{'>= ' if h['ratio_is_lower_bound'] else ''}"
+                f"{h['ratio_median_step_c']:{'.1f' if h['ratio_median_step_c'] >= 10 else '.2f'}}"
+                f" | {_f(h['peer_median_per_sample_ms'])} / "
+                f"{_f(h['c_step_median_per_sample_ms_same_window'])} | "
+                f"{h['c_step_rmse_deg_same_window_worst']:.2f} |")
     if any(h.get("ratio_is_lower_bound") for h in res["headline"]):
         lines += ["", "'>=': some of the peer's steps stopped at Ipopt's wall-time limit "
                   f"({RELAXED_S:g} s, checked once per iteration) before converging; their "
@@ -565,7 +609,7 @@ def main() -> None:
             print(f"    median step {out['step_ms']['median']:.2f} ms, RMSE worst "
                   f"{out['rmse_deg_worst']:.2f} deg ({out['rmse_deg_worst_joint']}), "
                   f"build {out['build_s']:.1f} s", flush=True)
-        check = ctrl is not None and case.controller != RTI and not (
+        check = ctrl is not None and case.controller not in EMSMPC and not (
             case.controller == OPTI and case.problem == "L5") and not (
             args.quick and case.problem == "L5")
         if check:

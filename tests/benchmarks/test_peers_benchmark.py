@@ -20,6 +20,7 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
 CONTROLLERS = ("emsmpc RTI", "do-mpc", "Opti MS + Ipopt")
+C_STEP = "emsmpc RTI, C step"  # emsmpc with its QP in the compiled C step
 ACADOS = "acados RTI"
 
 
@@ -55,7 +56,8 @@ def test_peers_quick(tmp_path):
 
     rows = {(c["problem"], c["controller"]): c for c in data["cases"]}
     # quick mode: no Opti on L5 (its derivative build alone takes ~30 s)
-    expected = {(p, c) for p in ("K1", "L5") for c in CONTROLLERS} - {("L5", CONTROLLERS[2])}
+    expected = ({(p, c) for p in ("K1", "L5") for c in (*CONTROLLERS, C_STEP)}
+                - {("L5", CONTROLLERS[2])})
     acados = data["acados"]["available"]
     if acados:
         expected |= {("K1", ACADOS), ("L5", ACADOS)}
@@ -78,18 +80,21 @@ def test_peers_quick(tmp_path):
             assert c["qp_iterations"]["max"] >= 1, key
             assert all(math.isfinite(v) for v in c["acados_time_tot_ms"].values()), key
             assert c["acados_time_qp_ms"]["median"] <= c["acados_time_tot_ms"]["median"], key
-        elif c["controller"] != "emsmpc RTI":
+        elif c["controller"] not in ("emsmpc RTI", C_STEP):
             assert sum(c["ipopt_status_counts"].values()) == c["steps"], key
             assert c["ipopt_iterations"]["max"] >= 1, key
     # K1 is easy for every optimiser: all steps planned, none fell back.
-    for ctrl in CONTROLLERS + ((ACADOS,) if acados else ()):
+    for ctrl in (*CONTROLLERS, C_STEP, *((ACADOS,) if acados else ())):
         assert rows[("K1", ctrl)]["fallbacks_by_reason"] == {}, ctrl
     assert rows[("K1", "do-mpc")]["discretisation"].startswith("radau collocation")
 
     heads = {(h["problem"], h["peer"]): h for h in data["headline"]}
-    assert set(heads) == {k for k in expected if k[1] != CONTROLLERS[0]}
+    assert set(heads) == {k for k in expected if k[1] not in (CONTROLLERS[0], C_STEP)}
     for key, h in heads.items():
         assert math.isfinite(h["ratio_median_step"]) and h["ratio_median_step"] > 0, key
+        assert h["c_step_controller"].startswith("RTI: one Gauss-Newton QP"), key
+        assert 0 < h["c_step_median_step_ms_same_window"] < math.inf, key
+        assert math.isfinite(h["c_step_rmse_deg_same_window_worst"]), key
         assert math.isfinite(h["peer_rmse_deg_worst"]), key
         assert math.isfinite(h["rti_rmse_deg_same_window_worst"]), key
 
