@@ -25,16 +25,16 @@ Cases (every controller the toolbox offers, on the reference problems):
 - RTI with the compiled C step as its QP (``rti-c``, :mod:`emsmpc.embedded.qp_backend`:
   linearisation, condensing and QP in C, the processor-tuned libraries where installed,
   DAQP or HPIPM's interior point as ``qp="auto"`` picks; its name says which);
-- converged NMPC with the Gauss-Newton SQP on the RTI QP (the default), fatrop, Ipopt
-  and sqpmethod (qrqp).
+- converged NMPC with the Gauss-Newton SQP on the RTI QP (the default; also with each
+  iteration a C step, ``nmpc-gn-c``), fatrop, Ipopt and sqpmethod (qrqp).
 
 Durations: K1 RTI-DAQP, RTI-OSQP and NMPC-GN 10 s, the other K1 cases 2-5 s; L5
 RTI-DAQP and RTI-OSQP 10 s, NMPC-GN 5 s, the qpsolvers backends 1 s, NMPC Ipopt 1 s
 and fatrop 2 steps (its steps take ~20 s; sqpmethod on L5 is not run: its
-exact-Hessian QPs are larger still); RTI with the C step 10 s on both. ``--quick`` (K1
-RTI-DAQP, RTI-OSQP, HPIPM, the C step, NMPC fatrop and GN over 0.2 s, L5 RTI over
-0.1 s) writes ``mpc_step_quick.*`` so CI can run the script without timing anything of
-note.
+exact-Hessian QPs are larger still); RTI with the C step 10 s on both, NMPC-GN with it
+K1 10 s and L5 5 s. ``--quick`` (K1 RTI-DAQP, RTI-OSQP, HPIPM, the C step, NMPC fatrop,
+GN and GN on the C step over 0.2 s, L5 RTI over 0.1 s) writes ``mpc_step_quick.*`` so CI
+can run the script without timing anything of note.
 
     OMP_NUM_THREADS=1 python benchmarks/mpc_step.py [--quick] [--out DIR]
 """
@@ -69,22 +69,25 @@ def cases(quick: bool) -> list[tuple[str, str, float]]:
     if quick:
         return [("K1", "rti-daqp", 0.2), ("K1", "rti-osqp", 0.2), ("K1", "rti-hpipm", 0.2),
                 ("K1", "rti-c", 0.2), ("K1", "nmpc-fatrop", 0.2), ("K1", "nmpc-gn", 0.2),
-                ("L5", "rti-daqp", 0.1)]
+                ("K1", "nmpc-gn-c", 0.2), ("L5", "rti-daqp", 0.1)]
     extra = qpsolvers_backends()
     return [("K1", "rti-daqp", 10.0), ("K1", "rti-c", 10.0), ("K1", "rti-osqp", 10.0),
             ("K1", "rti-hpipm", 5.0),
             *[("K1", f"rti-{b}", 2.0) for b in extra],
-            ("K1", "nmpc-gn", 10.0), ("K1", "nmpc-fatrop", 5.0), ("K1", "nmpc-ipopt", 5.0),
+            ("K1", "nmpc-gn", 10.0), ("K1", "nmpc-gn-c", 10.0), ("K1", "nmpc-fatrop", 5.0),
+            ("K1", "nmpc-ipopt", 5.0),
             ("K1", "nmpc-sqp", 2.0),
             ("L5", "rti-daqp", 10.0), ("L5", "rti-c", 10.0), ("L5", "rti-osqp", 10.0),
             *[("L5", f"rti-{b}", 1.0) for b in extra],
-            ("L5", "nmpc-gn", 5.0), ("L5", "nmpc-ipopt", 1.0), ("L5", "nmpc-fatrop", 0.04)]
+            ("L5", "nmpc-gn", 5.0), ("L5", "nmpc-gn-c", 5.0), ("L5", "nmpc-ipopt", 1.0),
+            ("L5", "nmpc-fatrop", 0.04)]
 
 
 def build(problem, kind: str):
     family, solver = kind.split("-", 1)
-    if kind == "rti-c":
-        ctrl = RtiController(problem, deadline_s=RELAXED_S)
+    if kind in ("rti-c", "nmpc-gn-c"):
+        ctrl = (RtiController if family == "rti" else NmpcController)(problem,
+                                                                      deadline_s=RELAXED_S)
         use_c_step(ctrl)  # compiled once per machine (cached): counted in the build time
         return ctrl
     if family == "rti":

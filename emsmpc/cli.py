@@ -309,16 +309,7 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
                                                coactivation=coactivation)
         ctrl = RtiController(problem, qp=qp or SIMULATE_DEFAULTS["qp"], sensor_std=sensor_std,
                              delay_s=delay_s, **extra)
-        if c_step:
-            from emsmpc.embedded.qp_backend import use_c_step
-
-            try:
-                use_c_step(ctrl)
-            except RuntimeError as exc:  # no compiler, or the compile failed
-                raise ConfigError(f"--c-step: {exc}") from None
-        return ctrl
-    if c_step:
-        raise ConfigError("--c-step is for --controller rti (the C step is an RTI step)")
+        return _with_c_step(ctrl) if c_step else ctrl
     if reciprocal:
         raise ConfigError("--reciprocal is for --controller rti (it bounds the QP per stage)")
     if coactivation:
@@ -329,11 +320,25 @@ def _build_controller(problem, controller: str, qp: str | None, solver: str | No
         from emsmpc.controllers.nmpc import NmpcController, solver_for
 
         name = solver or SIMULATE_DEFAULTS["solver"]
-        if name is None:  # Gauss-Newton SQP on the RTI QP (nmpc.default_solver)
-            return NmpcController(problem, sensor_std=sensor_std, delay_s=delay_s, **extra)
+        if c_step and name not in (None, "gn"):
+            raise ConfigError(f"--c-step is for rti or nmpc's gn solver, not --solver {name}")
+        if name is None or name == "gn":  # Gauss-Newton SQP on the RTI QP (the default)
+            ctrl = NmpcController(problem, sensor_std=sensor_std, delay_s=delay_s, **extra)
+            return _with_c_step(ctrl) if c_step else ctrl
         return NmpcController(problem, solver=solver_for(name),
                               sensor_std=sensor_std, delay_s=delay_s, **extra)
     raise ConfigError(f"--controller must be one of ['nmpc', 'rti'], got {controller!r}")
+
+
+def _with_c_step(ctrl):
+    """``ctrl`` with its QP in the compiled C step (--c-step)."""
+    from emsmpc.embedded.qp_backend import use_c_step
+
+    try:
+        use_c_step(ctrl)
+    except RuntimeError as exc:  # no compiler, or the compile failed
+        raise ConfigError(f"--c-step: {exc}") from None
+    return ctrl
 
 
 def _progress_printer(problem, every_s: float = 1.0):
@@ -1103,9 +1108,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rti's QP solver: daqp (the QP condensed onto the controls), osqp, "
                    f"hpipm or an installed qpsolvers backend (default: {d['qp']})")
     s.add_argument("--c-step", action="store_true",
-                   help="rti: linearise, condense and solve the QP in the compiled C step "
-                   "(emsmpc cstep; built once per machine), the processor-tuned libraries "
-                   "where installed")
+                   help="rti, and nmpc's gn: linearise, condense and solve each QP in the "
+                   "compiled C step (emsmpc cstep; built once per machine), the "
+                   "processor-tuned libraries where installed")
     s.add_argument("--solver", choices=["gn", "ipopt", "fatrop", "sqp"],
                    help="nmpc's solver: gn, Gauss-Newton SQP on the RTI QP (the default: "
                    "K1 ~13 ms per step, L5 ~80 ms), or an NLP solver expanded to SX")

@@ -20,12 +20,14 @@ import time
 
 import numpy as np
 
+from emsmpc.controllers.nmpc import NmpcController
 from emsmpc.controllers.rti import RtiController
 from emsmpc.embedded.c_step import STATUS, BuiltStep, CStep, build
 from emsmpc.embedded.libraries import Libraries
 from emsmpc.embedded.step_functions import StepFunctions
 from emsmpc.errors import ConfigError
-from emsmpc.ocp.qp.rti_qp import PreparedQp, QpStep
+from emsmpc.ocp.qp.rti_qp import PreparedQp, QpStep, RtiQp
+from emsmpc.ocp.qp.sqp import GaussNewtonSqp
 
 
 class CStepQp:
@@ -33,16 +35,16 @@ class CStepQp:
     compiled C step. It holds one prepared QP at a time, as the C step does.
 
     Args:
-        ctrl: the controller whose QP it replaces (refused as :class:`StepFunctions`
-            refuses: comfort terms in the QP, uncondensed, periodic...).
-        built: the compiled step (:func:`~emsmpc.embedded.c_step.build` of ctrl's
-            :class:`StepFunctions`).
+        python_qp: the :class:`~emsmpc.ocp.qp.RtiQp` it replaces (its transcription;
+            what the controller reports about its build).
+        built: the compiled step (:func:`~emsmpc.embedded.c_step.build` of the
+            controller's :class:`StepFunctions`).
         fns: those StepFunctions.
     """
 
-    def __init__(self, ctrl: RtiController, built: BuiltStep, fns: StepFunctions) -> None:
-        self._python = ctrl.qp_problem  # for what the controller reports about it
-        self.tr = ctrl.transcription
+    def __init__(self, python_qp: RtiQp, built: BuiltStep, fns: StepFunctions) -> None:
+        self._python = python_qp
+        self.tr = python_qp.tr
         self.built, self.dims = built, fns.dims
         self._lay = self.tr.p_layout
         self._c = self._new_state()
@@ -132,22 +134,35 @@ class CStepQp:
         return self.feedback(self.prepare(w, P), P[lay["x0"]], P[lay["p"]])
 
 
-def use_c_step(ctrl: RtiController, libs: Libraries | None = None,
+def use_c_step(ctrl: RtiController | NmpcController, libs: Libraries | None = None,
                qp: str = "auto") -> BuiltStep:
     """Build ``ctrl``'s C step (cached once per machine) and make it ctrl's QP; returns
-    the build. ``libs``, ``qp``: as :func:`~emsmpc.embedded.c_step.build`. The
-    controller's name becomes ``rti-c-<daqp|hpipm>``.
+    the build. ``ctrl``: an RTI controller, or an NMPC controller with the Gauss-Newton
+    SQP (each of its iterations is then one C step, the range of motion kept as bounded
+    states). ``libs``, ``qp``: as :func:`~emsmpc.embedded.c_step.build`. The controller's
+    name becomes ``rti-c-<daqp|hpipm>`` or ``nmpc-gn-c-<daqp|hpipm>``.
 
     Raises:
-        ConfigError: what the C step does not cover (:class:`StepFunctions`).
+        ConfigError: what the C step does not cover (:class:`StepFunctions`; an NMPC
+            controller with another solver).
         RuntimeError: no C compiler, or the compile failed.
     """
-    if isinstance(ctrl.qp_problem, CStepQp):
+    sqp = isinstance(ctrl, NmpcController)
+    if sqp and not isinstance(ctrl.solver, GaussNewtonSqp):
+        raise ConfigError(f"the C step iterates the Gauss-Newton SQP; this NMPC solves with "
+                          f"{ctrl.solver.name}")
+    python_qp = ctrl.solver.qp if sqp else getattr(ctrl, "qp_problem", None)
+    if isinstance(python_qp, CStepQp):
         raise ConfigError("ctrl already runs a C step")
-    fns = StepFunctions(ctrl)
+    fns = StepFunctions(ctrl, rom_bounds=sqp)
     built = build(fns, libs=libs, qp=qp)
-    ctrl.qp_problem = CStepQp(ctrl, built, fns)
-    ctrl.name = f"rti-c-{built.qp}"
+    c_qp = CStepQp(python_qp, built, fns)
+    if sqp:
+        ctrl.solver.qp = c_qp
+        ctrl.name = f"nmpc-gn-c-{built.qp}"
+    else:
+        ctrl.qp_problem = c_qp
+        ctrl.name = f"rti-c-{built.qp}"
     return built
 
 

@@ -41,9 +41,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from emsmpc.controllers.nmpc import NmpcController
 from emsmpc.controllers.rti import RtiController
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import RECRUITMENT_ZERO, Recruitment
+from emsmpc.ocp.qp.sqp import GaussNewtonSqp
 
 
 @dataclass(frozen=True)
@@ -66,15 +68,24 @@ class StepFunctions:
 
     Args:
         ctrl: an :class:`~emsmpc.controllers.rti.RtiController` planning the recruitment
-            (the default drive) with the piecewise or direct output curve.
+            (the default drive) with the piecewise or direct output curve, or an
+            :class:`~emsmpc.controllers.nmpc.NmpcController` with the Gauss-Newton SQP
+            (whose iterations are RTI's QP).
+        rom_bounds: keep the range of motion on q_1..N as bounded states (soft, as the
+            activation bounds): the SQP's QP keeps it, RTI's drops it.
 
     Raises:
         ConfigError: a drive, curve or cost the generated step does not cover.
     """
 
-    def __init__(self, ctrl: RtiController) -> None:
-        if not isinstance(ctrl, RtiController):
-            raise ConfigError(f"ctrl must be an RtiController, got {type(ctrl).__name__}")
+    def __init__(self, ctrl: RtiController | NmpcController, rom_bounds: bool = False) -> None:
+        if isinstance(ctrl, RtiController):
+            qp = ctrl.qp_problem
+        elif isinstance(ctrl, NmpcController) and isinstance(ctrl.solver, GaussNewtonSqp):
+            qp = ctrl.solver.qp  # the Gauss-Newton SQP iterates RTI's QP
+        else:
+            raise ConfigError("ctrl must be an RtiController or an NmpcController with the "
+                              f"Gauss-Newton SQP, got {type(ctrl).__name__}")
         curve = ctrl.response.recruitment
         if ctrl.drive.value != "recruitment" or curve not in (Recruitment.PIECEWISE,
                                                               Recruitment.DIRECT):
@@ -84,7 +95,7 @@ class StepFunctions:
         if ctrl.reciprocal or ctrl.coactivation > 0:
             raise ConfigError("the generated step has no comfort terms: build the controller "
                               "without reciprocal bounds and with coactivation=0")
-        if ctrl.qp_problem.condensed is False:
+        if qp.condensed is False:
             raise ConfigError("the generated step eliminates the collocation states: "
                               "build the controller with condense=True")
         tr = ctrl.transcription
@@ -97,9 +108,11 @@ class StepFunctions:
         lay = tr.p_layout
         self._check_rows(tr, nx, nu, nz)
 
-        # -- bounds the QP keeps (RtiQp's rule: no range-of-motion rows for RTI) --------
+        # -- bounds the QP keeps (RtiQp's rule: no range-of-motion rows for RTI; the
+        # SQP keeps them, ``rom_bounds``) ----------------------------------------------------
         lbw, ubw = tr.lbw.copy(), tr.ubw.copy()
-        lbw[tr.x_idx[:nq]], ubw[tr.x_idx[:nq]] = -np.inf, np.inf
+        if not rom_bounds:
+            lbw[tr.x_idx[:nq]], ubw[tr.x_idx[:nq]] = -np.inf, np.inf
         bounded = np.isfinite(lbw[tr.x_idx[:, 1:]]) | np.isfinite(ubw[tr.x_idx[:, 1:]])
         if not np.all(bounded == bounded[:, :1]):
             raise ConfigError("the generated step needs the same bounded states at every stage")

@@ -80,7 +80,7 @@ def test_mpc_step_quick(tmp_path):
     # the C step's QP solver as qp="auto" picks it for K1's 50 variables: always DAQP
     assert set(rows) == {("K1", "rti-daqp"), ("K1", "rti-osqp"), ("K1", "rti-hpipm"),
                          ("K1", "rti-c-daqp"), ("K1", "nmpc-fatrop"), ("K1", "nmpc-gn"),
-                         ("L5", "rti-daqp")}
+                         ("K1", "nmpc-gn-c-daqp"), ("L5", "rti-daqp")}
     for c in rows.values():
         assert c["steps"] > 0 and 0 < c["solve_ms"]["median"] <= c["solve_ms"]["max"]
         assert all(math.isfinite(v) for v in c["rmse_deg"].values())

@@ -30,3 +30,18 @@ def test_cstep_refuses_a_folder_with_other_files(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--out" in err and "other files" in err
     assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_simulate_with_the_c_step(tmp_path, capsys):
+    """``simulate --c-step``: the run's QP is the compiled step, and the summary says
+    so; an NMPC solver other than the Gauss-Newton SQP is refused by name (exit 2)."""
+    out = tmp_path / "run"
+    assert main(["simulate", "--problem", "K1", "--c-step", "--duration", "0.4", "--out",
+                 str(out)]) == 0
+    summary = (out / "summary.txt").read_text()
+    assert "controller rti-c-daqp" in summary
+    assert "linearisation: the compiled C step (QP by daqp" in summary
+    capsys.readouterr()
+    assert main(["simulate", "--problem", "K1", "--controller", "nmpc", "--solver", "ipopt",
+                 "--c-step", "--out", str(tmp_path / "x")]) == 2
+    assert "--c-step is for rti or nmpc's gn solver" in capsys.readouterr().err

@@ -104,3 +104,30 @@ def test_the_c_step_runs_the_l5_loop():
     trace = closed_loop(problem, ctrl, duration=1.0, seed=3)
     assert not any(trace.fallback)
     np.testing.assert_allclose(trace.u, ref.u, atol=1e-4)
+
+
+def test_the_c_step_iterates_the_gauss_newton_sqp(k1_problem):
+    """Converged NMPC (Gauss-Newton SQP) with each iteration one C step, the range of
+    motion kept as bounded states: the same converged stimulation as with the Python QP
+    over a 1 s K1 loop (both stop at a step of 1e-6), no fallback, and about as many
+    QPs per sample."""
+    from emsmpc.controllers.nmpc import NmpcController
+
+    ref_ctrl = NmpcController(k1_problem, deadline_s=10.0)
+    ref = closed_loop(k1_problem, ref_ctrl, duration=1.0, seed=3)
+    ctrl = NmpcController(k1_problem, deadline_s=10.0)
+    built = use_c_step(ctrl, qp="daqp")
+    trace = closed_loop(k1_problem, ctrl, duration=1.0, seed=3)
+    assert ctrl.name == "nmpc-gn-c-daqp" and built.qp == "daqp"
+    assert not any(trace.fallback) and not any(ref.fallback)
+    np.testing.assert_allclose(trace.u, ref.u, atol=1e-4)
+    with pytest.raises(ConfigError, match="already runs a C step"):
+        use_c_step(ctrl)
+
+
+def test_an_nmpc_with_another_solver_is_refused(k1_problem):
+    from emsmpc.controllers.nmpc import NmpcController, solver_for
+
+    ctrl = NmpcController(k1_problem, solver=solver_for("ipopt"))
+    with pytest.raises(ConfigError, match="iterates the Gauss-Newton SQP"):
+        use_c_step(ctrl)
