@@ -1,9 +1,12 @@
-"""The compiled C step as the QP of emsmpc's Python RTI controller.
+"""The compiled C step as the QP of emsmpc's Python RTI controller, or of each iteration
+of the converged NMPC's Gauss-Newton SQP.
 
 :func:`use_c_step` builds a controller's C step (:mod:`emsmpc.embedded.c_step`) and puts
-a :class:`CStepQp` in place of its :class:`~emsmpc.ocp.qp.RtiQp`. The controller keeps
-everything else: the trajectory it shifts, the state and disturbance estimator, the
-delay compensation, the output map, the comfort module, the safety layer, the fallbacks.
+a :class:`CStepQp` in place of its :class:`~emsmpc.ocp.qp.RtiQp` (the SQP's QP for an
+:class:`~emsmpc.controllers.nmpc.NmpcController`, with the range of motion kept). The
+controller keeps everything else: the trajectory it shifts, the state and disturbance
+estimator, the delay compensation, the output map, the comfort module, the safety
+layer, the fallbacks.
 Per sample it hands the C step the linearisation point and parameters it would have
 given RtiQp (``emsmpc_rti_prepare_at``), and takes back the QP's step on the whole
 decision vector. The linearisation, the condensing and the QP solve (DAQP, or HPIPM's
