@@ -222,8 +222,9 @@ def libraries(hpipm: str = "auto", lapack: str = "auto") -> Libraries:
 def loaded_hpipm() -> set[str]:
     """The folders of every libhpipm.so mapped into this process (Linux; empty where
     /proc/self/maps cannot be read). The casadi wheel's and acados's both have the soname
-    libhpipm.so, so a process can hold only one of them: a library built against the
-    other would call it with the wrong API."""
+    libhpipm.so, so one link-map namespace can hold only one of them: a library built
+    against the other would be handed it and call it with the wrong API
+    (emsmpc.embedded.loader keeps them in separate namespaces)."""
     try:
         text = Path("/proc/self/maps").read_text()
     except OSError:

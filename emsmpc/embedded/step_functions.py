@@ -165,7 +165,7 @@ class StepFunctions:
         self.ramp_rate = float(ctrl.safety.limits.ramp_rate)
 
     @staticmethod
-    def _output_map(ctrl: RtiController, curve: Recruitment,
+    def _output_map(ctrl: RtiController | NmpcController, curve: Recruitment,
                     nu: int) -> tuple[ca.Function, ca.Function]:
         """(output, drive): the planned recruitment r -> the stimulation sent, through the
         curve's inverse, the threshold hold and the safety layer's static ceiling and rate

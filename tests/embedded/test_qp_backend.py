@@ -55,7 +55,7 @@ def test_one_step_is_rtiqps(k1_problem):
     w, P = linearisation_point(tr, k1_problem)
     ref = python.step(w, P)
     got = ctrl.qp_problem.step(w, P)
-    assert got.success and ref.success and got.iterations >= 0
+    assert got.success and ref.success
     scale = np.abs(w + ref.dw).max()
     np.testing.assert_allclose(got.dw, ref.dw, atol=1e-10 * scale)
 

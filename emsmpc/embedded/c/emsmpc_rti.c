@@ -117,7 +117,7 @@ struct emsmpc_rti {
   double q[NS], lbx[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1], ubx[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
   double lbu[EMSMPC_NU], ubu[EMSMPC_NU];
 #if EMSMPC_QP_HPIPM
-  /* the bounds' masks (0: no bound), the soft activation bounds' penalties */
+  /* the bounds' masks for HPIPM (0: no bound) */
   double lbx_mask[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1], ubx_mask[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
   double lbu_mask[EMSMPC_NU], ubu_mask[EMSMPC_NU];
 #else
@@ -265,8 +265,9 @@ static int setup_ipm(emsmpc_rti* s) {
   return 0;
 }
 
-/* Stage k's activation bounds soft: slack i on box bound nbu + i (HPIPM orders a stage's
- * box bounds u first, then x), quadratic penalty, slacks >= 0. */
+/* Stage k's bounded states soft (the activations; for the SQP also the range of motion,
+ * as the Python QP's soft rows): slack i on box bound nbu + i (HPIPM orders a stage's box
+ * bounds u first, then x), quadratic penalty, slacks >= 0. */
 static void soft_bounds(emsmpc_rti* s, int k, int nbu) {
   int i, idxs[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
   double Z[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1], zero[EMSMPC_NBX > 0 ? EMSMPC_NBX : 1];
