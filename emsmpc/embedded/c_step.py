@@ -63,7 +63,8 @@ _OUTPUTS = {"emsmpc_step_gen.c", "emsmpc_step_gen.h", "emsmpc_dims.h", "emsmpc_d
 
 #: Status codes of emsmpc_rti_feedback (emsmpc_rti.h).
 STATUS = {0: "ok", 1: "fallback: QP failed", 2: "fallback: not prepared", 3: "error",
-          4: "fallback: non-finite estimate"}
+          4: "fallback: non-finite estimate",
+          5: "fallback: new parameters without sensitivities"}
 
 
 def _c_array(ctype: str, name: str, values: np.ndarray) -> str:
@@ -114,6 +115,8 @@ def _dims_header(fns: StepFunctions, qp: str, blocks: int) -> str:
     macros = {"N": (d.N, "stages"), "NX": (d.nx, "states"),
               "NU": (d.nu, "muscle groups (controls)"), "NQ": (d.nq, "joint angles"),
               "NP": (d.np_, "model parameters (disturbance estimate)"),
+              "NPS": (d.nps, "parameter sensitivities: NP, or 0 (the feedback's p_hat must "
+                      "then be the preparation's p)"),
               "NZ": (d.nz, "collocation states per interval"),
               "NBX": (fns.x_bounded.size, "bounded states per stage"),
               "NDU": (d.n, "dense QP variables: N nu"), "NA": (d.m, "bounded-state rows"),

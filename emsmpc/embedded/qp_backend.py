@@ -157,7 +157,7 @@ def use_c_step(ctrl: RtiController | NmpcController, libs: Libraries | None = No
     python_qp = ctrl.solver.qp if sqp else getattr(ctrl, "qp_problem", None)
     if isinstance(python_qp, CStepQp):
         raise ConfigError("ctrl already runs a C step")
-    fns = StepFunctions(ctrl, rom_bounds=sqp)
+    fns = StepFunctions(ctrl, rom_bounds=sqp, p_sensitivity=not sqp)
     built = build(fns, libs=libs, qp=qp)
     c_qp = CStepQp(python_qp, built, fns)
     if sqp:

@@ -58,6 +58,7 @@ class StepDims:
     nq: int
     nz: int
     np_: int
+    nps: int
     n: int
     m: int
     n_w: int
@@ -73,12 +74,18 @@ class StepFunctions:
             (whose iterations are RTI's QP).
         rom_bounds: keep the range of motion on q_1..N as bounded states (soft, as the
             activation bounds): the SQP's QP keeps it, RTI's drops it.
+        p_sensitivity: linearise in the model parameters too (S_k), so that the
+            feedback can take a disturbance estimate other than the preparation's (RTI).
+            The SQP prepares and solves each iteration with the same parameters and
+            needs none: without them L5's stage has 31 Jacobian columns, not 56 (the
+            C step's feedback then refuses a p_hat that differs from its preparation's).
 
     Raises:
         ConfigError: a drive, curve or cost the generated step does not cover.
     """
 
-    def __init__(self, ctrl: RtiController | NmpcController, rom_bounds: bool = False) -> None:
+    def __init__(self, ctrl: RtiController | NmpcController, rom_bounds: bool = False,
+                 p_sensitivity: bool = True) -> None:
         if isinstance(ctrl, RtiController):
             qp = ctrl.qp_problem
         elif isinstance(ctrl, NmpcController) and isinstance(ctrl.solver, GaussNewtonSqp):
@@ -118,11 +125,11 @@ class StepFunctions:
             raise ConfigError("the generated step needs the same bounded states at every stage")
         self.x_bounded = np.flatnonzero(bounded[:, 0])  # which of x_1..N's entries
         self.lbw, self.ubw = lbw, ubw
-        self.dims = StepDims(N, nx, nu, nq, nz, n_p, n, int(self.x_bounded.size) * N,
-                             tr.n_w)
+        self.dims = StepDims(N, nx, nu, nq, nz, n_p, n_p if p_sensitivity else 0, n,
+                             int(self.x_bounded.size) * N, tr.n_w)
 
         # -- one interval: its dynamics and Jacobians (the C step eliminates z) ----------
-        self.stage = self._stage_function(dyn, nx, nu, nz, n_p)
+        self.stage = self._stage_function(dyn, nx, nu, nz, n_p, p_sensitivity)
         stages = self.stage.map("emsmpc_stages", "serial", N, [3], [])
 
         # -- the stage data: everything of the QP that the linearisation point decides --
@@ -241,17 +248,21 @@ class StepFunctions:
                               "NLP")
 
     @staticmethod
-    def _stage_function(dyn: ca.Function, nx: int, nu: int, nz: int, n_p: int) -> ca.Function:
-        """One interval: (x, u, z, p) -> (E (nx, 1+nx+nu+np), Jz (nx, nz), Rz (nz, nz),
-        F (nz, 1+nx+nu+np)), dense: E = [x_end, dx_end/d(x, u), dx_end/dp], Jz =
-        dx_end/dz, Rz = dres/dz, F = [res, dres/d(x, u), dres/dp]. The C step eliminates
+    def _stage_function(dyn: ca.Function, nx: int, nu: int, nz: int, n_p: int,
+                        p_sensitivity: bool = True) -> ca.Function:
+        """One interval: (x, u, z, p) -> (E (nx, 1+nx+nu+nps), Jz (nx, nz), Rz (nz, nz),
+        F (nz, 1+nx+nu+nps)), dense: E = [x_end, dx_end/d(x, u), dx_end/dp], Jz =
+        dx_end/dz, Rz = dres/dz, F = [res, dres/d(x, u), dres/dp]; without
+        ``p_sensitivity`` (nps = 0) no dp columns. The C step eliminates
         the collocation states with them (LAPACK's LU: M = Rz^-1 F, E - Jz M; CasADi's
         generated sparse QR took 6 ms of L5's 8 ms stage data)."""
         x, u, z, p = (ca.SX.sym(s, k) for s, k in zip("xuzp", (nx, nu, nz, n_p), strict=True))
         x_end, res = dyn(x, u, z, p)
         xu = ca.vertcat(x, u)
-        E = ca.horzcat(x_end, ca.jacobian(x_end, xu), ca.jacobian(x_end, p))
-        F = ca.horzcat(res, ca.jacobian(res, xu), ca.jacobian(res, p))
+        E = ca.horzcat(x_end, ca.jacobian(x_end, xu))
+        F = ca.horzcat(res, ca.jacobian(res, xu))
+        if p_sensitivity:
+            E, F = ca.horzcat(E, ca.jacobian(x_end, p)), ca.horzcat(F, ca.jacobian(res, p))
         d = ca.densify
         return ca.Function("emsmpc_stage", [x, u, z, p],
                            [d(E), d(ca.jacobian(x_end, z)), d(ca.jacobian(res, z)), d(F)],

@@ -19,7 +19,7 @@ from helpers import linearisation_point
 from emsmpc.controllers.comfort import ComfortSettings
 from emsmpc.controllers.rti import RtiController
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
-from emsmpc.embedded.c_step import STATUS, CStep, build
+from emsmpc.embedded.c_step import FLAGS, STATUS, CStep, build
 from emsmpc.embedded.libraries import libraries
 from emsmpc.embedded.replay import Recorder, run_harness
 from emsmpc.embedded.step_functions import StepFunctions
@@ -31,6 +31,11 @@ from emsmpc.sim.closed_loop import closed_loop
 #: older release than its Python package, and where a soft activation row is active the
 #: two stop at different slacks.
 U_TOL = 1e-4
+
+#: The same for HPIPM's interior point at its default tolerance (1e-6 on the KKT
+#: residuals): measured 1.1e-4 on L5, 3.4e-4 on K1; the stimulator's step is 1 mA,
+#: 7.7e-3 of full scale.
+IPM_U_TOL = 1e-3
 
 #: Every (hpipm, lapack) the C step can link: the casadi wheel's builds are always there,
 #: scipy-openblas32 is in the dev extra, acados's HPIPM only where its extra is installed.
@@ -72,14 +77,19 @@ def replay(built, fns, rec):
     return np.array([u for u, _ in out]), np.array([st for _, st in out])
 
 
-def qp_step_against_python(problem, libs=None, qp="auto"):
+#: HPIPM's IPM converged tightly, for the tests of its QP's formulation (its default,
+#: 1e-6, gives K1's step to 1.6e-4).
+TIGHT_IPM = (*FLAGS, "-DEMSMPC_IPM_TOL=1e-10")
+
+
+def qp_step_against_python(problem, libs=None, qp="auto", flags=FLAGS):
     """The C step's solution after one prepare and feedback at a point off the reference,
     and RtiQp's (numpy and BLAS condensing, DAQP's Python interface) at the same point:
     (C solution, Python solution, scale). ``libs``: what the C step links (default the
-    build's choice); ``qp``: the feedback's QP solver."""
+    build's choice); ``qp``: the feedback's QP solver; ``flags``: the compiler's."""
     ctrl = RtiController(problem)
     fns = StepFunctions(ctrl)
-    built = build(fns, libs=libs, qp=qp)
+    built = build(fns, flags=flags, libs=libs, qp=qp)
     tr = ctrl.transcription
     w_sol, P0 = linearisation_point(tr, problem)
     lay, m, N = tr.p_layout, tr.problem.model, tr.N
@@ -118,10 +128,10 @@ def test_c_step_solves_the_python_qp_k1(k1_problem, hpipm, lapack):
 @pytest.mark.parametrize("hpipm", ["casadi", "acados"])
 def test_hpipm_ipm_solves_the_python_qp_k1(k1_problem, hpipm):
     """The other QP route: HPIPM's Riccati interior point on the partially condensed
-    stage QP (soft activation bounds as slacks) gives the active-set solution of RtiQp
-    to its tolerance on the whole decision vector."""
+    stage QP (soft activation bounds as slacks), converged tightly, gives the active-set
+    solution of RtiQp on the whole decision vector."""
     got, ref, scale = qp_step_against_python(k1_problem, libs_or_skip(hpipm, "casadi"),
-                                             "hpipm")
+                                             "hpipm", TIGHT_IPM)
     np.testing.assert_allclose(got, ref, atol=1e-6 * scale)
 
 
@@ -170,13 +180,13 @@ def test_hpipm_ipm_solves_the_python_qp_l5():
 @pytest.mark.parametrize("qp", ["daqp", "hpipm"])
 def test_c_step_gives_the_python_controllers_stimulation(k1_step, qp):
     """Every sample of a 2 s K1 loop: the C step's stimulation is the Python controller's
-    command within U_TOL, and every sample solved, with either QP solver."""
+    command within U_TOL (the interior point: IPM_U_TOL), and every sample solved."""
     _, fns, _, rec, trace = k1_step
     built = build(fns, qp=qp)
     u, status = replay(built, fns, rec)
     assert len(rec.samples) == trace.u.shape[0] == 100
     assert np.all(status == 0), [STATUS[int(s)] for s in set(status)]
-    assert np.max(np.abs(u - trace.u)) < U_TOL
+    assert np.max(np.abs(u - trace.u)) < (U_TOL if qp == "daqp" else IPM_U_TOL)
     assert np.max(trace.u) > 0.15  # the loop stimulates: the comparison is not of zeros
 
 
@@ -211,6 +221,34 @@ def test_a_non_finite_or_unprepared_sample_ramps_down(k1_step):
     assert STATUS[st] == "fallback: not prepared"
     np.testing.assert_allclose(u2, np.maximum(u1 - ramp, 0.0))
     c.close()
+
+
+def test_a_step_without_parameter_sensitivities(k1_step):
+    """Built for the SQP, which prepares and solves with the same parameters (no dp
+    columns in the stage Jacobians): with the preparation's parameters the same output
+    as the full step, sample after sample; with others it refuses them and ramps down."""
+    ctrl, fns, built, rec, _ = k1_step
+    lean = StepFunctions(ctrl, p_sensitivity=False)
+    assert lean.dims.nps == 0 and fns.dims.nps == fns.dims.np_ > 0
+    assert lean.stage.size2_out("E") == fns.stage.size2_out("E") - fns.dims.np_
+    full = CStep(built, fns.dims, rec.w_init)
+    part = CStep(build(lean), lean.dims, rec.w_init)
+    u_part = np.zeros(fns.dims.nu)
+    for s in rec.samples[:30]:
+        for c in (full, part):
+            assert c.prepare(s["q_ref"], s["qd_ref"], s["p"]) == 0
+        u_full, st_full = full.feedback(s["x_hat"], s["p"])
+        u_part, st_part = part.feedback(s["x_hat"], s["p"])
+        assert st_full == st_part == 0
+        np.testing.assert_allclose(u_part, u_full, rtol=0, atol=1e-12)
+    assert np.max(u_part) > 0.05
+    s = next(s for s in rec.samples if np.any(s["p_hat"] != s["p"]))
+    part.prepare(s["q_ref"], s["qd_ref"], s["p"])
+    u_bad, st = part.feedback(s["x_hat"], s["p_hat"])
+    assert STATUS[st] == "fallback: new parameters without sensitivities"
+    np.testing.assert_allclose(u_bad, np.maximum(u_part - ctrl.safety.limits.ramp_rate, 0))
+    full.close()
+    part.close()
 
 
 def test_output_within_the_safety_limits(k1_problem):

@@ -14,7 +14,7 @@ from emsmpc.controllers.nmpc import NmpcController
 from emsmpc.controllers.receding import planning_problem
 from emsmpc.errors import ConfigError
 from emsmpc.ocp import problems
-from emsmpc.ocp.qp.sqp import GaussNewtonOptions, GaussNewtonSqp
+from emsmpc.ocp.qp.sqp import GaussNewtonOptions, GaussNewtonSqp, remaining_distance
 from emsmpc.ocp.solvers import IpoptOptions, NlpSolver
 from emsmpc.ocp.transcription import controller_transcription, transcribe
 
@@ -44,13 +44,44 @@ def test_gauss_newton_sqp_reaches_ipopts_optimum(name):
     P_near = P.copy()
     P_near[tr.p_layout["x0"]] += 0.01  # the previous sample's problem
     warm = ipopt.solve(P_near, guess).w
-    sqp = GaussNewtonSqp(tr, GaussNewtonOptions(tol_step=1e-8, max_iter=50))
+    sqp = GaussNewtonSqp(tr, GaussNewtonOptions(tol=1e-8, max_iter=50))
     res = sqp.solve(P, warm)
     assert res.success and res.status == "converged" and res.iterations <= 25
     f = ca.Function("f", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"]])
     fa, fb = float(f(res.w, P)), float(f(ref.w, P))
     assert abs(fa - fb) <= 1e-7 * abs(fb)
     np.testing.assert_allclose(res.w, ref.w, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["K1", "L5"])
+def test_the_stopping_estimate_bounds_the_distance_to_the_optimum(name):
+    """Stopped at each tolerance from the warm start a receding horizon has, the iterate
+    is within that tolerance (max norm over w) of Ipopt's optimum at 1e-10, and a looser
+    tolerance never takes more QPs."""
+    _pb, tr, P, guess = _case(name)
+    ipopt = NlpSolver(tr, IpoptOptions(expand=True, tol=1e-10))
+    ref = ipopt.solve(P, guess)
+    P_near = P.copy()
+    P_near[tr.p_layout["x0"]] += 0.01
+    warm = ipopt.solve(P_near, guess).w
+    iterations = []
+    for tol in (1e-3, 1e-4, 1e-5, 1e-6):
+        res = GaussNewtonSqp(tr, GaussNewtonOptions(tol=tol)).solve(P, warm)
+        assert res.success
+        assert np.max(np.abs(res.w - ref.w)) <= tol
+        iterations.append(res.iterations)
+    assert iterations == sorted(iterations) and iterations[0] < iterations[-1]
+
+
+def test_remaining_distance_is_exact_on_a_geometric_sequence():
+    """Steps r^k contract at r: what is left after step k is the tail sum r^(k+1)/(1-r)."""
+    r = 0.3
+    for k in (3, 4, 6):
+        tail = sum(r**j for j in range(k + 1, 200))
+        assert remaining_distance(r**k, r, k) == pytest.approx(tail, rel=1e-12)
+    assert remaining_distance(0.5, 0.0, 1) == 0.5  # no rate yet: the step itself
+    assert remaining_distance(0.5, 0.1, 2) == 0.5  # only the first ratio: the step too
+    assert remaining_distance(0.1, 1.2, 3) == np.inf  # no contraction
 
 
 def test_the_sqp_keeps_the_range_of_motion():
@@ -65,7 +96,7 @@ def test_the_sqp_keeps_the_range_of_motion():
     lbw[tr.x_idx[0, 1:]] = q_free.min() + 0.01  # 0.57 deg above the unconstrained minimum
     narrow = dataclasses.replace(tr, lbw=lbw)
     ref = NlpSolver(narrow, IpoptOptions(expand=True, tol=1e-10)).solve(P, free.w)
-    res = GaussNewtonSqp(narrow, GaussNewtonOptions(tol_step=1e-8, max_iter=50)).solve(
+    res = GaussNewtonSqp(narrow, GaussNewtonOptions(tol=1e-8, max_iter=50)).solve(
         P, np.clip(free.w, lbw, tr.ubw))
     assert ref.success and res.success
     q = res.w[tr.x_idx[0, 1:]]
@@ -74,7 +105,7 @@ def test_the_sqp_keeps_the_range_of_motion():
     np.testing.assert_allclose(res.w, ref.w, rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("kwargs", [{"max_iter": 0}, {"tol_step": -1.0}])
+@pytest.mark.parametrize("kwargs", [{"max_iter": 0}, {"tol": -1.0}])
 def test_bad_options_name_the_field(kwargs):
     with pytest.raises(ConfigError, match=next(iter(kwargs))):
         GaussNewtonOptions(**kwargs)

@@ -97,7 +97,7 @@ extern void dtrmm_(const char* side, const char* uplo, const char* transa, const
 #define NXU (EMSMPC_NX + EMSMPC_NU)
 #define N_BOUNDS (EMSMPC_NDU + EMSMPC_NA)
 #define NZ1 (EMSMPC_NZ > 0 ? EMSMPC_NZ : 1)  /* arrays of zero length are not C */
-#define NE (1 + NXU + EMSMPC_NP)             /* columns of a stage's E and F */
+#define NE (1 + NXU + EMSMPC_NPS)            /* columns of a stage's E and F */
 #define N_HPIPM_MEM 12                         /* HPIPM's memory blocks */
 #define BIG 1e20                               /* a bound at least this large is none */
 
@@ -226,8 +226,16 @@ static void* hpipm_alloc(emsmpc_rti* s, int slot, hpipm_size_t size) {
  * BLASFEO): SPEED_ABS with tolerances 1e-8 took 10.7 iterations and gave the first
  * control to 2e-6 of DAQP's; SPEED took 14.2; warm-starting primal and dual from the
  * last solution 8.3; partial condensing onto 8 blocks of N = 25 1.44 ms against 1.82 ms
- * uncondensed and 6.7 ms fully condensed. */
-#define IPM_TOL 1e-8
+ * uncondensed and 6.7 ms fully condensed.
+ * The tolerance, in L5's closed loop (RTI, 4 s, one run each): 1e-8 8.8 iterations and a
+ * feedback of 1.59 ms, 1e-6 6.0 and 0.95 ms, 1e-5 4.8 and 0.88 ms, 1e-4 4.2 and 0.83 ms;
+ * the stimulation against 1e-8's at most 1.4e-4, 7.3e-4 and 3.4e-3 of full scale. 1e-6
+ * keeps it 50 times below the stimulator's 1 mA step (1/130 of full scale). Another
+ * tolerance: -DEMSMPC_IPM_TOL=... in the build's flags. */
+#ifndef EMSMPC_IPM_TOL
+#define EMSMPC_IPM_TOL 1e-6
+#endif
+#define IPM_TOL EMSMPC_IPM_TOL
 #define IPM_ITER_MAX 50
 /* The soft activation bounds' quadratic penalty on their slacks (as the Python route's
  * DAQP soft rows: 1/rho_soft, rho_soft = 1e-6). */
@@ -477,7 +485,7 @@ static void set_rhs(emsmpc_rti* s, const double* dx0, const double* dp) {
     const double* Sk = Ek + (1 + NXU) * EMSMPC_NX;
     for (i = 0; i < EMSMPC_NX; ++i)
       b[i] = Ek[i] - s->w[emsmpc_x_idx[(k + 1) * EMSMPC_NX + i]];
-    for (j = 0; j < EMSMPC_NP; ++j)
+    for (j = 0; j < EMSMPC_NPS; ++j) /* none without sensitivities: dp is then 0 */
       if (dp[j] != 0.0)
         for (i = 0; i < EMSMPC_NX; ++i) b[i] += Sk[j * EMSMPC_NX + i] * dp[j];
     if (k == 0) {
@@ -817,6 +825,13 @@ int emsmpc_rti_feedback(emsmpc_rti* s, const double* x_hat, const double* p_hat,
     s->prepared = 0;
     ramp_down(s, u);
     status = EMSMPC_FALLBACK_BAD_ESTIMATE;
+  } else if (EMSMPC_NPS == 0 && s->prepared &&
+             memcmp(p_hat, s->p_pred, sizeof(s->p_pred)) != 0) {
+    /* Built without parameter sensitivities (the SQP's step): a p_hat that is not the
+     * preparation's cannot be planned on. */
+    s->prepared = 0;
+    ramp_down(s, u);
+    status = EMSMPC_FALLBACK_NEW_PARAMETERS;
   } else if (!s->prepared) {
     ramp_down(s, u);
     status = EMSMPC_FALLBACK_NOT_PREPARED;

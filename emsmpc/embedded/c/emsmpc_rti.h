@@ -37,6 +37,8 @@ extern "C" {
 #define EMSMPC_FALLBACK_NOT_PREPARED 2 /* no prepared QP for this sample: u ramps down */
 #define EMSMPC_ERROR 3                /* a generated function or DAQP's set-up failed */
 #define EMSMPC_FALLBACK_BAD_ESTIMATE 4 /* x_hat or p_hat not finite: u ramps down */
+#define EMSMPC_FALLBACK_NEW_PARAMETERS 5 /* p_hat is not the preparation's p, and the step
+                                          * has no parameter sensitivities: u ramps down */
 
 typedef struct emsmpc_rti emsmpc_rti;
 

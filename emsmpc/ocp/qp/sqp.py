@@ -8,9 +8,18 @@ solved by DAQP by default), and iterating it from the previous sample's shifted 
 converges to the NLP's optimum: at a zero step the QP's optimality conditions are the
 NLP's. Unlike RTI's QP, the range of motion on q is kept as QP rows, as the NLP keeps it.
 
-Stopping: when the full step's largest entry is at most ``tol_step`` (rad, rad/s, and
-activation or recruitment units); the equality constraints' residual after it is then
-of the order of the linearisation error, tol_step squared times the dynamics' curvature.
+Stopping: near the optimum the full Gauss-Newton steps contract linearly (the Hessian
+leaves out the constraints' curvature), with a rate r below 1: measured 0.06-0.3 per
+iteration on L5 in closed loop. After a step of size s (max |dw|: rad, rad/s, and
+activation or recruitment units) the iterate is then about r s / (1 - r) from the
+optimum. The solve estimates r as the largest ratio of consecutive step sizes it has
+seen and stops when that distance is at most ``tol``; after the first two steps, when
+the step itself is (one ratio, the first, understates r: the first step carries the
+new initial state's linear response; on K1 it stopped 2.8e-4 from the optimum with a
+tolerance of 1e-4). The default, 1e-4, keeps the planned stimulation
+within 2e-4 of full scale of the solution converged to 1e-6 (L5, closed loop), far
+below the stimulator's 1 mA step (1/130); it took 4.2 QPs per sample on L5 where stopping
+at a step of 1e-6 took 8.9 (the C step's QP, closed loop, one run).
 Full steps, no line search: from a warm start the iterates stay near the optimum
 (measured on K1 and L5 in closed loop); a QP that fails, or no convergence within
 ``max_iter``, is a failed solve that says so, and the controller falls back.
@@ -37,18 +46,32 @@ class GaussNewtonOptions:
     Attributes:
         qp: the QP backend (:class:`~emsmpc.ocp.qp.RtiQp`'s names; DAQP by default).
         max_iter: QP iterations at most per solve.
-        tol_step: converged when max |dw| of a full step is at most this.
+        tol: converged when the estimated distance to the optimum (max norm over w,
+            module docstring) is at most this.
     """
 
     qp: str = DEFAULT_QP
     max_iter: int = 20
-    tol_step: float = 1e-6
+    tol: float = 1e-4
 
     name = "gn"
 
     def __post_init__(self) -> None:
         integer(self.max_iter, "max_iter", low=1)
-        positive(self.tol_step, "tol_step")
+        positive(self.tol, "tol")
+
+
+def remaining_distance(step: float, rate: float, iteration: int) -> float:
+    """The estimated distance to the optimum after the ``iteration``-th step, of max-norm
+    ``step``, for the contraction ``rate`` seen so far (module docstring): step r / (1 -
+    r); the step itself after the first two steps (no rate yet, or only the first
+    ratio, which understates the rate: the first step carries the new initial state's
+    linear response); inf when the steps do not contract."""
+    if iteration <= 2:
+        return step
+    if rate >= 1.0:
+        return np.inf
+    return step * rate / (1.0 - rate)
 
 
 class GaussNewtonSqp:
@@ -70,12 +93,14 @@ class GaussNewtonSqp:
     def solve(self, P: np.ndarray, w0: np.ndarray, lam_g: np.ndarray | None = None,
               lam_w: np.ndarray | None = None) -> NlpResult:
         """Iterate full Gauss-Newton steps from w0 (n_w,) for the parameters P until the
-        step is below ``tol_step``; the result's ``iterations`` counts the QPs."""
+        estimated distance to the optimum is at most ``tol`` (module docstring); the
+        result's ``iterations`` counts the QPs."""
         t0 = time.perf_counter()
         tr, opt = self.transcription, self.options
         w = np.clip(np.asarray(w0, float), tr.lbw, tr.ubw)
         x0 = P[tr.p_layout["x0"]]
         status, success, it = f"no convergence in {opt.max_iter} iterations", False, 0
+        rate, last = 0.0, np.inf
         for it in range(1, opt.max_iter + 1):
             step = self.qp.feedback(self.qp.prepare(w, P, presolve=False), x0)
             if not step.success:
@@ -84,13 +109,17 @@ class GaussNewtonSqp:
                     self.qp.reset()
                 break
             w = w + step.dw
-            if np.max(np.abs(step.dw)) <= opt.tol_step:
+            size = float(np.max(np.abs(step.dw)))
+            if it > 1:  # last > 0: a zero step would have converged
+                rate = max(rate, size / last)
+            if remaining_distance(size, rate, it) <= opt.tol:
                 status, success = "converged", True
                 break
+            last = size
         w[tr.x_idx[:, 0]] = x0  # exact: the initial-state rows are linear
         return NlpResult(w=w, lam_g=np.zeros(tr.lbg.size), lam_w=np.zeros(tr.n_w),
                          objective=float("nan"), status=status, success=success,
                          iterations=it, solve_time_s=time.perf_counter() - t0)
 
 
-__all__ = ["GaussNewtonOptions", "GaussNewtonSqp"]
+__all__ = ["GaussNewtonOptions", "GaussNewtonSqp", "remaining_distance"]
