@@ -281,13 +281,22 @@ def _complete(folder: Path, key: str) -> bool:
             and (folder / HARNESS).is_file())
 
 
+def route_defines(libs: Libraries) -> tuple[str, ...]:
+    """The step's defines that follow from the libraries: the collocation elimination's
+    LU by BLASFEO where BLASFEO is built for the processor (acados's: twice as fast as
+    scipy-openblas32's LAPACK on L5's blocks), by LAPACK with the casadi wheel's generic
+    BLASFEO (which took twice LAPACK's time)."""
+    return ("-DEMSMPC_ELIMINATE_BLASFEO",) if libs.hpipm != "casadi" else ()
+
+
 def compile_commands(cc: str, folder: Path, flags: tuple[str, ...] = FLAGS,
                      libs: Libraries | None = None) -> list[list[str]]:
     """The compiler calls that build the library and the harness from the sources in
     ``folder`` against ``libs`` (default :func:`libraries`'s choice; what :func:`build`
     runs)."""
     libs = libraries() if libs is None else libs
-    common = [*flags, "-DEMSMPC_TIMING", *libs.defines, "-I", str(folder)]
+    common = [*flags, "-DEMSMPC_TIMING", *libs.defines, *route_defines(libs), "-I",
+              str(folder)]
     for inc in libs.include:
         common += ["-I", inc]
     link = list(libs.link)

@@ -19,7 +19,7 @@ from helpers import linearisation_point
 from emsmpc.controllers.comfort import ComfortSettings
 from emsmpc.controllers.rti import RtiController
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
-from emsmpc.embedded.c_step import FLAGS, STATUS, CStep, build
+from emsmpc.embedded.c_step import FLAGS, STATUS, CStep, build, route_defines
 from emsmpc.embedded.libraries import libraries
 from emsmpc.embedded.replay import Recorder, run_harness
 from emsmpc.embedded.step_functions import StepFunctions
@@ -170,6 +170,20 @@ def test_c_step_solves_the_python_qp_l5():
 
 
 @pytest.mark.slow
+def test_blasfeos_elimination_is_lapacks_l5():
+    """The collocation elimination by BLASFEO's LU (the route with a tuned BLASFEO),
+    forced here on the casadi wheel's BLASFEO, against LAPACK's: the same step on the
+    whole decision vector to rounding."""
+    libs = libraries("casadi", "casadi")
+    assert route_defines(libs) == ()
+    lapack, _, scale = qp_step_against_python(l5(), libs, "daqp")
+    blasfeo, _, _ = qp_step_against_python(l5(), libs, "daqp",
+                                           (*FLAGS, "-DEMSMPC_ELIMINATE_BLASFEO"))
+    np.testing.assert_allclose(blasfeo, lapack, rtol=0, atol=1e-10 * scale)
+    assert not np.array_equal(blasfeo, lapack)  # two codes, not one build twice
+
+
+@pytest.mark.slow
 def test_hpipm_ipm_solves_the_python_qp_l5():
     """L5 through HPIPM's IPM (8 blocks of 25 stages, slacks on the activation bounds):
     RtiQp's step to the soft rows' slack, as the DAQP route."""
@@ -294,10 +308,11 @@ def test_the_hand_written_c_is_warning_free_c99(k1_step, hpipm, lapack, qp, tmp_
     libs = libs_or_skip(hpipm, lapack)
     write_sources(k1_step[1], tmp_path, qp=qp)
     system = [arg for inc in libs.include for arg in ("-isystem", inc)]
-    for name in ("emsmpc_rti.c", "emsmpc_harness.c"):
-        run = subprocess.run(
-            [c_compiler(), "-std=c99", "-DEMSMPC_TIMING", *libs.defines, "-Wall",
-             "-Wextra", "-Werror", "-fsyntax-only", "-I", str(tmp_path), *system,
-             str(tmp_path / name)],
-            capture_output=True, text=True)
-        assert run.returncode == 0, run.stderr
+    for route in ((), ("-DEMSMPC_ELIMINATE_BLASFEO",)):  # the elimination by LAPACK, BLASFEO
+        for name in ("emsmpc_rti.c", "emsmpc_harness.c"):
+            run = subprocess.run(
+                [c_compiler(), "-std=c99", "-DEMSMPC_TIMING", *libs.defines, *route,
+                 "-Wall", "-Wextra", "-Werror", "-fsyntax-only", "-I", str(tmp_path),
+                 *system, str(tmp_path / name)],
+                capture_output=True, text=True)
+            assert run.returncode == 0, run.stderr

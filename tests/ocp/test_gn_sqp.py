@@ -74,14 +74,19 @@ def test_the_stopping_estimate_bounds_the_distance_to_the_optimum(name):
 
 
 def test_remaining_distance_is_exact_on_a_geometric_sequence():
-    """Steps r^k contract at r: what is left after step k is the tail sum r^(k+1)/(1-r)."""
+    """Steps r^k contract at r: what is left after step k is the tail sum r^(k+1)/(1-r);
+    after one or two steps the estimate is the step; a step that grew makes it inf
+    until two more steps have contracted."""
     r = 0.3
     for k in (3, 4, 6):
         tail = sum(r**j for j in range(k + 1, 200))
-        assert remaining_distance(r**k, r, k) == pytest.approx(tail, rel=1e-12)
-    assert remaining_distance(0.5, 0.0, 1) == 0.5  # no rate yet: the step itself
-    assert remaining_distance(0.5, 0.1, 2) == 0.5  # only the first ratio: the step too
-    assert remaining_distance(0.1, 1.2, 3) == np.inf  # no contraction
+        steps = [r**j for j in range(1, k + 1)]
+        assert remaining_distance(steps) == pytest.approx(tail, rel=1e-12)
+    assert remaining_distance([0.5]) == 0.5
+    assert remaining_distance([0.5, 0.01]) == 0.01  # only the first ratio: the step too
+    bump = [0.1, 0.01, 0.02, 1e-4]
+    assert remaining_distance(bump) == np.inf
+    assert remaining_distance([*bump, 1e-5]) == pytest.approx(1e-5 * 0.1 / 0.9)
 
 
 def test_the_sqp_keeps_the_range_of_motion():

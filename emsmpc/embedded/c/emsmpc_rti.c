@@ -46,6 +46,9 @@
 #include "emsmpc_step_gen.h"
 
 #include <blasfeo_d_aux.h>
+#ifdef EMSMPC_ELIMINATE_BLASFEO
+#include <blasfeo_d_blasfeo_api.h>
+#endif
 #include <hpipm_d_ocp_qp.h>
 #include <hpipm_d_ocp_qp_dim.h>
 #include <hpipm_d_ocp_qp_sol.h>
@@ -111,6 +114,11 @@ struct emsmpc_rti {
   double E[EMSMPC_NX * NE * EMSMPC_N], Jz[EMSMPC_NX * NZ1 * EMSMPC_N];
   double Rz[NZ1 * NZ1 * EMSMPC_N], F[NZ1 * NE * EMSMPC_N];
   int ipiv[NZ1];
+#ifdef EMSMPC_ELIMINATE_BLASFEO
+  /* one stage's Rz, F, Jz and E in BLASFEO's panel-major form, and their memory */
+  struct blasfeo_dmat sRz, sF, sJz, sE;
+  void* elim_mem;
+#endif
   double grad[EMSMPC_NW], x0_pred[EMSMPC_NX], p_pred[EMSMPC_NP], r_prev[EMSMPC_NU];
   /* HPIPM's stage blocks, column-major */
   double A[NS * NS], B[NS * EMSMPC_NU], b[EMSMPC_N][NS], r0[EMSMPC_NU];
@@ -220,6 +228,8 @@ static void* hpipm_alloc(emsmpc_rti* s, int slot, hpipm_size_t size) {
 }
 
 /* ------------------------------------------------------------------ construction */
+
+static int setup_eliminate(emsmpc_rti* s); /* with the elimination, below */
 
 #if EMSMPC_QP_HPIPM
 /* HPIPM's settings for the IPM, measured on L5's recorded samples (acados's AVX2
@@ -395,7 +405,7 @@ emsmpc_rti* emsmpc_rti_create(const double* w_init, const double* u_last) {
   s->resv = (casadi_real**)calloc(max_r + 1, sizeof(casadi_real*));
   s->iw = (casadi_int*)calloc(max_iw + 1, sizeof(casadi_int));
   s->wk = (casadi_real*)calloc(max_w + 1, sizeof(casadi_real));
-  if (!s->argv || !s->resv || !s->iw || !s->wk || setup_hpipm(s)) {
+  if (!s->argv || !s->resv || !s->iw || !s->wk || setup_hpipm(s) || setup_eliminate(s)) {
     emsmpc_rti_free(s);
     return NULL;
   }
@@ -446,6 +456,9 @@ void emsmpc_rti_free(emsmpc_rti* s) {
     emsmpc_drive_decref();
   }
   for (i = 0; i < N_HPIPM_MEM; ++i) free(s->hpipm_mem[i]);
+#ifdef EMSMPC_ELIMINATE_BLASFEO
+  free(s->elim_mem);
+#endif
   free(s->argv);
   free(s->resv);
   free(s->iw);
@@ -456,7 +469,64 @@ void emsmpc_rti_free(emsmpc_rti* s) {
 /* ------------------------------------------------------------------ the stage QP */
 
 /* The collocation states eliminated stage by stage: M = Rz^-1 F (LU), E -= Jz M.
- * Returns 1 when an Rz is singular. */
+ * Returns 1 when an Rz is singular.
+ * By BLASFEO where it is built for the processor (EMSMPC_ELIMINATE_BLASFEO, set by the
+ * build): on L5's 25 blocks of 40 with 31 right-hand sides, acados's AVX2 BLASFEO took
+ * 0.23 ms with the packing, scipy-openblas32's LAPACK 0.46 ms and the casadi wheel's
+ * generic BLASFEO 0.86 ms (best of 200, one run); by LAPACK otherwise. */
+#ifdef EMSMPC_ELIMINATE_BLASFEO
+static int setup_eliminate(emsmpc_rti* s) {
+  const int rows[4] = {NZ1, NZ1, EMSMPC_NX, EMSMPC_NX}, cols[4] = {NZ1, NE, NZ1, NE};
+  struct blasfeo_dmat* mats[4] = {&s->sRz, &s->sF, &s->sJz, &s->sE};
+  hpipm_size_t size[4], total = 64;
+  char* m;
+  int i;
+  for (i = 0; i < 4; ++i) {
+    size[i] = (blasfeo_memsize_dmat(rows[i], cols[i]) + 63) / 64 * 64;
+    total += size[i];
+  }
+  s->elim_mem = calloc(1, total);
+  if (!s->elim_mem) return 1;
+  m = (char*)(((size_t)s->elim_mem + 63) / 64 * 64); /* BLASFEO wants 64-byte alignment */
+  for (i = 0; i < 4; ++i) {
+    blasfeo_create_dmat(rows[i], cols[i], mats[i], m);
+    m += size[i];
+  }
+  return 0;
+}
+
+static int eliminate(emsmpc_rti* s) {
+  int k, i;
+  const int nx = EMSMPC_NX, nz = EMSMPC_NZ, ne = NE;
+  if (nz == 0) return 0;
+  for (k = 0; k < EMSMPC_N; ++k) {
+    double* Fk = s->F + k * ne * nz;
+    double* Ek = s->E + k * nx * ne;
+    blasfeo_pack_dmat(nz, nz, s->Rz + k * nz * nz, nz, &s->sRz, 0, 0);
+    blasfeo_pack_dmat(nz, ne, Fk, nz, &s->sF, 0, 0);
+    blasfeo_pack_dmat(nx, nz, s->Jz + k * nx * nz, nx, &s->sJz, 0, 0);
+    blasfeo_pack_dmat(nx, ne, Ek, nx, &s->sE, 0, 0);
+    blasfeo_dgetrf_rp(nz, nz, &s->sRz, 0, 0, &s->sRz, 0, 0, s->ipiv);
+    for (i = 0; i < nz; ++i) { /* LAPACK's info > 0: a zero pivot */
+      double d = blasfeo_dgeex1(&s->sRz, i, i);
+      if (d == 0.0 || !isfinite(d)) return 1;
+    }
+    blasfeo_drowpe(nz, s->ipiv, &s->sF);
+    blasfeo_dtrsm_llnu(nz, ne, 1.0, &s->sRz, 0, 0, &s->sF, 0, 0, &s->sF, 0, 0);
+    blasfeo_dtrsm_lunn(nz, ne, 1.0, &s->sRz, 0, 0, &s->sF, 0, 0, &s->sF, 0, 0);
+    blasfeo_dgemm_nn(nx, ne, nz, -1.0, &s->sJz, 0, 0, &s->sF, 0, 0, 1.0, &s->sE, 0, 0, &s->sE,
+                     0, 0);
+    blasfeo_unpack_dmat(nz, ne, &s->sF, 0, 0, Fk, nz);
+    blasfeo_unpack_dmat(nx, ne, &s->sE, 0, 0, Ek, nx);
+  }
+  return 0;
+}
+#else
+static int setup_eliminate(emsmpc_rti* s) {
+  (void)s;
+  return 0;
+}
+
 static int eliminate(emsmpc_rti* s) {
   int k, info = 0;
   const int nx = EMSMPC_NX, nz = EMSMPC_NZ, ne = NE;
@@ -474,6 +544,7 @@ static int eliminate(emsmpc_rti* s) {
   }
   return 0;
 }
+#endif
 
 /* b_k of every stage for the estimate's deviation dx0 (nx) and the disturbance's dp:
  * b_0 = (A_0 dx0 + S_0 dp + c_0, u_0 - v_1), b_k = (S_k dp + c_k, u_k - v_{k+1}). */

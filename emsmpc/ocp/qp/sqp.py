@@ -12,11 +12,14 @@ Stopping: near the optimum the full Gauss-Newton steps contract linearly (the He
 leaves out the constraints' curvature), with a rate r below 1: measured 0.06-0.3 per
 iteration on L5 in closed loop. After a step of size s (max |dw|: rad, rad/s, and
 activation or recruitment units) the iterate is then about r s / (1 - r) from the
-optimum. The solve estimates r as the largest ratio of consecutive step sizes it has
-seen and stops when that distance is at most ``tol``; after the first two steps, when
-the step itself is (one ratio, the first, understates r: the first step carries the
-new initial state's linear response; on K1 it stopped 2.8e-4 from the optimum with a
-tolerance of 1e-4). The default, 1e-4, keeps the planned stimulation
+optimum. The solve estimates r as the larger of the last two ratios of consecutive
+step sizes and stops when that distance is at most ``tol``; after the first two steps,
+when the step itself is (one ratio, the first, understates r: the first step carries
+the new initial state's linear response; on K1 it stopped 2.8e-4 from the optimum with
+a tolerance of 1e-4). The last two ratios, not all of them: a step that grows, as when
+the active set changes, would otherwise stop the estimate for the rest of the solve
+(measured on L5: a ratio of 1.5 at the fourth step, then steps down to 1e-14 and no
+convergence in 20 iterations). The default, 1e-4, keeps the planned stimulation
 within 2e-4 of full scale of the solution converged to 1e-6 (L5, closed loop), far
 below the stimulator's 1 mA step (1/130); it took 4.2 QPs per sample on L5 where stopping
 at a step of 1e-6 took 8.9 (the C step's QP, closed loop, one run).
@@ -28,6 +31,7 @@ Full steps, no line search: from a warm start the iterates stay near the optimum
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,17 +65,17 @@ class GaussNewtonOptions:
         positive(self.tol, "tol")
 
 
-def remaining_distance(step: float, rate: float, iteration: int) -> float:
-    """The estimated distance to the optimum after the ``iteration``-th step, of max-norm
-    ``step``, for the contraction ``rate`` seen so far (module docstring): step r / (1 -
-    r); the step itself after the first two steps (no rate yet, or only the first
-    ratio, which understates the rate: the first step carries the new initial state's
-    linear response); inf when the steps do not contract."""
-    if iteration <= 2:
-        return step
-    if rate >= 1.0:
-        return np.inf
-    return step * rate / (1.0 - rate)
+def remaining_distance(steps: Sequence[float]) -> float:
+    """The estimated distance to the optimum after the steps so far (their max norms, in
+    order; the module docstring): s r / (1 - r) for the last step s and the larger of
+    the last two ratios of consecutive steps r; inf when that ratio is 1 or more (a step
+    that grew, as when the active set changes, recovers two steps later). After one or
+    two steps, the last step itself: there is no ratio yet, or only the first, which
+    understates r (the first step carries the new initial state's linear response)."""
+    if len(steps) <= 2:
+        return float(steps[-1])
+    rate = max(steps[-1] / steps[-2], steps[-2] / steps[-3])
+    return np.inf if rate >= 1.0 else float(steps[-1] * rate / (1.0 - rate))
 
 
 class GaussNewtonSqp:
@@ -100,7 +104,7 @@ class GaussNewtonSqp:
         w = np.clip(np.asarray(w0, float), tr.lbw, tr.ubw)
         x0 = P[tr.p_layout["x0"]]
         status, success, it = f"no convergence in {opt.max_iter} iterations", False, 0
-        rate, last = 0.0, np.inf
+        sizes: list[float] = []  # max |dw| of every step so far; none is 0 but the last
         for it in range(1, opt.max_iter + 1):
             step = self.qp.feedback(self.qp.prepare(w, P, presolve=False), x0)
             if not step.success:
@@ -109,13 +113,10 @@ class GaussNewtonSqp:
                     self.qp.reset()
                 break
             w = w + step.dw
-            size = float(np.max(np.abs(step.dw)))
-            if it > 1:  # last > 0: a zero step would have converged
-                rate = max(rate, size / last)
-            if remaining_distance(size, rate, it) <= opt.tol:
+            sizes.append(float(np.max(np.abs(step.dw))))
+            if remaining_distance(sizes) <= opt.tol:
                 status, success = "converged", True
                 break
-            last = size
         w[tr.x_idx[:, 0]] = x0  # exact: the initial-state rows are linear
         return NlpResult(w=w, lam_g=np.zeros(tr.lbg.size), lam_w=np.zeros(tr.n_w),
                          objective=float("nan"), status=status, success=success,
