@@ -85,15 +85,17 @@ QP_CHOICES = ("auto", "daqp", "hpipm")
 
 
 def default_blocks(N: int) -> int:
-    """HPIPM's partial condensing blocks for N stages: N/3 (L5, N = 25: 8 blocks took
-    1.44 ms per IPM solve, 25 (none) 1.82 ms, 5 1.59 ms, 1 (full) 6.7 ms)."""
+    """HPIPM's partial condensing blocks for N stages: N/3 (L5, N = 25, tolerance 1e-8:
+    8 blocks took 1.44 ms per IPM solve, 25 (none) 1.82 ms, 5 1.59 ms, 1 (full) 6.7 ms;
+    at the default tolerance, 1e-6, the feedback was flat from 6 to 13 blocks, 0.94-0.96
+    ms, and 1.06 ms with 4)."""
     return max(1, round(N / 3))
 
 
 #: From this many condensed QP variables (N nu) on, "auto" takes HPIPM's IPM with a
 #: tuned BLASFEO. Measured (benchmarks/c_step.py, acados's BLASFEO): K1 (50 variables)
-#: feedback DAQP 0.016 ms, IPM 0.098 ms; L5 (250) DAQP 1.96 ms, IPM 1.21 ms, and the
-#: IPM's preparation 1.3 ms against DAQP's 6.3 ms.
+#: feedback DAQP 0.016 ms, IPM 0.070 ms; L5 (250) DAQP 1.92 ms, IPM 0.86 ms, and the
+#: IPM's preparation 1.07 ms against DAQP's 5.8 ms.
 IPM_FROM_VARIABLES = 100
 
 
@@ -101,7 +103,7 @@ def qp_choice(qp: str, libs: Libraries, dims: StepDims) -> str:
     """The QP solver for ``qp``. "auto": HPIPM's IPM with a BLASFEO built for the
     processor on a QP of at least :data:`IPM_FROM_VARIABLES` condensed variables, else
     DAQP (with the casadi wheel's generic BLASFEO the IPM's Riccati recursion was 4x
-    slower: L5's feedback 4.9 ms against DAQP's 2.0 ms)."""
+    slower: L5's feedback 3.3 ms against DAQP's 1.9 ms)."""
     if qp not in QP_CHOICES:
         raise ConfigError(f"qp must be one of {', '.join(QP_CHOICES)}, got {qp!r}")
     if qp == "auto":

@@ -9,20 +9,21 @@ converges to the NLP's optimum: at a zero step the QP's optimality conditions ar
 NLP's. Unlike RTI's QP, the range of motion on q is kept as QP rows, as the NLP keeps it.
 
 Stopping: near the optimum the full Gauss-Newton steps contract linearly (the Hessian
-leaves out the constraints' curvature), with a rate r below 1: measured 0.06-0.3 per
-iteration on L5 in closed loop. After a step of size s (max |dw|: rad, rad/s, and
-activation or recruitment units) the iterate is then about r s / (1 - r) from the
-optimum. The solve estimates r as the larger of the last two ratios of consecutive
-step sizes and stops when that distance is at most ``tol``; after the first two steps,
-when the step itself is (one ratio, the first, understates r: the first step carries
-the new initial state's linear response; on K1 it stopped 2.8e-4 from the optimum with
-a tolerance of 1e-4). The last two ratios, not all of them: a step that grows, as when
-the active set changes, would otherwise stop the estimate for the rest of the solve
-(measured on L5: a ratio of 1.5 at the fourth step, then steps down to 1e-14 and no
-convergence in 20 iterations). The default, 1e-4, keeps the planned stimulation
-within 2e-4 of full scale of the solution converged to 1e-6 (L5, closed loop), far
-below the stimulator's 1 mA step (1/130); it took 4.2 QPs per sample on L5 where stopping
-at a step of 1e-6 took 8.9 (the C step's QP, closed loop, one run).
+leaves out the constraints' curvature), with a rate r below 1: on L5 in closed loop
+0.06-0.3 per iteration (10 and 90 % quantiles), 0.5 at worst. After a step of size s
+(max |dw|: rad, rad/s, and activation or recruitment units) the iterate is then about
+r s / (1 - r) from the optimum. The solve estimates r as the larger of the last two
+ratios of consecutive step sizes and stops when that distance is at most ``tol``.
+After the first two steps it stops only when the step itself is: one ratio, the first,
+understates r, since the first step carries the new initial state's linear response
+(on K1 it stopped 2.8e-4 from the optimum with a tolerance of 1e-4). The last two
+ratios, not all of them: a step that grows, as when the active set changes, would
+otherwise block the estimate for the rest of the solve (measured on L5: a ratio of 1.5
+at the fourth step, then steps down to 1e-14 and no convergence in 20 iterations).
+The default, 1e-4, keeps the planned stimulation within 2e-4 of full scale of the
+solution converged to 1e-6 (L5, closed loop), far below the stimulator's 1 mA step
+(1/130); it took 3.9 QPs per sample on L5 where stopping at a step of 1e-6 took 8.9
+(the C step's QP, closed loop, one run each).
 Full steps, no line search: from a warm start the iterates stay near the optimum
 (measured on K1 and L5 in closed loop); a QP that fails, or no convergence within
 ``max_iter``, is a failed solve that says so, and the controller falls back.
