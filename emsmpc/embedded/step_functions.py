@@ -253,8 +253,8 @@ class StepFunctions:
         """One interval: (x, u, z, p) -> (E (nx, 1+nx+nu+nps), Jz (nx, nz), Rz (nz, nz),
         F (nz, 1+nx+nu+nps)), dense: E = [x_end, dx_end/d(x, u), dx_end/dp], Jz =
         dx_end/dz, Rz = dres/dz, F = [res, dres/d(x, u), dres/dp]; without
-        ``p_sensitivity`` (nps = 0) no dp columns. The C step eliminates
-        the collocation states with them (LAPACK's LU: M = Rz^-1 F, E - Jz M; CasADi's
+        ``p_sensitivity`` (nps = 0) no dp columns. The C step eliminates the collocation
+        states with them (LAPACK's or BLASFEO's LU: M = Rz^-1 F, E - Jz M; CasADi's
         generated sparse QR took 6 ms of L5's 8 ms stage data)."""
         x, u, z, p = (ca.SX.sym(s, k) for s, k in zip("xuzp", (nx, nu, nz, n_p), strict=True))
         x_end, res = dyn(x, u, z, p)

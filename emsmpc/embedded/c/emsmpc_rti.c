@@ -2,12 +2,15 @@
  *
  * The generated CasADi function emsmpc_stage_data (emsmpc_step_gen.c) gives, at the
  * shifted linearisation point, every interval's dynamics and Jacobians and the cost
- * gradient. Here, per stage, LAPACK eliminates the collocation states (LU of dres/dz),
- * which leaves the multiple-shooting QP in the deviations (ds_k, du_k), s_k = (x_k, v_k)
- * the state and the previous control:
+ * gradient. Here, per stage, LAPACK (or a tuned BLASFEO, EMSMPC_ELIMINATE_BLASFEO)
+ * eliminates the collocation states (LU of dres/dz), which leaves the multiple-shooting
+ * QP in the deviations (ds_k, du_k), s_k = (x_k, v_k) the state and the previous
+ * control:
  *
  *   dx_{k+1} = A_k dx_k + B_k du_k + S_k dp + c_k,   dv_{k+1} = du_k + (u_k - v_{k+1}),
  *
+ * (no S_k when the step is built without parameter sensitivities, EMSMPC_NPS = 0: the
+ * SQP's, whose feedback has the preparation's parameters),
  * with the cost's constant Hessian blocks (emsmpc_data.h). s_0 is not a variable (the
  * estimate and the previous control): it enters b_0 and r_0. Then one of two routes
  * (EMSMPC_QP_HPIPM in emsmpc_dims.h):
@@ -108,7 +111,8 @@ struct emsmpc_rti {
   /* the linearisation point, the last solution, and the stage data at the point */
   double w[EMSMPC_NW], w_sol[EMSMPC_NW];
   /* per stage, column-major: E = [x_end, dx_end/d(x, u), dx_end/dp] (nx, NE), Jz =
-   * dx_end/dz (nx, nz), Rz = dres/dz (nz, nz), F = [res, dres/d(x, u), dres/dp] (nz, NE);
+   * dx_end/dz (nx, nz), Rz = dres/dz (nz, nz), F = [res, dres/d(x, u), dres/dp] (nz, NE)
+   * (the dp columns only when EMSMPC_NPS = EMSMPC_NP);
    * after the elimination F holds M = Rz^-1 F and E holds E - Jz M:
    * [c0, A B, S] of dx_{k+1} = A dx + B du + S dp + c0 - x_{k+1} */
   double E[EMSMPC_NX * NE * EMSMPC_N], Jz[EMSMPC_NX * NZ1 * EMSMPC_N];
