@@ -29,8 +29,12 @@ from emsmpc.ocp.transcription import (
     transcribe,
 )
 
+#: The default SQP's time budget as a fraction of the controller's deadline: the rest of
+#: the sample is for the shift, the output map, the safety layer and timing jitter.
+BUDGET_FRACTION = 0.75
 
-def default_solver(tr: Transcription) -> GaussNewtonOptions:
+
+def default_solver(tr: Transcription, deadline_s: float | None = None) -> GaussNewtonOptions:
     """The NMPC's NLP solver when none is given, by measurement (benchmarks/mpc_step.py,
     closed loop, one run): Gauss-Newton SQP on the RTI QP, converged to an estimated
     1e-4 from the optimum, for both schemes: K1 3.7 ms per step (median) against
@@ -38,8 +42,14 @@ def default_solver(tr: Transcription) -> GaussNewtonOptions:
     for a step on L5's collocation, and one of its two steps failed); with
     the compiled C step as its QP (``use_c_step``) K1 0.95 ms and L5 7.0 ms.
     ``solver_for("fatrop")`` and ``solver_for("ipopt")`` give the interior-point
-    solvers, which need no warm start."""
-    return GaussNewtonOptions()
+    solvers, which need no warm start.
+
+    With ``deadline_s`` (s) the SQP stops within :data:`BUDGET_FRACTION` of it and plans
+    on its last iterate (:mod:`emsmpc.ocp.qp.sqp`): a timely plan instead of a late
+    converged one, which the controller would discard for its fallback."""
+    if deadline_s is None:
+        return GaussNewtonOptions()
+    return GaussNewtonOptions(time_budget_s=BUDGET_FRACTION * deadline_s)
 
 
 def solver_for(name: str) -> SolverOptions | GaussNewtonOptions:
@@ -57,8 +67,8 @@ class NmpcController(RecedingHorizonController):
     Args:
         problem: the reference problem; its settings give N, dt and the weights.
         solver: :class:`~emsmpc.ocp.qp.sqp.GaussNewtonOptions` (the default,
-            :func:`default_solver`) or the options of an NLP solver (Ipopt, fatrop,
-            sqpmethod: :func:`solver_for`).
+            :func:`default_solver`, with a time budget of 3/4 of the deadline) or the
+            options of an NLP solver (Ipopt, fatrop, sqpmethod: :func:`solver_for`).
         transcription: default :func:`controller_transcription` (scheme by measured stiffness).
         drive: what the NLP plans (:class:`~emsmpc.controllers.receding.Drive`).
         **kwargs: estimator, sensor_std, safety, deadline_s, offset_free (see the base
@@ -83,7 +93,8 @@ class NmpcController(RecedingHorizonController):
         )
         self.solver: NlpSolver | GaussNewtonSqp
         self._init_solver: NlpSolver | None = None
-        solver = solver or default_solver(self.transcription)
+        deadline = kwargs.get("deadline_s") or problem.dt  # the base class's default
+        solver = solver or default_solver(self.transcription, deadline)
         if isinstance(solver, GaussNewtonOptions):
             self.solver = GaussNewtonSqp(self.transcription, solver)
             # Full Gauss-Newton steps need a warm start: the first one is Ipopt's

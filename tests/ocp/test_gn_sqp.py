@@ -110,7 +110,38 @@ def test_the_sqp_keeps_the_range_of_motion():
     np.testing.assert_allclose(res.w, ref.w, rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("kwargs", [{"max_iter": 0}, {"tol": -1.0}])
+def test_a_time_budget_stops_the_sqp_on_a_usable_iterate():
+    """A budget too short for a second QP: one QP, the same iterate as the first QP of
+    the unlimited solve (what RTI plans), reported a success that says so; a budget far
+    longer than the solve changes nothing."""
+    _pb, tr, P, guess = _case("K1")
+    warm = NlpSolver(tr, IpoptOptions(expand=True, tol=1e-10)).solve(P, guess).w
+    P_off = P.copy()
+    P_off[tr.p_layout["x0"]] += 0.01
+    short = GaussNewtonSqp(tr, GaussNewtonOptions(time_budget_s=1e-9)).solve(P_off, warm)
+    first = GaussNewtonSqp(tr, GaussNewtonOptions(max_iter=1)).solve(P_off, warm)
+    free = GaussNewtonSqp(tr, GaussNewtonOptions()).solve(P_off, warm)
+    long = GaussNewtonSqp(tr, GaussNewtonOptions(time_budget_s=100.0)).solve(P_off, warm)
+    assert short.success and short.iterations == 1
+    assert short.status.startswith("time budget: 1 QPs, an estimated")
+    np.testing.assert_array_equal(short.w, first.w)
+    assert free.iterations > 1 and free.status == "converged"
+    assert long.status == "converged" and long.iterations == free.iterations
+    np.testing.assert_array_equal(long.w, free.w)
+
+
+def test_the_nmpcs_default_sqp_keeps_within_its_deadline():
+    """The default solver's budget is 3/4 of the controller's deadline; options given
+    explicitly are kept as they are."""
+    pb = problems.k1(N=3)
+    assert NmpcController(pb).solver.options.time_budget_s == pytest.approx(0.75 * pb.dt)
+    ctrl = NmpcController(pb, deadline_s=0.04)
+    assert ctrl.solver.options.time_budget_s == pytest.approx(0.03)
+    given = NmpcController(pb, solver=GaussNewtonOptions(tol=1e-6))
+    assert given.solver.options.time_budget_s is None and given.solver.options.tol == 1e-6
+
+
+@pytest.mark.parametrize("kwargs", [{"max_iter": 0}, {"tol": -1.0}, {"time_budget_s": 0.0}])
 def test_bad_options_name_the_field(kwargs):
     with pytest.raises(ConfigError, match=next(iter(kwargs))):
         GaussNewtonOptions(**kwargs)

@@ -27,6 +27,13 @@ solution converged to 1e-6 (L5, closed loop), far below the stimulator's 1 mA st
 Full steps, no line search: from a warm start the iterates stay near the optimum
 (measured on K1 and L5 in closed loop); a QP that fails, or no convergence within
 ``max_iter``, is a failed solve that says so, and the controller falls back.
+
+Real time: with ``time_budget_s`` the solve also stops before a QP that would not end
+within the budget (by the longest QP so far), and returns its iterate as a solution
+that says how far from the optimum it is estimated to be. Every iterate after the
+first QP is at least what the real-time iteration plans (one QP from the shifted
+solution), so a budget turns a late converged plan, which the controller would have
+to discard, into a timely less converged one.
 """
 
 from __future__ import annotations
@@ -53,17 +60,22 @@ class GaussNewtonOptions:
         max_iter: QP iterations at most per solve.
         tol: converged when the estimated distance to the optimum (max norm over w,
             module docstring) is at most this.
+        time_budget_s: wall time per solve, s, within which the QPs start and end (at
+            least one QP always runs); None: no limit.
     """
 
     qp: str = DEFAULT_QP
     max_iter: int = 20
     tol: float = 1e-4
+    time_budget_s: float | None = None
 
     name = "gn"
 
     def __post_init__(self) -> None:
         integer(self.max_iter, "max_iter", low=1)
         positive(self.tol, "tol")
+        if self.time_budget_s is not None:
+            positive(self.time_budget_s, "time_budget_s", "s")
 
 
 def remaining_distance(steps: Sequence[float]) -> float:
@@ -98,16 +110,25 @@ class GaussNewtonSqp:
     def solve(self, P: np.ndarray, w0: np.ndarray, lam_g: np.ndarray | None = None,
               lam_w: np.ndarray | None = None) -> NlpResult:
         """Iterate full Gauss-Newton steps from w0 (n_w,) for the parameters P until the
-        estimated distance to the optimum is at most ``tol`` (module docstring); the
-        result's ``iterations`` counts the QPs."""
+        estimated distance to the optimum is at most ``tol``, or the time budget would
+        be exceeded (module docstring); the result's ``iterations`` counts the QPs."""
         t0 = time.perf_counter()
         tr, opt = self.transcription, self.options
         w = np.clip(np.asarray(w0, float), tr.lbw, tr.ubw)
         x0 = P[tr.p_layout["x0"]]
         status, success, it = f"no convergence in {opt.max_iter} iterations", False, 0
         sizes: list[float] = []  # max |dw| of every step so far; none is 0 but the last
+        budget = np.inf if opt.time_budget_s is None else opt.time_budget_s
+        longest = 0.0  # the longest QP so far, s: the next one's expected cost
         for it in range(1, opt.max_iter + 1):
+            t_qp = time.perf_counter()
+            if it > 1 and t_qp - t0 + longest > budget:
+                it -= 1
+                status, success = (f"time budget: {it} QPs, an estimated "
+                                   f"{remaining_distance(sizes):.1e} from the optimum"), True
+                break
             step = self.qp.feedback(self.qp.prepare(w, P, presolve=False), x0)
+            longest = max(longest, time.perf_counter() - t_qp)
             if not step.success:
                 status = f"QP failed at iteration {it}: {step.status}"
                 if not step.finite:
