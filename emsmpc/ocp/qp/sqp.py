@@ -30,10 +30,10 @@ Full steps, no line search: from a warm start the iterates stay near the optimum
 
 Real time: with ``time_budget_s`` the solve also stops before a QP that would not end
 within the budget (by the longest QP so far), and returns its iterate as a solution
-that says how far from the optimum it is estimated to be. Every iterate after the
-first QP is at least what the real-time iteration plans (one QP from the shifted
-solution), so a budget turns a late converged plan, which the controller would have
-to discard, into a timely less converged one.
+that says how far from the optimum it is estimated to be. Its first QP is what the
+real-time iteration plans (one QP from the shifted solution) and each further one a
+Gauss-Newton step on from it, so a budget turns a late converged plan, which the
+controller would have to discard, into a timely less converged one.
 """
 
 from __future__ import annotations
