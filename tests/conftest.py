@@ -15,7 +15,8 @@ from emsmpc.ocp import problems
 @pytest.fixture
 def cores(tmp_path_factory: pytest.TempPathFactory):
     """The test has the machine's cores to itself among the tests that ask for them
-    (:func:`helpers.cores_to_ourselves`): the real-time tests and the Dask tests."""
+    (:func:`helpers.cores_to_ourselves`): the real-time tests, the Dask tests and the
+    tests that compile an L5 C step (gcc on 1.3 MB of generated C, up to a minute)."""
     with cores_to_ourselves(tmp_path_factory):
         yield
 

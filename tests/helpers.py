@@ -22,10 +22,12 @@ ROOT = Path(__file__).resolve().parents[1]
 def cores_to_ourselves(tmp_path_factory) -> Iterator[None]:
     """Hold the suite's one inter-process lock while the block runs.
 
-    Tests on the wall clock (the real-time runner) and tests that start worker processes
+    Tests on the wall clock (the real-time runner), tests that start worker processes
     of their own (a Dask cluster: three more processes importing emsmpc on two cores)
-    take it, so they never overlap. The first CI run of the Dask tests made the
-    real-time session miss five deadlines in a row, and the runner stopped as designed.
+    and tests that compile an L5 C step take it, so they never overlap. The first CI
+    run of the Dask tests made the real-time session miss five deadlines in a row, and
+    the runner stopped as designed; a later one did the same once while the L5 C-step
+    tests compiled (not proven to be the cause; they take the lock since).
     The lock file sits in the session's temporary root, which pytest-xdist's workers
     share; the other tests do not take it and run on beside.
     """

@@ -159,7 +159,7 @@ def test_the_build_links_the_libraries_it_names(k1_problem, hpipm, lapack):
 
 
 @pytest.mark.slow
-def test_c_step_solves_the_python_qp_l5():
+def test_c_step_solves_the_python_qp_l5(cores):
     """Collocation (L5: 40 collocation states per interval, eliminated by LAPACK's LU in C,
     recovered after the solve): the same step as RtiQp's on the whole decision vector, to
     the soft activation rows' slack: at this point a row is violated (by 8.6e-6 in C,
@@ -170,7 +170,7 @@ def test_c_step_solves_the_python_qp_l5():
 
 
 @pytest.mark.slow
-def test_blasfeos_elimination_is_lapacks_l5():
+def test_blasfeos_elimination_is_lapacks_l5(cores):
     """The collocation elimination by BLASFEO's LU (the route with a tuned BLASFEO),
     forced here on the casadi wheel's BLASFEO, against LAPACK's: the same step on the
     whole decision vector to rounding."""
@@ -184,7 +184,7 @@ def test_blasfeos_elimination_is_lapacks_l5():
 
 
 @pytest.mark.slow
-def test_hpipm_ipm_solves_the_python_qp_l5():
+def test_hpipm_ipm_solves_the_python_qp_l5(cores):
     """L5 through HPIPM's IPM (8 blocks of 25 stages, slacks on the activation bounds):
     RtiQp's step to the soft rows' slack, as the DAQP route."""
     got, ref, scale = qp_step_against_python(l5(), qp="hpipm")

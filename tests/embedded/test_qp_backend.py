@@ -93,7 +93,7 @@ def test_a_singular_preparation_is_not_finite(k1_problem):
 
 
 @pytest.mark.slow
-def test_the_c_step_runs_the_l5_loop():
+def test_the_c_step_runs_the_l5_loop(cores):
     """L5 (collocation, 10 groups) for 1 s with the C step's default QP solver: the
     Python controller's stimulation to 1e-3 of full scale (the soft rows' slack; with
     HPIPM's interior point its tolerance, 1e-6: measured 1.1e-4; the stimulator's step is
