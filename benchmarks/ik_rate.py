@@ -42,7 +42,7 @@ from emsmpc.sim.scenario import ImuNoise
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 100.0
-SEATED = np.radians([0.0, 0.0, 90.0, 90.0, 0.0])
+SEATED = np.radians([90.0, 0.0, 0.0, 90.0, 0.0])
 K1_LOCKED = {j: float(SEATED[i]) for i, j in enumerate(JOINT_NAMES) if j != "knee_flexion"}
 
 

@@ -84,7 +84,7 @@ def _model(args: argparse.Namespace) -> int:
 #: The free joints of each reference problem (the factories' models; checked by them).
 _FREE_JOINTS: dict[str, tuple[str, ...]] = {
     "K1": ("knee_flexion",),
-    "L5": ("hip_rotation", "hip_abduction", "hip_flexion", "knee_flexion",
+    "L5": ("hip_flexion", "hip_abduction", "hip_rotation", "knee_flexion",
            "ankle_dorsiflexion"),
 }
 

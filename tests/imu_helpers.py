@@ -12,7 +12,7 @@ from emsmpc.sim.scenario import ImuNoise
 #: Synthetic IMUs with no noise and no drift (mountings still random and unknown).
 EXACT = ImuNoise(orientation_noise_deg=0.0, gyro_noise_deg_s=0.0, heading_drift_deg=0.0)
 #: The seated pose (hip 90, knee 90), rad.
-SEATED = np.radians([0.0, 0.0, 90.0, 90.0, 0.0])
+SEATED = np.radians([90.0, 0.0, 0.0, 90.0, 0.0])
 
 
 def calibrated(limb: LowerLimb, sensors: ImuSensorModel, pose: np.ndarray = SEATED,

@@ -21,14 +21,14 @@ height_m = [1.80, 1.90]
 #: The population's woman alone.
 ONE_SUBJECT = POPULATION.split("[subjects.generated.male]")[0]
 
-#: 2 subjects x 2 exercises x 2 strengths: at 0.4 of the model's strength L5 is out of reach
+#: 2 subjects x 2 exercises x 2 strengths: at 0.2 of the model's strength neither is in reach
 CHECK_2X2X2 = POPULATION + """
 [study]
 run = ["check"]
 [exercises]
 problems = ["K1", "L5"]
 [settings]
-strength_scale = [0.8, 0.4]
+strength_scale = [0.8, 0.2]
 [outputs]
 summary_plot = false
 """

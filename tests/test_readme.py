@@ -52,7 +52,7 @@ def test_readme_python_snippets_run(index, tmp_path, monkeypatch):
     exec(compile(_blocks("python")[index], f"README snippet {index}", "exec"), namespace)
     if "angles" in namespace:  # the IMU snippet: seated-leg exercise, first frames seated
         q = np.degrees(namespace["meas"].q)
-        assert np.abs(q - [0.0, 0.0, 90.0, 90.0, 0.0]).max() < 5.0, q
+        assert np.abs(q - [90.0, 0.0, 0.0, 90.0, 0.0]).max() < 5.0, q
         assert namespace["angles"].last.rms_error_deg < 5.0
     elif "leg" in namespace:  # the model snippet: numpy arrays of the documented shapes
         assert namespace["D"].shape == (5, 5) and namespace["J"].shape == (6, 5)

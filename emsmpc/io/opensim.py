@@ -31,13 +31,22 @@ appended by ``side``), ours = sign x OpenSim:
 =================== ================ ===== ==============================================
 our joint           OpenSim column   sign  why
 =================== ================ ===== ==============================================
-hip_rotation        hip_rotation_r   +1    both + internal rotation
-hip_abduction       hip_adduction_r  -1    OpenSim + is adduction, ours + abduction
 hip_flexion         hip_flexion_r    +1    both + flexion
+hip_abduction       hip_adduction_r  -1    OpenSim + is adduction, ours + abduction
+hip_rotation        hip_rotation_r   +1    both + internal rotation
 knee_flexion        knee_angle_r     k     k = ``knee_sign``: +1 Rajagopal2015, -1 gait2392
 ankle_dorsiflexion  ankle_angle_r    +1    both + dorsiflexion, 0 with the foot flat
                                            under a vertical shank (no offset applied)
 =================== ================ ===== ==============================================
+
+Why a name and a sign are exact for the hip: our hip turns in OpenSim's own sequence
+(gait2392's and Rajagopal2015's ``hip_r``: flexion about the pelvis's Z, then
+adduction about the X that flexion left, then rotation about the femur's Y; see
+:func:`emsmpc.models.chain.leg5_chain`), so the femur's orientation relative to the
+pelvis is the same rotation in both models for every pose, not only near one posture.
+Only the sign of the second angle differs. The knee and the ankle each turn about one
+axis in both; the distance between the models there (a knee that also translates, an
+oblique ankle axis) is measured in ``docs/imu.md``.
 
 The knee's sign depends on the model that wrote the file. In gait2392 (and the models
 built on it) the knee coordinate turns about the +z axis of the femur, so flexion is
@@ -96,10 +105,10 @@ class CoordinateMapping:
 
 #: Our joints from OpenSim coordinates (see the module docstring for the sources).
 OPENSIM_COORDINATES: tuple[CoordinateMapping, ...] = (
-    CoordinateMapping("hip_rotation", "hip_rotation", +1, "both + internal rotation"),
+    CoordinateMapping("hip_flexion", "hip_flexion", +1, "both + flexion"),
     CoordinateMapping("hip_abduction", "hip_adduction", -1,
                       "OpenSim + adduction, ours + abduction"),
-    CoordinateMapping("hip_flexion", "hip_flexion", +1, "both + flexion"),
+    CoordinateMapping("hip_rotation", "hip_rotation", +1, "both + internal rotation"),
     CoordinateMapping("knee_flexion", "knee_angle", +1,
                       "times knee_sign: +1 Rajagopal2015 (+ flexion), -1 gait2392 (- flexion)"),
     CoordinateMapping("ankle_dorsiflexion", "ankle_angle", +1,

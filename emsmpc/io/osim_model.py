@@ -1,4 +1,4 @@
-"""The leg as an OpenSim model (.osim): same bodies, frames and joint axes as our chain.
+"""The leg as an OpenSim model (.osim), with OpenSim's own body frames and hip.
 
 The file is written as XML text (OpenSim 4 schema, ``OpenSimDocument Version="40000"``);
 OpenSim is not needed to write it. With the file, OpenSim's tools (OpenSense's
@@ -6,19 +6,21 @@ IMUPlacer and IMU inverse kinematics, the visualiser, ...) see our leg, and thei
 coordinates map to our joints through :data:`emsmpc.io.opensim.OPENSIM_COORDINATES`
 (ours = sign x OpenSim).
 
-Bodies (their body frames):
+Bodies, framed as gait2392 and Rajagopal2015 frame theirs (every body frame aligned
+with the pelvis's, X anterior, Y up, Z right, when all coordinates are 0, i.e.
+standing; :func:`~emsmpc.models.opensim_frames.opensim_body_in_link`):
 
-* ``pelvis``: origin at our pelvis centre, the origin of frame {0}, but with OpenSim's
-  axes (X anterior, Y up, Z right), because OpenSense's heading correction lines a base
-  IMU axis up with this body's X. Our frame {0} is fixed in it with orientation
-  :data:`~emsmpc.models.opensim_frames.PELVIS_AXES_IN_OPENSIM` (a vector v0 in {0} is
-  ``PELVIS_AXES_IN_OPENSIM @ v0`` in the pelvis body). Our model has no pelvis
-  inertia; the body gets :data:`PELVIS_MASS` kg at its origin with the inertia
-  :data:`PELVIS_INERTIA` (a placeholder: rotational IMU IK does not use masses).
-* ``femur_r``, ``tibia_r``, ``calcn_r``: their body frames *are* our link frames {3}
-  (thigh), {4} (shank), {5} (foot), so mass, centre of mass and inertia (about the
-  centre of mass, link axes) are copied unchanged. The massless virtual links {1}, {2}
-  between the intersecting hip axes have no body: they live inside the hip joint.
+* ``pelvis``: origin at our pelvis centre, the origin of frame {0}. Our frame {0} is
+  fixed in it with orientation :data:`~emsmpc.models.opensim_frames.PELVIS_AXES_IN_OPENSIM`
+  (a vector v0 in {0} is ``PELVIS_AXES_IN_OPENSIM @ v0`` in the pelvis body). Our
+  model has no pelvis inertia; the body gets :data:`PELVIS_MASS` kg at its origin
+  with the inertia :data:`PELVIS_INERTIA` (a placeholder: rotational IMU IK does not
+  use masses).
+* ``femur_r`` (origin at the hip centre), ``tibia_r`` (at the knee), ``calcn_r`` (at
+  the ankle): the segments of our link frames {3}, {4}, {5}, whose mass, centre of mass
+  and inertia are carried over into the body frame (rotated and shifted, not
+  changed). The massless virtual links {1}, {2} between the intersecting hip axes have
+  no body: they live inside the hip joint.
 
 Joints (all ``CustomJoint``, rotations only, every translation a zero ``Constant``):
 
@@ -27,29 +29,27 @@ Joints (all ``CustomJoint``, rotations only, every translation a zero ``Constant
   successive and body-fixed, so ``R_ground_pelvis = Rz(tilt) Rx(list) Ry(rotation)``,
   :func:`~emsmpc.models.opensim_frames.pelvis_rotation`. The pelvis origin stays at
   the ground origin.
-* ``hip_r``, pelvis -> femur_r: ``hip_rotation_r``, ``hip_adduction_r``,
-  ``hip_flexion_r``, the three hip DH rows as a product of exponentials. Its parent
-  offset frame sits on the pelvis at the hip centre with the pelvis body's axes; the
-  three rotation axes are the DH axes z1, z2, z3 at q = 0 written in those axes; the
-  child offset frame on femur_r is where the parent one is at q = 0, so it carries
-  the zero-pose orientation of the thigh. The hip rotation of the successive body-fixed
-  axes then equals the DH product for every q. For the leg5 chain the axes are
-  X (z1, anterior), -Y (z2, down) and Z (z3, right).
-* ``knee_r`` (femur_r -> tibia_r, ``knee_angle_r``) and ``ankle_r`` (tibia_r ->
-  calcn_r, ``ankle_angle_r``): one DH row each, built the same way: the parent
-  offset frame at the joint centre with the parent body's axes, the axis z4 (z5) at
-  q = 0, two further (constant, zero) rotation axes completing an orthonormal set
-  because a CustomJoint wants three independent ones. For leg5 both axes are the
-  body's +z (the flexion axis, to the right).
+* ``hip_r``, pelvis -> femur_r: gait2392's and Rajagopal2015's hip exactly, because our
+  hip turns in their order: ``hip_flexion_r`` about Z, ``hip_adduction_r`` about X,
+  ``hip_rotation_r`` about Y, each with coefficient 1; the parent offset frame sits on
+  the pelvis at the hip centre, the child offset frame at the femur's origin, both
+  with their body's axes. So ``R_pelvis_femur = Rz(flexion) Rx(adduction)
+  Ry(rotation)``, as in those models, for every pose.
+* ``knee_r`` (femur_r -> tibia_r, ``knee_angle_r``, + flexion as Rajagopal2015: about
+  -Z) and ``ankle_r`` (tibia_r -> calcn_r, ``ankle_angle_r``, + dorsiflexion: about Z):
+  one axis each, our DH rows' z4 and z5, with the parent offset frame at the joint
+  centre and two constant (zero) rotation axes completing the set, because a
+  CustomJoint wants three independent ones.
 
-Coefficients carry the signs: the OpenSim coordinate turns its axis by
-``DH sign x mapping sign x coordinate`` (e.g. hip_rotation: DH sign -1, mapping
-+1 -> -1; hip_adduction: DH sign +1, mapping -1 -> -1). Ranges are our range of
-motion mapped through the mapping sign (``hip_adduction_r`` in
-[-max abduction, -min abduction]); default values are ``sign x default_pose``
-(our posture's default pose unless given); ``locked`` joints get ``locked`` true
-and their angle as default value. The pelvis coordinates range over +-90 deg (tilt,
-list) and +-180 deg (rotation), default 0. Gravity is (0, -9.81, 0) in ground.
+The three rotations of each joint are our DH rows' axes at q = 0 written in the parent
+body's axes (their product of exponentials is the DH product for every q); the sign of
+each is ``DH sign x mapping sign``, written as coefficient +1 about the axis that sign
+points along. Ranges are our range of motion mapped through the mapping sign
+(``hip_adduction_r`` in [-max abduction, -min abduction]); default values are
+``sign x default_pose`` (our posture's default pose unless given); ``locked`` joints
+get ``locked`` true and their angle as default value. The pelvis coordinates range
+over +-90 deg (tilt, list) and +-180 deg (rotation), default 0. Gravity is (0, -9.81,
+0) in ground.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ from emsmpc.errors import ConfigError, ModelError
 from emsmpc.io.opensim import OPENSIM_COORDINATES
 from emsmpc.models.kinematics import fixed_transform
 from emsmpc.models.lower_limb import LowerLimb
-from emsmpc.models.opensim_frames import PELVIS_AXES_IN_OPENSIM, PELVIS_COORDINATES, SEGMENTS
+from emsmpc.models.opensim_frames import PELVIS_COORDINATES, SEGMENTS, opensim_body_in_link
 
 #: kg, the pelvis body's mass (a placeholder: our model has no pelvis inertia).
 PELVIS_MASS = 1.0
@@ -124,7 +124,13 @@ def _inverse(T: np.ndarray) -> np.ndarray:
 
 
 def _complete_axes(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors making ``axis`` part of a right-handed orthonormal set."""
+    """Two unit vectors making ``axis`` part of an orthonormal set: the other two
+    coordinate axes when ``axis`` is one (as gait2392 writes its knee), else a
+    right-handed completion."""
+    k = int(np.argmax(np.abs(axis)))
+    if abs(abs(axis[k]) - 1.0) < 1e-12:
+        others = [i for i in (2, 1, 0) if i != k]
+        return np.eye(3)[others[0]], np.eye(3)[others[1]]
     helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
     u = np.cross(axis, helper)
     u /= np.linalg.norm(u)
@@ -234,7 +240,7 @@ def osim_model_text(
     Args:
         limb: the leg (a five-joint chain with the leg5 joint names).
         default_pose: our (5,) joint angles (rad) for the coordinates' default values;
-            the posture's default pose (seated: 0, 0, 90, 90, 0 deg) when None.
+            the posture's default pose (seated: 90, 0, 0, 90, 0 deg) when None.
         locked: our joint name (or a pelvis coordinate name) -> angle (rad, our sign
             convention; OpenSim's for the pelvis): that coordinate is locked at it.
         name: the model's name.
@@ -276,18 +282,20 @@ def osim_model_text(
         _check_in_range(cname, value, lo, hi)
         pelvis_coords.append(_Coordinate(cname, lo, hi, value, cname in locked))
 
-    # Poses of frames {0}..{5} at q = 0 in the pelvis BODY frame (OpenSim axes).
-    X_B0 = _transform(PELVIS_AXES_IN_OPENSIM, np.zeros(3))
-    zero_pose = [X_B0]
-    T = X_B0 @ chain.base_matrix
+    # Our frames {1}..{5} at q = 0 in {0}, and each body's frame in {0} at q = 0 (OpenSim's
+    # axes, at the segment's proximal joint centre): all bodies are aligned at q = 0.
+    zero_pose, T = [np.eye(4)], chain.base_matrix.copy()
     for row in chain.joints:
         T = T @ fixed_transform(row)
         zero_pose.append(T)
-
     bodies = {0: "pelvis"}
-    for stem, index in SEGMENTS.values():
+    body_in_link = {0: opensim_body_in_link(chain, "pelvis")}
+    for seg, (stem, index) in SEGMENTS.items():
         if index:
             bodies[index] = f"{stem}_{_SIDE}"
+            body_in_link[index] = opensim_body_in_link(chain, seg)
+    X_0_B = {k: zero_pose[k] @ body_in_link[k] for k in bodies}  # body frames in {0}
+
     model = ET.Element("Model", name=name)
     ground = ET.SubElement(model, "Ground", name="ground")
     ET.SubElement(ground, "attached_geometry")
@@ -299,7 +307,10 @@ def osim_model_text(
     body_set.append(_body("pelvis", PELVIS_MASS, (0.0, 0.0, 0.0), np.diag(PELVIS_INERTIA)))
     for index in (3, 4, 5):
         link = chain.links[index - 1]
-        body_set.append(_body(bodies[index], link.mass, link.com, link.inertia_matrix))
+        X_B_link = _inverse(body_in_link[index])  # the link frame in the body frame
+        R = X_B_link[:3, :3]
+        com = R @ np.asarray(link.com) + X_B_link[:3, 3]
+        body_set.append(_body(bodies[index], link.mass, com, R @ link.inertia_matrix @ R.T))
 
     joint_set = ET.SubElement(ET.SubElement(model, "JointSet", name="jointset"), "objects")
     joint_set.append(_custom_joint(
@@ -309,9 +320,8 @@ def osim_model_text(
                             np.array([0.0, 1, 0])), strict=True)]))
     for jname, p, c in LEG_JOINTS:
         rows = range(p, c)  # chain.joints indices of the rows from {p} to {c}
-        X_p = np.eye(4) if p == 0 else zero_pose[p]  # body {p}'s frame in the pelvis body
         # Axis k (frame {k+1}'s z) and a point on it, at q = 0, in body {p}'s frame.
-        rel = [_inverse(X_p) @ zero_pose[k + 1] for k in rows]
+        rel = [_inverse(X_0_B[p]) @ zero_pose[k + 1] for k in rows]
         centre = rel[0][:3, 3]
         for k, Tk in zip(rows, rel, strict=True):
             off = Tk[:3, 3] - centre
@@ -319,12 +329,15 @@ def osim_model_text(
                 raise ModelError(
                     f"joint {chain.joints[k].name!r}: the {jname} axes do not meet in one "
                     "point, so they cannot form one rotational OpenSim joint")
-        X_pP = _transform(np.eye(3), centre)            # parent offset frame in body {p}
-        X_cC = _inverse(rel[-1]) @ X_pP                 # child offset frame in body {c}
+        X_pP = _transform(np.eye(3), centre)                # parent offset frame in body {p}
+        X_cC = _inverse(X_0_B[c]) @ X_0_B[p] @ X_pP          # child offset frame in body {c}
         rotations: list[tuple[str | None, np.ndarray, float]] = []
         for k, Tk in zip(rows, rel, strict=True):
             row = chain.joints[k]
-            rotations.append((coords[k].name, Tk[:3, 2], float(row.sign * mapping[row.name].sign)))
+            axis, coef = Tk[:3, 2], float(row.sign * mapping[row.name].sign)
+            if coef < 0:  # written as +1 about the opposite axis: OpenSim's own form
+                axis, coef = -axis, -coef
+            rotations.append((coords[k].name, axis, coef))
         if len(rotations) == 1:
             rotations += [(None, v, 0.0) for v in _complete_axes(rotations[0][1])]
         parent, child = bodies[p], bodies[c]

@@ -11,7 +11,7 @@ Produces CasADi Functions; knows nothing of horizons, costs or solvers.
   optionally locked; recruitment, activation, torque, passive moments, seat, fatigue).
 """
 
-from emsmpc.models.chain import DHRow, KinematicChain, LinkInertia, leg5_chain
+from emsmpc.models.chain import DHRow, KinematicChain, LinkInertia, leg5_chain, paper_leg5_chain
 from emsmpc.models.leg import LegModel, Recruitment
 from emsmpc.models.lower_limb import BiasMethod, LowerLimb, SolveMethod
 from emsmpc.models.muscle import (
@@ -49,4 +49,5 @@ __all__ = [
     "Subject",
     "default_muscle_parameters",
     "leg5_chain",
+    "paper_leg5_chain",
 ]

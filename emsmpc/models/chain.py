@@ -10,9 +10,10 @@ Frame {0} is fixed to the pelvis; a constant ``base`` transform (the hip
 offset) sits between {0} and the first DH row. Link i is the body carried by
 frame {i}; its centre of mass and inertia are given in frame {i}.
 
-The chain is inert data: :func:`leg5_chain` fills in the paper's Table 2 with
-the corrections of ``docs/problems.md`` (each documented where it is
-made), and :mod:`emsmpc.models.kinematics` turns any such chain into CasADi
+The chain is inert data: :func:`leg5_chain` is the leg with its hip in the ISB /
+OpenSim order (flexion, abduction, rotation), :func:`paper_leg5_chain` the seed
+paper's Table 2 order with its corrections (each documented where it is made,
+``docs/problems.md``), and :mod:`emsmpc.models.kinematics` turns any such chain into CasADi
 expressions, so another joint order needs no code change.
 """
 
@@ -212,16 +213,59 @@ def _principal_inertia(seg: Segment) -> tuple[tuple[float, float, float], ...]:
     return ((Ixx, 0.0, 0.0), (0.0, Iyy, 0.0), (0.0, 0.0, Izz))
 
 
+def _thigh_inertia(seg: Segment) -> tuple[tuple[float, float, float], ...]:
+    """Diagonal inertia about the COM in the thigh frame {3} of :func:`leg5_chain`:
+    x3 posterior, y3 medial (along the flexion axis), z3 distal along the thigh, so
+    (I_sag, I_trans, I_long) (``Segment.inertia`` is (I_long, I_sag, I_trans))."""
+    I_long, I_sag, I_trans = seg.inertia
+    return ((I_sag, 0.0, 0.0), (0.0, I_trans, 0.0), (0.0, 0.0, I_long))
+
+
 DEG = math.pi / 180.0
 
-#: Range of motion (deg) of docs/problems.md / the paper's Table 2.
+#: Range of motion (deg) of the seed's Table 1, anatomical (ISB) angles, in q order.
 LEG5_ROM_DEG: dict[str, tuple[float, float]] = {
-    "hip_rotation": (-50.0, 40.0),
-    "hip_abduction": (-20.0, 40.0),
     "hip_flexion": (-30.0, 100.0),
+    "hip_abduction": (-20.0, 40.0),
+    "hip_rotation": (-50.0, 40.0),
     "knee_flexion": (0.0, 150.0),
     "ankle_dorsiflexion": (-40.0, 20.0),
 }
+
+_BASE_NOTE = (
+    "Translation (0, hip_half_width, 0) from the pelvis centre to the right hip "
+    "centre along y0. Table 2 cannot hold it: a DH row translates only along x0 "
+    "(up the trunk) and z1, neither of which is lateral here."
+)
+_ALIASES = {"hip": 1, "knee": 4, "ankle": 5, "end_effector": 6}
+
+
+def _rom(limits_deg: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    return {k: (lo * DEG, hi * DEG) for k, (lo, hi) in limits_deg.items()}
+
+
+def _distal_rows(l2: float, l3: float, rom: Mapping[str, tuple[float, float]],
+                 knee: DHRow) -> tuple[tuple[DHRow, DHRow], DHRow]:
+    """The ankle row and the tip row (the same in both hip orders)."""
+    ankle = DHRow(
+        "ankle_dorsiflexion", alpha=0.0, a=l2, d=0.0, theta_offset=90 * DEG,
+        q_min=rom["ankle_dorsiflexion"][0], q_max=rom["ankle_dorsiflexion"][1],
+        note=(
+            "theta5 = phi5 would lay the foot along the shank at phi5 = 0; the 90 deg "
+            "offset makes phi5 = 0 the neutral ankle (foot perpendicular to the shank)."
+        ),
+    )
+    tip = DHRow(
+        "toe", alpha=0.0, a=l3, d=0.0, theta_offset=0.0,
+        note="l3 = ankle to toe tip: de Leva's heel-to-toe foot length minus the heel offset.",
+    )
+    return (knee, ankle), tip
+
+
+def _hip_base(hip_half_width: float) -> tuple[tuple[float, ...], ...]:
+    base = np.eye(4)
+    base[1, 3] = hip_half_width
+    return tuple(tuple(r) for r in base)
 
 
 def leg5_chain(
@@ -229,22 +273,118 @@ def leg5_chain(
     hip_half_width: float,
     limits: Mapping[str, tuple[float, float]] | None = None,
 ) -> KinematicChain:
-    """The 5-DoF right leg of the paper (Table 2), corrected.
+    """The 5-DoF right leg, hip in the ISB / OpenSim order (the model's chain).
 
     Args:
         segments: "thigh", "shank", "foot" parameters (see ``anthropometry``).
         hip_half_width: m, lateral distance from the pelvis centre to the hip centre.
         limits: optional per-joint (q_min, q_max) in rad replacing ``LEG5_ROM_DEG``.
 
-    Frame {0} (pelvis centre): x0 up the trunk, y0 to the right (lateral for
-    this right leg), z0 anterior. At q = 0 the leg hangs straight along -x0
-    with the foot pointing along +z0 (neutral standing).
+    q = (hip_flexion, hip_abduction, hip_rotation, knee_flexion, ankle_dorsiflexion).
+    Frame {0} (pelvis centre): x0 up the trunk, y0 to the right (lateral for this
+    right leg), z0 anterior. At q = 0 the leg hangs straight along -x0 with the foot
+    pointing along +z0 (neutral standing).
+
+    The hip turns first about the pelvis's lateral axis (flexion), then about the
+    thigh's anterior axis as flexion left it (abduction), then about the thigh's own
+    long axis (internal rotation): the femur relative to the pelvis is
+    ``Ry(flexion) Rz(-abduction) Rx(rotation)`` in {0}'s axes, which is OpenSim's
+    hip_r (gait2392, Rajagopal2015: ``Rz(hip_flexion) Rx(hip_adduction)
+    Ry(hip_rotation)`` in its pelvis axes) with hip_adduction = -abduction. So each
+    coordinate is the same anatomical motion in every posture, and the range of
+    motion bounds the anatomical angles. The seed paper's Table 2 turns the other
+    way round (rotation, abduction, flexion); :func:`paper_leg5_chain` keeps it.
+
+    Link frames: {1} and {2} are massless (intersecting hip axes); the thigh's frame
+    {3} sits at the knee centre with z3 distal along the thigh, x3 posterior and y3
+    medial (standing); the shank's {4} at the knee and the foot's {5} at the ankle
+    have x along the segment (distal, and toward the toe) and z lateral (the flexion
+    axis), as in Table 2.
     """
     l1 = segments["thigh"].length
     l2 = segments["shank"].length
     l3 = segments["foot"].length
-    rom = {k: (lo * DEG, hi * DEG) for k, (lo, hi) in LEG5_ROM_DEG.items()}
-    joints = (
+    rom = _rom(LEG5_ROM_DEG)
+    hip = (
+        DHRow(
+            "hip_flexion", alpha=-90 * DEG, a=0.0, d=0.0, theta_offset=0.0,
+            q_min=rom["hip_flexion"][0], q_max=rom["hip_flexion"][1],
+            note=(
+                "ISB order: flexion first, about z1 = y0 (lateral): alpha_0 = -90 deg turns "
+                "z0 (anterior) onto y0, and +flexion swings the thigh forward."
+            ),
+        ),
+        DHRow(
+            "hip_abduction", alpha=90 * DEG, a=0.0, d=0.0, theta_offset=90 * DEG, sign=-1,
+            q_min=rom["hip_abduction"][0], q_max=rom["hip_abduction"][1],
+            note=(
+                "About z2, the anterior axis carried by flexion (OpenSim's adduction "
+                "axis): sign = -1 makes +phi2 abduction (the knee moves laterally)."
+            ),
+        ),
+        DHRow(
+            "hip_rotation", alpha=-90 * DEG, a=0.0, d=l1, theta_offset=90 * DEG, sign=-1,
+            q_min=rom["hip_rotation"][0], q_max=rom["hip_rotation"][1],
+            note=(
+                "About z3, the thigh's own long axis (distal): sign = -1 makes +phi3 "
+                "internal rotation. d3 = l1 puts frame {3} at the knee centre."
+            ),
+        ),
+    )
+    knee = DHRow(
+        "knee_flexion", alpha=90 * DEG, a=0.0, d=0.0, theta_offset=90 * DEG, sign=-1,
+        q_min=rom["knee_flexion"][0], q_max=rom["knee_flexion"][1],
+        note=(
+            "alpha_3 = 90 deg turns the thigh's long axis onto the lateral knee axis; the "
+            "90 deg offset lays x4 along the shank; theta4 = -phi4 makes +phi4 flexion."
+        ),
+    )
+    distal, tip = _distal_rows(l2, l3, rom, knee)
+    th, sh, ft = segments["thigh"], segments["shank"], segments["foot"]
+    zero = LinkInertia
+    links = (
+        zero("hip_flexion_link", 0.0, source="virtual link between intersecting hip axes"),
+        zero("hip_abduction_link", 0.0, source="virtual link between intersecting hip axes"),
+        LinkInertia("thigh", th.mass, (0.0, 0.0, th.com - l1), _thigh_inertia(th), th.source),
+        LinkInertia("shank", sh.mass, (sh.com, 0.0, 0.0), _principal_inertia(sh), sh.source),
+        LinkInertia("foot", ft.mass, (ft.com, 0.0, 0.0), _principal_inertia(ft), ft.source),
+    )
+    chain = KinematicChain(
+        joints=(*hip, *distal),
+        tip=tip,
+        links=links,
+        base=_hip_base(hip_half_width),
+        frame_names=("hip_flexion", "hip_abduction", "thigh", "shank", "foot", "toe"),
+        base_name="pelvis",
+        base_note=_BASE_NOTE,
+        aliases=_ALIASES,
+    )
+    if limits:
+        chain = chain.with_limits(limits)
+    return chain
+
+
+def paper_leg5_chain(
+    segments: Mapping[str, Segment],
+    hip_half_width: float,
+    limits: Mapping[str, tuple[float, float]] | None = None,
+) -> KinematicChain:
+    """The seed paper's Table 2 hip order (rotation, abduction, flexion), corrected.
+
+    For comparison with the paper only (``LowerLimb(chain=...)``, ``emsmpc model
+    --hip-order paper``): q = (hip_rotation, hip_abduction, hip_flexion, knee_flexion,
+    ankle_dorsiflexion), and the hip's first two axes are fixed in the pelvis, so they
+    mean internal rotation and abduction only near 90 deg of hip flexion (seated). At
+    q = 0 (standing, supine) "hip_rotation" moves the knee sideways, which is an
+    abduction, and "hip_abduction" spins the thigh about its own axis. With hip flexion
+    at exactly 90 deg and one of the other two at 0 the two orders give the same pose.
+    The muscles, the problems and every file use :func:`leg5_chain`.
+    """
+    l1 = segments["thigh"].length
+    l2 = segments["shank"].length
+    l3 = segments["foot"].length
+    rom = _rom(LEG5_ROM_DEG)
+    hip = (
         DHRow(
             "hip_rotation", alpha=0.0, a=0.0, d=0.0, theta_offset=90 * DEG, sign=-1,
             q_min=rom["hip_rotation"][0], q_max=rom["hip_rotation"][1],
@@ -264,29 +404,18 @@ def leg5_chain(
             "hip_flexion", alpha=90 * DEG, a=0.0, d=0.0, theta_offset=90 * DEG,
             q_min=rom["hip_flexion"][0], q_max=rom["hip_flexion"][1],
         ),
-        DHRow(
-            "knee_flexion", alpha=0.0, a=l1, d=0.0, theta_offset=0.0, sign=-1,
-            q_min=rom["knee_flexion"][0], q_max=rom["knee_flexion"][1],
-            note=(
-                "z3, z4, z5 are parallel, so theta4 = +phi4 would make a positive knee angle "
-                "extension; theta4 = -phi4 makes +phi4 flexion."
-            ),
-        ),
-        DHRow(
-            "ankle_dorsiflexion", alpha=0.0, a=l2, d=0.0, theta_offset=90 * DEG,
-            q_min=rom["ankle_dorsiflexion"][0], q_max=rom["ankle_dorsiflexion"][1],
-            note=(
-                "theta5 = phi5 would lay the foot along the shank at phi5 = 0; the 90 deg "
-                "offset makes phi5 = 0 the neutral ankle (foot perpendicular to the shank)."
-            ),
+    )
+    knee = DHRow(
+        "knee_flexion", alpha=0.0, a=l1, d=0.0, theta_offset=0.0, sign=-1,
+        q_min=rom["knee_flexion"][0], q_max=rom["knee_flexion"][1],
+        note=(
+            "z3, z4, z5 are parallel, so theta4 = +phi4 would make a positive knee angle "
+            "extension; theta4 = -phi4 makes +phi4 flexion."
         ),
     )
-    tip = DHRow(
-        "toe", alpha=0.0, a=l3, d=0.0, theta_offset=0.0,
-        note="l3 = ankle to toe tip: de Leva's heel-to-toe foot length minus the heel offset.",
-    )
-    zero = LinkInertia
+    distal, tip = _distal_rows(l2, l3, rom, knee)
     th, sh, ft = segments["thigh"], segments["shank"], segments["foot"]
+    zero = LinkInertia
     links = (
         zero("hip_rotation_link", 0.0, source="virtual link between intersecting hip axes"),
         zero("hip_abduction_link", 0.0, source="virtual link between intersecting hip axes"),
@@ -294,21 +423,15 @@ def leg5_chain(
         LinkInertia("shank", sh.mass, (sh.com, 0.0, 0.0), _principal_inertia(sh), sh.source),
         LinkInertia("foot", ft.mass, (ft.com, 0.0, 0.0), _principal_inertia(ft), ft.source),
     )
-    base = np.eye(4)
-    base[1, 3] = hip_half_width
     chain = KinematicChain(
-        joints=joints,
+        joints=(*hip, *distal),
         tip=tip,
         links=links,
-        base=tuple(tuple(r) for r in base),
+        base=_hip_base(hip_half_width),
         frame_names=("hip_rotation", "hip_abduction", "thigh", "shank", "foot", "toe"),
         base_name="pelvis",
-        base_note=(
-            "Translation (0, hip_half_width, 0) from the pelvis centre to the right hip "
-            "centre along y0. Table 2 cannot hold it: a DH row translates only along x0 "
-            "(up the trunk) and z1 (antero-posterior), neither of which is lateral."
-        ),
-        aliases={"hip": 3, "knee": 4, "ankle": 5, "end_effector": 6},
+        base_note=_BASE_NOTE,
+        aliases=_ALIASES,
     )
     if limits:
         chain = chain.with_limits(limits)

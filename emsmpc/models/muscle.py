@@ -10,8 +10,10 @@ verified (a placeholder or an engineering choice inside a published range).
 
 Groups and signs
 ----------------
-Joints in q order (rad): hip_rotation (+ internal), hip_abduction (+ abduction),
-hip_flexion (+ flexion), knee_flexion (+ flexion), ankle_dorsiflexion (+ dorsiflexion).
+Joints in q order (rad): hip_flexion (+ flexion), hip_abduction (+ abduction),
+hip_rotation (+ internal), knee_flexion (+ flexion), ankle_dorsiflexion (+ dorsiflexion);
+the hip's angles are ISB / OpenSim's (flexion, then abduction, then rotation), so each
+group acts on the same anatomical motion in every posture.
 A torque is positive in the +q direction. :data:`MUSCLE_GROUPS` lists ten groups, one
 agonist/antagonist pair per joint, each with its joint index and ``sign`` (+1: the
 group pushes +q). A group *shortens* when it moves its joint in its own direction,
@@ -113,7 +115,8 @@ class MuscleGroup(NamedTuple):
 
     Attributes:
         name: group name, e.g. ``"knee_extensors"``.
-        joint: index into q (0 hip_rotation ... 4 ankle_dorsiflexion).
+        joint: index into q (0 hip_flexion, 1 hip_abduction, 2 hip_rotation, 3 knee_flexion,
+            4 ankle_dorsiflexion).
         sign: +1 if the group's torque pushes +q, -1 if it pushes -q.
     """
 
@@ -125,12 +128,12 @@ class MuscleGroup(NamedTuple):
 #: The ten groups, in this (control-vector) order: per joint in q order, the group
 #: pushing +q first, then its antagonist.
 MUSCLE_GROUPS: tuple[MuscleGroup, ...] = (
-    MuscleGroup("hip_internal_rotators", 0, +1),
-    MuscleGroup("hip_external_rotators", 0, -1),
+    MuscleGroup("hip_flexors", 0, +1),
+    MuscleGroup("hip_extensors", 0, -1),
     MuscleGroup("hip_abductors", 1, +1),
     MuscleGroup("hip_adductors", 1, -1),
-    MuscleGroup("hip_flexors", 2, +1),
-    MuscleGroup("hip_extensors", 2, -1),
+    MuscleGroup("hip_internal_rotators", 2, +1),
+    MuscleGroup("hip_external_rotators", 2, -1),
     MuscleGroup("knee_flexors", 3, +1),
     MuscleGroup("knee_extensors", 3, -1),
     MuscleGroup("ankle_dorsiflexors", 4, +1),
@@ -336,16 +339,16 @@ def default_muscle_parameters(
     scale = (body_mass * height) / (75.0 * 1.75)  # 1.0 exactly for the reference subject
     P = MuscleGroupParameters
     groups = [
-        # Hip rotation: no retrievable source, 40 N m placeholder [U].
-        P("hip_internal_rotators", T_max_able=40.0 * scale),
-        P("hip_external_rotators", T_max_able=40.0 * scale),
-        # Hip ab/adduction: no retrievable source, 100 N m placeholder [U].
-        P("hip_abductors", T_max_able=100.0 * scale),
-        P("hip_adductors", T_max_able=100.0 * scale),
         # Sagittal groups: Anderson et al. 2007 Table 3, young males, T_max = c1 * 1.75 m *
         # 75 kg * g (RBDL Millard2016TorqueMuscle transcription [T]).
         P("hip_flexors", T_max_able=146.0 * scale, c2=0.738, c3=-0.214, c4=2.095, c5=4.267),
         P("hip_extensors", T_max_able=207.0 * scale, c2=0.958, c3=0.932, c4=1.578, c5=3.190),
+        # Hip ab/adduction: no retrievable source, 100 N m placeholder [U].
+        P("hip_abductors", T_max_able=100.0 * scale),
+        P("hip_adductors", T_max_able=100.0 * scale),
+        # Hip rotation: no retrievable source, 40 N m placeholder [U].
+        P("hip_internal_rotators", T_max_able=40.0 * scale),
+        P("hip_external_rotators", T_max_able=40.0 * scale),
         P("knee_flexors", T_max_able=112.0 * scale, c2=0.869, c3=0.522, c4=2.008, c5=5.233),
         P("knee_extensors", T_max_able=210.0 * scale, c2=1.258, c3=1.133, c4=1.517, c5=3.952),
         P("ankle_dorsiflexors", T_max_able=42.5 * scale, c2=1.510, c3=-0.187, c4=0.699, c5=1.940),

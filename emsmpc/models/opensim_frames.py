@@ -27,6 +27,14 @@ The pelvis's orientation in ground is given by OpenSim's three pelvis coordinate
 X, then ``pelvis_rotation`` about the new Y (body-fixed Z-X-Y):
 ``R_ground_pelvis = Rz(tilt) Rx(list) Ry(rotation)``.
 
+OpenSim's body frames: in gait2392 and Rajagopal2015 every body's frame is aligned with
+the pelvis's (X anterior, Y up, Z right) when all coordinates are 0, i.e. standing, our
+q = 0, and sits at the segment's proximal joint centre in our model (femur: the hip
+centre; tibia: the knee; calcn: the ankle; OpenSim's own femur and tibia origins are
+the hip and knee centres too). :func:`opensim_body_in_link` gives that frame in our
+link frame, a constant per segment: our femur frame {3} times it is OpenSim's femur
+frame, at every pose.
+
 Left-leg data: our model is a right leg. OpenSim's left leg is its mirror image in the
 sagittal plane (ground Z -> -Z); :func:`mirror_rotation` maps a left-leg orientation to
 the right leg's (``S R S``, S = diag(1, 1, -1), a proper rotation again).
@@ -37,6 +45,8 @@ from __future__ import annotations
 import numpy as np
 
 from emsmpc.errors import ConfigError
+from emsmpc.models.chain import KinematicChain
+from emsmpc.models.kinematics import fixed_transform
 
 #: Columns: our x0, y0, z0 in OpenSim's pelvis (= ground, upright pelvis) axes.
 PELVIS_AXES_IN_OPENSIM = np.array([
@@ -88,6 +98,33 @@ def segment_of_label(label: str, side: str = "r") -> str | None:
     return None
 
 
+#: The proximal joint of each segment's OpenSim body: the index of the chain frame
+#: whose origin is the body's origin ({1}: the hip centre, {4}: the knee, {5}: the ankle).
+PROXIMAL_FRAME: dict[str, int] = {"thigh": 1, "shank": 4, "foot": 5}
+
+
+def opensim_body_in_link(chain: KinematicChain, segment: str) -> np.ndarray:
+    """(4, 4) OpenSim's body frame of ``segment`` in our link frame of it (constant).
+
+    The body frame: origin at the segment's proximal joint centre
+    (:data:`PROXIMAL_FRAME`), axes OpenSim's ground axes (X anterior, Y up, Z right)
+    at q = 0. For the pelvis: origin at the pelvis centre, {0}'s origin, axes
+    ``PELVIS_AXES_IN_OPENSIM.T`` in {0}. Then ``T_0_link(q) @ opensim_body_in_link``
+    is the body in {0} at every q (both are fixed in the segment)."""
+    if segment not in SEGMENTS:
+        raise ConfigError(f"segment must be one of {list(SEGMENTS)}, got {segment!r}")
+    T_body = np.eye(4)
+    T_body[:3, :3] = PELVIS_AXES_IN_OPENSIM.T  # OpenSim's axes in {0}
+    if segment == "pelvis":
+        return T_body
+    poses, T = [], chain.base_matrix.copy()
+    for row in chain.joints:
+        T = T @ fixed_transform(row)
+        poses.append(T)
+    T_body[:3, 3] = poses[PROXIMAL_FRAME[segment] - 1][:3, 3]
+    return np.linalg.inv(poses[SEGMENTS[segment][1] - 1]) @ T_body
+
+
 def pelvis_rotation(tilt: float, list_: float, rotation: float) -> np.ndarray:
     """(3, 3) R_ground_pelvis = Rz(tilt) Rx(list) Ry(rotation), angles in rad."""
     ct, st = np.cos(tilt), np.sin(tilt)
@@ -108,6 +145,7 @@ def mirror_rotation(R: np.ndarray) -> np.ndarray:
 __all__ = [
     "PELVIS_AXES_IN_OPENSIM",
     "PELVIS_COORDINATES",
+    "PROXIMAL_FRAME",
     "SAGITTAL_MIRROR",
     "SEGMENTS",
     "SIDES",
@@ -115,6 +153,7 @@ __all__ = [
     "imu_label",
     "mirror_rotation",
     "opensim_body",
+    "opensim_body_in_link",
     "pelvis_rotation",
     "segment_of_label",
 ]

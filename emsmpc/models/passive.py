@@ -3,8 +3,12 @@
 Joint order and signs are those of the model's q (rad), torques positive in the +q
 direction:
 
-    q1 hip_rotation (+ internal), q2 hip_abduction (+ abduction), q3 hip_flexion
-    (+ flexion), q4 knee_flexion (+ flexion), q5 ankle_dorsiflexion (+ dorsiflexion).
+    q1 hip_flexion (+ flexion), q2 hip_abduction (+ abduction), q3 hip_rotation
+    (+ internal), q4 knee_flexion (+ flexion), q5 ankle_dorsiflexion (+ dorsiflexion),
+
+the hip's three in the ISB / OpenSim sequence (flexion, then abduction, then rotation),
+so they mean the same anatomical motion in every posture and the published moments,
+written for these anatomical angles, apply in every posture.
 
 Sagittal joints: Riener & Edrich 1999 (J Biomech 32:539-544)
 ----------------------------------------------------------------
@@ -24,7 +28,7 @@ PLANTARFLEXION + in the paper:
 
 Conversion to our q:
 
-* phi_H = deg(q3), phi_K = deg(q4): same sense as ours, so tau3 = M_hip and
+* phi_H = deg(q1), phi_K = deg(q4): same sense as ours, so tau1 = M_hip and
   tau4 = M_knee unchanged.
 * phi_A = -deg(q5), in both M_knee and M_ankle, because the paper's ankle angle is
   plantarflexion positive and ours is dorsiflexion positive.
@@ -40,12 +44,12 @@ Anderson's thesis (Table G.2), as used in Falisse's 3dpredictsim
 
     T(q) = k1 exp(k2 (q - theta2)) + k3 exp(k4 (q - theta1)),   theta1 < theta2
 
-* Hip rotation: OpenSim hip_rotation is + internal like ours: tau1 = T_rot(q1).
+* Hip rotation: OpenSim hip_rotation is + internal like ours: tau3 = T_rot(q3).
 * Hip adduction: OpenSim hip_adduction is + ADDUCTION, ours is + abduction, so
   q_opensim = -q2 and the torque, positive toward adduction, is flipped back:
   tau2 = -T_add(-q2). (With these symmetric coefficients this equals T_add(q2).)
 
-Mid-range stiffness (ours, [U]): tau1 -= k_rot q1, tau2 -= k_abd q2, k = 5 N m/rad.
+Mid-range stiffness (ours, [U]): tau3 -= k_rot q3, tau2 -= k_abd q2, k = 5 N m/rad.
 Anderson's moments are limit moments, practically zero mid-range (slope 5e-4 N m/rad
 at 0), and the seat is frictionless. With nothing else, the seated leg is a saddle:
 the hip-rotation/abduction stiffness block at rest measured [[-10.2, 2.4], [2.4, 0.0]]
@@ -230,17 +234,19 @@ def passive_elastic(q, params: PassiveParameters | None = None):
     q = _column(q, "q")
     if not p.elastic:
         return 0.0 * q
-    phi_h = _DEG * q[2]
-    phi_k = _DEG * q[3]
-    phi_a = -_DEG * q[4]  # paper: plantarflexion +; ours: dorsiflexion +
+    q_flex, q_abd, q_rot, q_knee, q_ankle = (q[i] for i in range(N_JOINTS))
+    phi_h = _DEG * q_flex
+    phi_k = _DEG * q_knee
+    phi_a = -_DEG * q_ankle  # paper: plantarflexion +; ours: dorsiflexion +
     m_hip, m_knee, m_ankle = riener_moments(phi_h, phi_k, phi_a, p)
-    tau_rot = _limit(q[0], p.rot_k1, p.rot_k2, p.rot_k3, p.rot_k4, p.rot_theta1, p.rot_theta2)
-    # OpenSim hip_adduction = -q2; its torque (+ toward adduction) flipped back to + abduction.
-    tau_abd = -_limit(-q[1], p.add_k1, p.add_k2, p.add_k3, p.add_k4, p.add_theta1, p.add_theta2)
-    tau_rot = tau_rot - p.rot_stiffness * q[0]
-    tau_abd = tau_abd - p.abd_stiffness * q[1]
+    tau_rot = _limit(q_rot, p.rot_k1, p.rot_k2, p.rot_k3, p.rot_k4, p.rot_theta1, p.rot_theta2)
+    # OpenSim hip_adduction = -abduction; its torque (+ toward adduction) flipped back.
+    tau_abd = -_limit(-q_abd, p.add_k1, p.add_k2, p.add_k3, p.add_k4, p.add_theta1,
+                      p.add_theta2)
+    tau_rot = tau_rot - p.rot_stiffness * q_rot
+    tau_abd = tau_abd - p.abd_stiffness * q_abd
     # M_ankle is + toward plantarflexion = -q5 direction.
-    return ca.vertcat(tau_rot, tau_abd, m_hip, m_knee, -m_ankle)
+    return ca.vertcat(m_hip, tau_abd, tau_rot, m_knee, -m_ankle)
 
 
 def passive_torque(q, qd, params: PassiveParameters | None = None):

@@ -36,9 +36,9 @@ class Posture(str, Enum):
 
     @property
     def default_q_deg(self) -> tuple[float, ...]:
-        """Default pose (hip rotation, abduction, flexion, knee, ankle), deg."""
+        """Default pose (hip flexion, abduction, rotation, knee, ankle), deg."""
         if self is Posture.SEATED:
-            return (0.0, 0.0, 90.0, 90.0, 0.0)
+            return (90.0, 0.0, 0.0, 90.0, 0.0)
         return (0.0, 0.0, 0.0, 0.0, 0.0)
 
     @property

@@ -3,11 +3,12 @@
 Seated on a therapy table the seat carries the thigh; the hip flexors cannot hold it
 horizontal on their own (docs/problems.md). The thigh is a cylinder of radius r
 about its long axis; contact is at the bottom of its cross-sections at fractions f of
-its length. In the thigh frame {3} of the leg5 chain, x3 runs along the thigh, so the
-axis point of a cross-section is (f * l1, 0, 0), and the lowest point of a level
-cylinder is r below it whatever the thigh's rotation about its own axis. A frictionless
-normal force through that lowest point acts along the plane normal on a line through
-the axis, so it is applied at the axis point: this is a rolling-cylinder contact.
+its length. The axis point of a cross-section is the point a fraction f of the way
+from the hip centre to the knee centre (fixed in the thigh frame {3}), and the lowest
+point of a level cylinder is r below it whatever the thigh's rotation about its own
+axis. A frictionless normal force through that lowest point acts along the plane
+normal on a line through the axis, so it is applied at the axis point: this is a
+rolling-cylinder contact.
 (Points fixed on the thigh's skin instead would rise as the thigh rotates about its
 axis, letting the thigh sink: a spurious instability of the seated pose.) For a thigh
 tilted by alpha the true lowest point is r / cos(alpha) below the axis; the model's r
@@ -119,11 +120,24 @@ def _sigmoid(x):
     return 0.5 * (1.0 + ca.tanh(0.5 * x))
 
 
+def thigh_axis(chain: KinematicChain) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) m each: the hip centre and the knee centre in the thigh frame {3}.
+
+    Read off the chain at q = 0 (both are fixed in the thigh), so any thigh frame will
+    do: the leg5 chain's {3} sits at the knee with z3 along the thigh, the paper
+    order's at the hip with x3 along it."""
+    poses = [np.array(ca.evalf(T)) for T in frame_transforms(chain, ca.DM.zeros(chain.n))]
+    inv3 = np.linalg.inv(poses[THIGH_FRAME - 1])
+    hip = inv3 @ np.append(chain.base_matrix[:3, 3], 1.0)
+    knee = inv3 @ poses[THIGH_FRAME][:, 3]
+    return hip[:3], knee[:3]
+
+
 def contact_points(chain: KinematicChain, p: SeatParameters) -> list[np.ndarray]:
     """(3,) m axis points of the contact cross-sections in the thigh frame, one per
-    ``point_fractions`` entry."""
-    l1 = float(chain.joints[THIGH_FRAME].a)  # the knee row's a_{i-1} is the thigh length
-    return [np.array([f * l1, 0.0, 0.0]) for f in p.point_fractions]
+    ``point_fractions`` entry (fraction f of the way from the hip to the knee)."""
+    hip, knee = thigh_axis(chain)
+    return [hip + f * (knee - hip) for f in p.point_fractions]
 
 
 def _geometry(
@@ -227,7 +241,7 @@ def plane_height_for_equilibrium(
     q0: Sequence[float],
     hip_torque_needed: float,
     p: SeatParameters,
-    hip_joint: int = 2,
+    hip_joint: int = 0,
 ) -> float:
     """m, the plane height at which the seat alone balances the hip at pose ``q0``.
 

@@ -91,13 +91,13 @@ __all__ = [
 ]
 
 JOINT_NAMES: tuple[str, ...] = (
-    "hip_rotation",
-    "hip_abduction",
     "hip_flexion",
+    "hip_abduction",
+    "hip_rotation",
     "knee_flexion",
     "ankle_dorsiflexion",
 )
-"""The leg's joints, in chain order (pelvis to foot)."""
+"""The leg's joints, in chain order (pelvis to foot); the hip in the ISB / OpenSim order."""
 
 
 

@@ -26,6 +26,7 @@ from emsmpc.checks import integer, non_negative, number, positive
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel, Recruitment
 from emsmpc.models.muscle import MUSCLE_GROUPS, DeviceProfile
+from emsmpc.models.posture import Posture
 from emsmpc.models.subject import JOINT_NAMES, Subject
 from emsmpc.ocp.references import Reference, via_pose_reference_deg
 
@@ -187,8 +188,8 @@ def samples_for(
     return max(1, round(d / dt))
 
 
-#: The seated pose (rotation, abduction, flexion, knee, ankle), deg.
-SEATED_POSE_DEG: tuple[float, ...] = (0.0, 0.0, 90.0, 90.0, 0.0)
+#: The seated pose (hip flexion, abduction, rotation, knee, ankle), deg.
+SEATED_POSE_DEG: tuple[float, ...] = Posture.SEATED.default_q_deg
 #: One stimulation period per sample: the device runs at the controller's 50 Hz.
 STIMULATION_FREQUENCY_HZ = 50.0
 
@@ -216,7 +217,7 @@ def k1(
     ``settings``: any field of :class:`ControllerSettings`.
     """
     pose = [math.radians(v) for v in SEATED_POSE_DEG]
-    pose[3] = math.radians(knee_start_deg)
+    pose[JOINT_NAMES.index("knee_flexion")] = math.radians(knee_start_deg)
     locked = {j: pose[i] for i, j in enumerate(JOINT_NAMES) if j != "knee_flexion"}
     model = LegModel(
         subject,
@@ -240,12 +241,13 @@ def k1(
     return _assemble("K1", model, reference, desc, settings, _K1_KEYWORDS)
 
 
-#: L5 via-poses (rotation, abduction, flexion, knee, ankle) deg, (target, move s, hold s).
+#: L5 via-poses (hip flexion, abduction, rotation, knee, ankle) deg, (target, move s,
+#: hold s).
 L5_MOVES_DEG: tuple[tuple[tuple[float, ...], float, float], ...] = (
-    ((-15.0, 0.0, 90.0, 90.0, 0.0), 2.0, 0.5),  # external rotation swings the shank
-    ((0.0, 0.0, 90.0, 90.0, 0.0), 2.0, 0.0),
-    ((0.0, 20.0, 90.0, 30.0, -20.0), 3.0, 1.0),  # abduction, knee extension, plantarflexion
-    ((0.0, 0.0, 90.0, 90.0, 0.0), 3.0, 0.0),
+    ((90.0, 0.0, -15.0, 90.0, 0.0), 2.0, 0.5),  # external rotation swings the shank
+    ((90.0, 0.0, 0.0, 90.0, 0.0), 2.0, 0.0),
+    ((90.0, 20.0, 0.0, 30.0, -20.0), 3.0, 1.0),  # abduction, knee extension, plantarflexion
+    ((90.0, 0.0, 0.0, 90.0, 0.0), 3.0, 0.0),
 )
 
 
@@ -277,7 +279,7 @@ SCALING_CHAIN: tuple[tuple[str, ...], ...] = (
     ("knee_flexion",),
     ("knee_flexion", "ankle_dorsiflexion"),
     ("hip_flexion", "knee_flexion", "ankle_dorsiflexion"),
-    ("hip_abduction", "hip_flexion", "knee_flexion", "ankle_dorsiflexion"),
+    ("hip_flexion", "hip_abduction", "knee_flexion", "ankle_dorsiflexion"),
     JOINT_NAMES,
 )
 
@@ -319,8 +321,8 @@ def chain(
 
     - Free: ``free_joints`` (any order; the model keeps chain order, which is also the
       order of q, of the reference and of ``Problem.q_min``).
-    - Locked: every other joint, at the seated pose :data:`SEATED_POSE_DEG` (rotation 0,
-      abduction 0, hip flexion 90, knee 90, ankle 0 deg), as K1 locks hip and ankle.
+    - Locked: every other joint, at the seated pose :data:`SEATED_POSE_DEG` (hip flexion
+      90, abduction 0, rotation 0, knee 90, ankle 0 deg), as K1 locks hip and ankle.
       The seat stays (placed for the seated pose, as in K1 and L5); with hip flexion
       locked it only acts through the free hip joints, if any.
     - Stimulated: both groups of every free joint (2 n controls, the subject's

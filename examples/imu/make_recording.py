@@ -34,7 +34,7 @@ def main() -> None:
     t = np.arange(0.0, reference.period - 0.5 / RATE_HZ, 1.0 / RATE_HZ)
     q, qd, _ = reference(t)
     sensors = ImuSensorModel(limb, ImuNoise(), seed=0)
-    _, static = sensors.static_trial(np.radians([0.0, 0.0, 90.0, 90.0, 0.0]), t0=-1.0)
+    _, static = sensors.static_trial(np.radians([90.0, 0.0, 0.0, 90.0, 0.0]), t0=-1.0)
     quats, _ = sensors.record(t, q, qd)
     for name, times, data in (("seated_static.sto", np.arange(static.shape[0]) / 100.0, static),
                               ("seated_leg_orientations.sto", t, quats)):

@@ -55,4 +55,4 @@ def test_model_bad_input_is_a_clear_error(argv, message, capsys):
 def test_default_pose_is_seated():
     from emsmpc.models import LowerLimb
 
-    np.testing.assert_allclose(np.degrees(LowerLimb().q_default), [0, 0, 90, 90, 0])
+    np.testing.assert_allclose(np.degrees(LowerLimb().q_default), [90, 0, 0, 90, 0])

@@ -51,7 +51,7 @@ def test_ik_without_a_calibration_file_uses_the_first_row(tmp_path, capsys):
                     "--quiet"]) == 0
     assert "calibration:" in capsys.readouterr().out
     got = load_reference(tmp_path / "o" / "ik.mot", JOINT_NAMES)
-    assert np.degrees(np.abs(got(np.array([0.0]))[0] - np.radians([0, 0, 90, 90, 0]))).max() < 4
+    assert np.degrees(np.abs(got(np.array([0.0]))[0] - np.radians([90, 0, 0, 90, 0]))).max() < 4
 
 
 def _bad(tmp_path, text: str) -> str:
@@ -94,7 +94,7 @@ def test_ik_a_calibration_that_does_not_match_is_an_error(tmp_path, capsys):
 
 @pytest.mark.parametrize(("extra", "message"), [
     (["--pose-deg", "0,0,90"], "--pose-deg must be 5 comma-separated"),
-    (["--pose-deg", "0,0,90,170,0"], "knee_flexion = 170.0 deg is outside its range"),
+    (["--pose-deg", "90,0,0,170,0"], "knee_flexion = 170.0 deg is outside its range"),
     (["--sensor-to-opensim-deg", "a,b,c"], "--sensor-to-opensim-deg must be 3"),
 ])
 def test_ik_bad_options(tmp_path, capsys, extra, message):

@@ -153,7 +153,7 @@ def test_the_emg_table_is_read_in_file_order(tmp_path):
 @pytest.mark.parametrize(("table", "message"), [
     ('[emg.vl]\ngroup = "knee_extensors"\nmvc = 0\n',
      r"emg.vl.mvc must be a finite number > 0 \(the recording's unit\), got 0 \(subject file"),
-    ('[emg.vl]\ngroup = "knees"\nmvc = 1e-4\n', r"emg.vl.group must be one of hip_internal"),
+    ('[emg.vl]\ngroup = "knees"\nmvc = 1e-4\n', r"emg.vl.group must be one of hip_flexors"),
     ('[emg.vl]\ngroup = "knee_extensors"\n', r"emg.vl.mvc is missing \(required\)"),
     ('[emg.vl]\ngroup = "knee_extensors"\nmvc = 1e-4\ngain = 2\n',
      r"emg.vl.gain is not a known key; allowed: group, mvc"),

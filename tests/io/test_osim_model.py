@@ -26,6 +26,7 @@ from emsmpc.models.opensim_frames import (
     SEGMENTS,
     imu_label,
     opensim_body,
+    opensim_body_in_link,
     pelvis_rotation,
 )
 
@@ -34,6 +35,7 @@ DEG = math.pi / 180.0
 COORD = {m.joint: (f"{m.coordinate}_r", m.sign) for m in OPENSIM_COORDINATES}
 #: OpenSim body -> our frame index (0 = the pelvis frame {0}).
 BODY_FRAMES = {opensim_body(seg): index for seg, (_, index) in SEGMENTS.items()}
+SEGMENT_OF_BODY = {opensim_body(seg): seg for seg in SEGMENTS}
 SENSOR_TO_OPENSIM = (-math.pi / 2, 0.0, 0.0)
 
 
@@ -47,20 +49,13 @@ def osim_values(leg: LowerLimb, q: np.ndarray, pelvis=(0.0, 0.0, 0.0)) -> dict[s
 
 
 def ground_poses(leg: LowerLimb, q: np.ndarray, pelvis) -> dict[str, np.ndarray]:
-    """Our prediction of each OpenSim body's (4, 4) pose in ground."""
-    R_gp = pelvis_rotation(*pelvis)
-    A = PELVIS_AXES_IN_OPENSIM
+    """Our prediction of each OpenSim body's (4, 4) pose in ground: our forward
+    kinematics T_0_k(q) times the constant body frame in the link frame."""
+    T_g0 = np.eye(4)
+    T_g0[:3, :3] = pelvis_rotation(*pelvis) @ PELVIS_AXES_IN_OPENSIM  # pelvis origin = ground's
     Ts = [np.eye(4), *(np.asarray(T) for T in leg.forward_kinematics(q))]
-    out = {}
-    for body, k in BODY_FRAMES.items():
-        X = np.eye(4)
-        if k == 0:
-            X[:3, :3] = R_gp
-        else:
-            X[:3, :3] = R_gp @ A @ Ts[k][:3, :3]
-            X[:3, 3] = R_gp @ A @ Ts[k][:3, 3]  # the pelvis origin is ground's
-        out[body] = X
-    return out
+    return {opensim_body(seg): T_g0 @ Ts[k] @ opensim_body_in_link(leg.chain, seg)
+            for seg, (_, k) in SEGMENTS.items()}
 
 
 # -- the file itself (no OpenSim needed) ----------------------------------------------------
@@ -75,9 +70,24 @@ def test_text_has_the_bodies_joints_and_coordinates(leg):
     assert [j.get("name") for j in model.iter("CustomJoint")] == [
         "ground_pelvis", "hip_r", "knee_r", "ankle_r"]
     assert [c.get("name") for c in model.iter("Coordinate")] == [
-        *PELVIS_COORDINATES, "hip_rotation_r", "hip_adduction_r", "hip_flexion_r",
+        *PELVIS_COORDINATES, "hip_flexion_r", "hip_adduction_r", "hip_rotation_r",
         "knee_angle_r", "ankle_angle_r"]
     assert model.find("gravity").text.split() == ["0.0", "-9.81", "0.0"]
+
+
+def test_the_hip_is_gait2392s_and_rajagopal2015s(leg):
+    """The hip as OpenSim's standard models write it: flexion about Z, adduction about
+    X, rotation about Y, coefficients 1, offset frames with their bodies' axes."""
+    model = ET.fromstring(osim_model_text(leg)).find("Model")
+    hip = next(j for j in model.iter("CustomJoint") if j.get("name") == "hip_r")
+    axes = [(ta.find("coordinates").text, ta.find("axis").text.split(),
+             ta.find("LinearFunction/coefficients").text.split())
+            for ta in hip.iter("TransformAxis") if ta.get("name").startswith("rotation")]
+    assert axes == [("hip_flexion_r", ["0.0", "0.0", "1.0"], ["1.0", "0.0"]),
+                    ("hip_adduction_r", ["1.0", "0.0", "0.0"], ["1.0", "0.0"]),
+                    ("hip_rotation_r", ["0.0", "1.0", "0.0"], ["1.0", "0.0"])]
+    for frame in hip.iter("PhysicalOffsetFrame"):
+        assert frame.find("orientation").text.split() == ["0.0", "0.0", "0.0"]
 
 
 def test_bad_poses_and_locks_are_refused(leg):
@@ -88,14 +98,14 @@ def test_bad_poses_and_locks_are_refused(leg):
     with pytest.raises(ConfigError, match="knee_flexion"):
         osim_model_text(leg, locked={"knee_flexion": -0.5})
     with pytest.raises(ConfigError, match="hip_flexion"):
-        osim_model_text(leg, default_pose=[0.0, 0.0, 3.0, 1.0, 0.0])
+        osim_model_text(leg, default_pose=[3.0, 0.0, 0.0, 1.0, 0.0])
 
 
 # -- OpenSim loads it and agrees ------------------------------------------------------------
 
 
 def test_model_loads_with_our_inertias_ranges_and_defaults(oracle, leg, tmp_path):
-    pose = np.array([5.0, -10.0, 80.0, 70.0, 10.0]) * DEG
+    pose = np.array([80.0, -10.0, 5.0, 70.0, 10.0]) * DEG
     path = write_osim(tmp_path / "leg.osim", leg, default_pose=pose)
     s = oracle.model_summary(path)
     assert s["gravity"] == pytest.approx([0.0, -9.81, 0.0])
@@ -105,11 +115,16 @@ def test_model_loads_with_our_inertias_ranges_and_defaults(oracle, leg, tmp_path
             assert s["bodies"][body]["mass"] > 0.0
             continue
         link = leg.chain.links[k - 1]
-        I = link.inertia_matrix
+        X = np.linalg.inv(opensim_body_in_link(leg.chain, SEGMENT_OF_BODY[body]))
+        I = X[:3, :3] @ link.inertia_matrix @ X[:3, :3].T  # about the COM, body axes
+        com = X[:3, :3] @ np.asarray(link.com) + X[:3, 3]
         assert s["bodies"][body]["mass"] == pytest.approx(link.mass, rel=1e-15)
-        assert s["bodies"][body]["mass_center"] == pytest.approx(list(link.com), abs=1e-15)
+        assert s["bodies"][body]["mass_center"] == pytest.approx(list(com), abs=1e-15)
         assert s["bodies"][body]["inertia"] == pytest.approx(
             [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]], abs=1e-15)
+        # OpenSim's femur and tibia stand along Y, the foot points along X
+        long_axis = {"femur_r": 1, "tibia_r": 1, "calcn_r": 0}[body]
+        assert abs(com[long_axis]) > 0.05 and np.delete(com, long_axis) == pytest.approx(0.0)
     coords = s["coordinates"]
     assert len(coords) == 8
     for i, row in enumerate(leg.chain.joints):

@@ -67,28 +67,26 @@ def knee_extension_csv_text() -> str:
     return "\n".join(lines) + "\n"
 
 
-#: Our poses (rotation, abduction, flexion, knee, ankle) deg of the seated .mot example
-#: (time s, pose): three movements, each from and back to the seated pose, one at a time so
-#: that no two of them combine badly on the seat. Hip flexion stays at 90 deg throughout
-#: (below 90 the knee goes down into the seat; above it the hip flexors must lift the whole
-#: leg), hip rotation never meets abduction (with the hip flexed that tilts the thigh into
-#: the seat), and the ankle dorsiflexes only with the knee flexed (with a near-straight
-#: knee the stretched calf does not let it).
+#: Our poses (hip flexion, abduction, rotation, knee, ankle) deg of the seated .mot
+#: example (time s, pose): three movements, each from and back to the seated pose, one at a
+#: time. Hip flexion stays at 90 deg throughout (below 90 the knee goes down into the seat;
+#: above it the hip flexors must lift the whole leg), and the ankle dorsiflexes only with
+#: the knee flexed (with a near-straight knee the stretched calf does not let it).
 SEATED_VIA_DEG: list[tuple[float, tuple[float, ...]]] = [
-    (0.0, (0.0, 0.0, 90.0, 90.0, 0.0)),  # seated, at rest
-    (0.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (2.5, (0.0, 0.0, 90.0, 40.0, -15.0)),  # knee extension, toes pointed (plantarflexion)
-    (3.5, (0.0, 0.0, 90.0, 40.0, -15.0)),
-    (5.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (6.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (7.5, (-10.0, 0.0, 90.0, 90.0, 10.0)),  # external rotation, toes pulled up (knee bent)
-    (8.0, (-10.0, 0.0, 90.0, 90.0, 10.0)),
-    (9.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (10.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (11.5, (0.0, 15.0, 90.0, 90.0, 0.0)),  # abduction: the knee moves out along the seat
-    (12.0, (0.0, 15.0, 90.0, 90.0, 0.0)),
-    (13.5, (0.0, 0.0, 90.0, 90.0, 0.0)),
-    (14.0, (0.0, 0.0, 90.0, 90.0, 0.0)),
+    (0.0, (90.0, 0.0, 0.0, 90.0, 0.0)),  # seated, at rest
+    (0.5, (90.0, 0.0, 0.0, 90.0, 0.0)),
+    (2.5, (90.0, 0.0, 0.0, 40.0, -15.0)),  # knee extension, toes pointed (plantarflexion)
+    (3.5, (90.0, 0.0, 0.0, 40.0, -15.0)),
+    (5.5, (90.0, 0.0, 0.0, 90.0, 0.0)),
+    (6.0, (90.0, 0.0, 0.0, 90.0, 0.0)),
+    (7.5, (90.0, 0.0, -10.0, 90.0, 10.0)),  # external rotation, toes pulled up (knee bent)
+    (8.0, (90.0, 0.0, -10.0, 90.0, 10.0)),
+    (9.5, (90.0, 0.0, 0.0, 90.0, 0.0)),
+    (10.0, (90.0, 0.0, 0.0, 90.0, 0.0)),
+    (11.5, (90.0, 15.0, 0.0, 90.0, 0.0)),  # abduction: the knee moves out along the seat
+    (12.0, (90.0, 15.0, 0.0, 90.0, 0.0)),
+    (13.5, (90.0, 0.0, 0.0, 90.0, 0.0)),
+    (14.0, (90.0, 0.0, 0.0, 90.0, 0.0)),
 ]
 #: s, the sample interval of the example files (20 Hz).
 EXAMPLE_DT = 0.05
@@ -100,7 +98,7 @@ def seated_leg_mot_text() -> str:
     end = SEATED_VIA_DEG[-1][0]
     t = np.round(np.arange(round(end / EXAMPLE_DT) + 1) * EXAMPLE_DT, 10)
     ours = _min_jerk(t, SEATED_VIA_DEG)
-    rot, abd, flex, knee, ankle = ours.T
+    flex, abd, rot, knee, ankle = ours.T
     # OpenSim columns from our angles: hip_adduction = -hip_abduction, the rest +1.
     cols = {
         "pelvis_tilt": np.zeros_like(t),  # not ours: ignored
@@ -257,7 +255,7 @@ def test_opensim_signs_map_to_our_conventions(tmp_path):
     })
     ref = load_reference(path, JOINT_NAMES)
     q_deg, qd, qdd = ref(0.5)
-    np.testing.assert_allclose(np.degrees(q_deg), [5.0, -10.0, 30.0, 60.0, -10.0], atol=1e-12)
+    np.testing.assert_allclose(np.degrees(q_deg), [30.0, -10.0, 5.0, 60.0, -10.0], atol=1e-12)
     np.testing.assert_allclose(qd, 0.0, atol=1e-12)
     np.testing.assert_allclose(qdd, 0.0, atol=1e-12)
 

@@ -302,7 +302,7 @@ BAD_MUSCLE_FILES = [
     ),
     pytest.param(
         "[muscles.all]\nsaturation = 0.1\n",
-        "muscles.all.saturation (applied to hip_internal_rotators) must be in (threshold=",
+        "muscles.all.saturation (applied to hip_flexors) must be in (threshold=",
         id="all-saturation-below-default-threshold",
     ),
     pytest.param(
@@ -337,7 +337,7 @@ BAD_MUSCLE_FILES = [
     ),
     pytest.param(
         "[muscles.quadriceps]\nfes_fraction = 0.4\n",
-        "muscles.quadriceps is not a known muscle group; allowed: all, hip_internal_rotators",
+        "muscles.quadriceps is not a known muscle group; allowed: all, hip_flexors",
         id="unknown-group",
     ),
     pytest.param(
@@ -382,7 +382,7 @@ BAD_MUSCLE_FILES = [
     ),
     pytest.param(
         '[electrodes]\ngroups = ["knee_extensors", "quadriceps"]\n',
-        "electrodes.groups[1] must be one of hip_internal_rotators,",
+        "electrodes.groups[1] must be one of hip_flexors,",
         id="unknown-electrode",
     ),
     pytest.param(

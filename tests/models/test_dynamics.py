@@ -84,8 +84,8 @@ def test_energy_is_conserved_without_torque(posture):
     def rhs(_t, x):
         return np.concatenate([x[n:], as_array(leg.forward_dynamics(x[:n], x[n:], np.zeros(n)))])
 
-    q0 = np.radians([10.0, 15.0, 60.0, 70.0, -10.0])
-    qd0 = np.array([0.5, -0.8, 1.0, -1.5, 2.0])
+    q0 = np.radians([60.0, 15.0, 10.0, 70.0, -10.0])
+    qd0 = np.array([1.0, -0.8, 0.5, -1.5, 2.0])
     sol = solve_ivp(rhs, (0.0, 2.0), np.concatenate([q0, qd0]), method="DOP853",
                     rtol=1e-12, atol=1e-12, dense_output=False)
     assert sol.success

@@ -18,7 +18,7 @@ from emsmpc.models.subject import JOINT_NAMES
 from emsmpc.ocp import problems
 from emsmpc.sim.plant import Plant
 
-SEATED = np.radians([0.0, 0.0, 90.0, 90.0, 0.0])
+SEATED = np.radians([90.0, 0.0, 0.0, 90.0, 0.0])
 K1_LOCKS = {j: SEATED[i] for i, j in enumerate(JOINT_NAMES) if j != "knee_flexion"}
 
 
@@ -174,7 +174,7 @@ def test_passive_equilibrium_is_where_the_unstimulated_leg_comes_to_rest(l5_mode
     valley instead of settling."""
     m = l5_model
     plant = Plant(m, dt=0.02, output_dt=0.02)
-    start = np.radians([0.0, 0.0, 95.0, 50.0, 10.0])
+    start = np.radians([95.0, 0.0, 0.0, 50.0, 10.0])
     plant.reset(m.state(start))
     for _ in range(int(60.0 / 0.02)):  # the knee creeps: ~8 s time constant
         plant.step(np.zeros(m.nu))
@@ -199,7 +199,7 @@ def test_energy_never_increases_without_stimulation():
     non-increasing along the trajectory, and falls by what damping dissipates."""
     m = LegModel(passive=PassiveParameters(elastic=False))
     plant = Plant(m, dt=0.02, output_dt=1e-3, rtol=1e-10, atol=1e-12)
-    plant.reset(m.state(np.radians([10.0, 5.0, 92.0, 40.0, 15.0]), np.array([1, 0, 0, -1, 2.0])))
+    plant.reset(m.state(np.radians([92.0, 5.0, 10.0, 40.0, 15.0]), np.array([0, 0, 1, -1, 2.0])))
     k, w = m.seat.stiffness, m.seat.smoothing
 
     def seat_energy(depths):

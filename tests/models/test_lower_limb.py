@@ -12,15 +12,15 @@ from emsmpc.models import JOINT_NAMES, LowerLimb, Subject
 
 def test_joint_names_and_default_limits(leg):
     assert leg.joint_names == JOINT_NAMES
-    np.testing.assert_allclose(np.degrees(leg.q_min), [-50, -20, -30, 0, -40])
-    np.testing.assert_allclose(np.degrees(leg.q_max), [40, 40, 100, 150, 20])
+    np.testing.assert_allclose(np.degrees(leg.q_min), [-30, -20, -50, 0, -40])
+    np.testing.assert_allclose(np.degrees(leg.q_max), [100, 40, 40, 150, 20])
 
 
 def test_subject_range_of_motion_replaces_the_default():
     subject = Subject(range_of_motion={"knee_flexion": (0.0, np.radians(120.0))})
     leg = LowerLimb(subject)
     assert np.degrees(leg.q_max[3]) == pytest.approx(120.0)
-    assert np.degrees(leg.q_max[2]) == pytest.approx(100.0)
+    assert np.degrees(leg.q_max[0]) == pytest.approx(100.0)  # hip flexion keeps its default
 
 
 def test_segment_override_reaches_the_mass_matrix():
@@ -28,7 +28,7 @@ def test_segment_override_reaches_the_mass_matrix():
     base = LowerLimb(Subject())
     shank = base.segments["shank"]
     heavy = LowerLimb(Subject(segment_overrides={"shank": {"mass": 2 * shank.mass}}))
-    q = np.radians([0, 0, 90, 90, 0])
+    q = np.radians([90, 0, 0, 90, 0])
     foot_only = LowerLimb(Subject(segment_overrides={"shank": {"mass": 1e-9}}))
     d_base = as_array(base.mass_matrix(q))[3, 3]
     d_foot = as_array(foot_only.mass_matrix(q))[3, 3]

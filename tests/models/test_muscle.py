@@ -72,9 +72,9 @@ def crossing_time(t: np.ndarray, x: np.ndarray, level: float) -> float:
 
 def test_ten_groups_in_documented_order():
     assert [(g.name, g.joint, g.sign) for g in MUSCLE_GROUPS] == [
-        ("hip_internal_rotators", 0, 1), ("hip_external_rotators", 0, -1),
+        ("hip_flexors", 0, 1), ("hip_extensors", 0, -1),
         ("hip_abductors", 1, 1), ("hip_adductors", 1, -1),
-        ("hip_flexors", 2, 1), ("hip_extensors", 2, -1),
+        ("hip_internal_rotators", 2, 1), ("hip_external_rotators", 2, -1),
         ("knee_flexors", 3, 1), ("knee_extensors", 3, -1),
         ("ankle_dorsiflexors", 4, 1), ("ankle_plantarflexors", 4, -1),
     ]

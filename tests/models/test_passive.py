@@ -16,8 +16,8 @@ from emsmpc.models.passive import (
     passive_torque_function,
 )
 
-HIP_ROT, HIP_ABD, HIP_FLEX, KNEE, ANKLE = range(5)
-SEATED_DEG = (0.0, 0.0, 90.0, 90.0, 0.0)
+HIP_FLEX, HIP_ABD, HIP_ROT, KNEE, ANKLE = range(5)
+SEATED_DEG = (90.0, 0.0, 0.0, 90.0, 0.0)
 
 
 def elastic_deg(**deg: float) -> np.ndarray:
@@ -149,7 +149,7 @@ def test_limit_moments_zero_at_neutral() -> None:
 
 def test_damping_is_minus_point_one_qd() -> None:
     q = np.radians(SEATED_DEG)
-    qd = np.array([0.5, -1.0, 2.0, -3.0, 4.0])
+    qd = np.array([2.0, -1.0, 0.5, -3.0, 4.0])
     diff = np.asarray(passive_torque(q, qd) - passive_elastic(q)).ravel()
     np.testing.assert_allclose(diff, -0.1 * qd, atol=1e-12)
 
@@ -189,8 +189,8 @@ def test_sx_function_and_jacobian_match_finite_differences() -> None:
     tau = f(q, qd)
     jac = ca.Function("passive_jacobians", [q, qd], [ca.jacobian(tau, q), ca.jacobian(tau, qd)])
 
-    q0 = np.radians([-10.0, 15.0, 60.0, 45.0, 5.0])
-    qd0 = np.array([0.3, -0.2, 0.1, 0.4, -0.5])
+    q0 = np.radians([60.0, 15.0, -10.0, 45.0, 5.0])
+    qd0 = np.array([0.1, -0.2, 0.3, 0.4, -0.5])
     jq, jqd = (np.asarray(m) for m in jac(q0, qd0))
     h = 1e-6
     fd_q = np.zeros((5, 5))

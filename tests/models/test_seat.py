@@ -73,14 +73,14 @@ def test_seat_torque_is_the_jacobian_transpose_of_the_force():
 def test_plane_is_placed_for_hip_equilibrium_a_millimetre_or_two_deep():
     m = problems.l5().model
     out = m.outputs(x=m.state(), u=np.zeros(m.nu))
-    hip = 2
+    hip = 0  # hip flexion
     g_hip = float(_arr(m.limb.gravity_torque(m.start_pose))[hip])
     assert float(_arr(out["tau_total"])[hip]) == pytest.approx(g_hip, abs=1e-9)
     depth = _arr(out["seat_depth"])
     assert np.all((depth > 0.5e-3) & (depth < 3e-3))
     np.testing.assert_allclose(depth[0], depth[1], atol=1e-12)  # level thigh, equal share
     # Each contact carries the same share F, with (0.2 + 0.8) l1 F = g_hip - tau_passive.
-    l1 = m.limb.chain.joints[3].a
+    l1 = m.limb.segments["thigh"].length
     share = (g_hip - float(_arr(out["tau_passive"])[hip])) / ((0.2 + 0.8) * l1)
     np.testing.assert_allclose(_arr(out["seat_force"]), [share, share], rtol=1e-9)
 
@@ -102,7 +102,7 @@ def test_unstimulated_thigh_rests_on_the_seat_near_the_nominal_pose():
             heights0 = h if heights0 is None else heights0
             assert np.abs(h - heights0).max() < 2e-3
             forces.append(_arr(out["seat_force"]))
-            hips.append(x[2])
+            hips.append(x[0])
     forces = np.array(forces)
     assert forces.min() > 0.0
     assert abs(math.degrees(max(hips, key=lambda v: abs(v - math.pi / 2))) - 90.0) < 0.3
@@ -112,10 +112,10 @@ def test_without_the_seat_no_stimulation_holds_the_thigh_horizontal():
     """docs/problems.md: the hip flexors alone cannot hold the thigh at 90 deg."""
     m = LegModel(seat=False, stimulated=["hip_flexors"])
     x = m.state(a=[1.0])  # full activation, at rest
-    qdd_hip = _arr(m.ode(x=x, u=[1.0])["xdot"])[m.nq + 2]
+    qdd_hip = _arr(m.ode(x=x, u=[1.0])["xdot"])[m.nq + 0]
     assert qdd_hip < -5.0  # rad/s^2: the thigh falls even at full stimulation
     seated = LegModel(stimulated=["hip_flexors"])
-    assert abs(_arr(seated.ode(x=seated.state(), u=[0.0])["xdot"])[seated.nq + 2]) < 2.0
+    assert abs(_arr(seated.ode(x=seated.state(), u=[0.0])["xdot"])[seated.nq + 0]) < 2.0
 
 
 @pytest.mark.parametrize(

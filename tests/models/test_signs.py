@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from helpers import as_array
 
-SEATED_DEG = np.array([0.0, 0.0, 90.0, 90.0, 0.0])
+SEATED_DEG = np.array([90.0, 0.0, 0.0, 90.0, 0.0])
 UP, RIGHT, FORWARD = 0, 1, 2  # axes of {0}: x0 up the trunk, y0 right, z0 anterior
 
 
@@ -87,13 +87,30 @@ def test_seated_and_standing_gravity_point_down_the_trunk(leg_any_posture):
     np.testing.assert_allclose(g, expected[leg_any_posture.posture.value])
 
 
-def test_rotation_and_abduction_together_tilt_the_thigh_into_the_seat(leg):
-    """docs/problems.md: -10 deg rotation with 20 deg abduction lowers the thigh ~20 mm."""
-    q = np.radians([-10.0, 20.0, 90.0, 90.0, 0.0])
-    l1 = leg.segments["thigh"].length
-    point = (0.8 * l1, 0.0, 0.0)  # the distal seat contact point on the thigh axis
-    drop = as_array(leg.point_position("thigh", point)(q))[UP]
-    assert -0.025 < drop < -0.015
-    # the opposite rotation lifts it instead
+def test_rotation_and_abduction_together_keep_the_seated_thigh_level(leg):
+    """ISB order: seated, abduction turns the thigh about the vertical and rotation about
+    its own axis, so together they keep it level on the seat (the paper's order, with the
+    rotation axis fixed in the pelvis, drove it ~20 mm into the seat)."""
+    q = np.radians([90.0, 20.0, -10.0, 90.0, 0.0])
+    for qq in (q, q * [1, 1, -1, 1, 1]):
+        hip, knee = position(leg, "hip", qq), position(leg, "knee", qq)
+        assert knee[UP] - hip[UP] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_paper_order_tilts_the_thigh_into_the_seat():
+    """The seed's Table 2 order (kept for comparison): -10 deg rotation with 20 deg
+    abduction lowers the thigh ~20 mm at the distal seat contact, +10 deg lifts it."""
+    import emsmpc as em
+
+    sub = em.Subject()
+    paper = em.LowerLimb(sub, chain=em.models.paper_leg5_chain(sub.segments(),
+                                                               sub.hip_half_width_m))
+    q = np.radians([-10.0, 20.0, 90.0, 90.0, 0.0])  # paper order: rotation, abduction, flexion
+
+    def contact_drop(q):  # the distal seat contact point, 80 % of the way to the knee
+        hip, knee = position(paper, "hip", q), position(paper, "knee", q)
+        return 0.8 * (knee[UP] - hip[UP])
+
+    assert -0.025 < contact_drop(q) < -0.015
     q[0] = -q[0]
-    assert as_array(leg.point_position("thigh", point)(q))[UP] > 0.015
+    assert contact_drop(q) > 0.015

@@ -31,9 +31,9 @@ def test_defaults_are_the_reference_subject():
 
 def test_joint_names():
     assert JOINT_NAMES == (
-        "hip_rotation",
-        "hip_abduction",
         "hip_flexion",
+        "hip_abduction",
+        "hip_rotation",
         "knee_flexion",
         "ankle_dorsiflexion",
     )

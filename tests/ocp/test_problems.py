@@ -25,15 +25,15 @@ ROM_DEG = {
     "knee_flexion": (0.0, 150.0),
     "ankle_dorsiflexion": (-40.0, 20.0),
 }
-SEATED_DEG = (0.0, 0.0, 90.0, 90.0, 0.0)
+SEATED_DEG = (90.0, 0.0, 0.0, 90.0, 0.0)
 #: L5 via-poses of docs/problems.md: (time s, pose deg).
 L5_VIA_POSES = (
     (0.0, SEATED_DEG),
-    (2.0, (-15.0, 0.0, 90.0, 90.0, 0.0)),
-    (2.5, (-15.0, 0.0, 90.0, 90.0, 0.0)),
+    (2.0, (90.0, 0.0, -15.0, 90.0, 0.0)),
+    (2.5, (90.0, 0.0, -15.0, 90.0, 0.0)),
     (4.5, SEATED_DEG),
-    (7.5, (0.0, 20.0, 90.0, 30.0, -20.0)),
-    (8.5, (0.0, 20.0, 90.0, 30.0, -20.0)),
+    (7.5, (90.0, 20.0, 0.0, 30.0, -20.0)),
+    (8.5, (90.0, 20.0, 0.0, 30.0, -20.0)),
     (11.5, SEATED_DEG),
 )
 TOL_NM = 1.5  # N m, on the figures that docs/problems.md rounds to whole N m
@@ -114,12 +114,12 @@ def test_k1_sizes_controls_and_start(k1):
 
 def test_k1_locks_hip_and_ankle_at_the_seated_pose(k1):
     m = k1.model
-    assert set(m.locked) == {"hip_rotation", "hip_abduction", "hip_flexion",
+    assert set(m.locked) == {"hip_flexion", "hip_abduction", "hip_rotation",
                              "ankle_dorsiflexion"}
     for knee_deg in (90.0, 30.0):
         x = m.state([math.radians(knee_deg)], [0.7])
         out = m.outputs(x=x, u=np.zeros(m.nu))
-        expected = np.radians([0.0, 0.0, 90.0, knee_deg, 0.0])
+        expected = np.radians([90.0, 0.0, 0.0, knee_deg, 0.0])
         np.testing.assert_allclose(_arr(out["q_full"]), expected, atol=1e-15)
         np.testing.assert_allclose(_arr(out["qd_full"]), [0, 0, 0, 0.7, 0], atol=1e-15)
 
@@ -211,9 +211,9 @@ def test_l5_sizes_controls_and_start(l5):
 
 
 def test_l5_reference_joint_order_and_period(l5):
-    # (rotation, abduction, flexion, knee, ankle), as in docs/problems.md
+    # (hip flexion, abduction, rotation, knee, ankle), as in docs/problems.md
     assert l5.reference.joint_names == (
-        "hip_rotation", "hip_abduction", "hip_flexion", "knee_flexion", "ankle_dorsiflexion"
+        "hip_flexion", "hip_abduction", "hip_rotation", "knee_flexion", "ankle_dorsiflexion"
     )
     assert l5.reference.period == pytest.approx(11.5)
     assert l5.reference.repeat
@@ -230,8 +230,8 @@ def test_l5_via_poses_at_their_times(l5, t, pose_deg):
 
 @pytest.mark.parametrize(
     ("t", "pose_deg"),
-    [(1.0, (-7.5, 0.0, 90.0, 90.0, 0.0)), (3.5, (-7.5, 0.0, 90.0, 90.0, 0.0)),
-     (6.0, (0.0, 10.0, 90.0, 60.0, -10.0)), (10.0, (0.0, 10.0, 90.0, 60.0, -10.0))],
+    [(1.0, (90.0, 0.0, -7.5, 90.0, 0.0)), (3.5, (90.0, 0.0, -7.5, 90.0, 0.0)),
+     (6.0, (90.0, 10.0, 0.0, 60.0, -10.0)), (10.0, (90.0, 10.0, 0.0, 60.0, -10.0))],
 )
 def test_l5_moves_are_halfway_at_their_midpoints(l5, t, pose_deg):
     q, _, _ = l5.reference(t)
@@ -241,8 +241,8 @@ def test_l5_moves_are_halfway_at_their_midpoints(l5, t, pose_deg):
 def test_l5_reference_never_combines_rotation_and_abduction_and_keeps_hip_at_90(l5):
     q, _, _ = l5.reference(np.linspace(0.0, 11.5, 2301))
     q_deg = np.degrees(q)
-    np.testing.assert_allclose(q_deg[:, 2], 90.0, atol=1e-9)
-    rotating = np.abs(q_deg[:, 0]) > 1e-9
+    np.testing.assert_allclose(q_deg[:, 0], 90.0, atol=1e-9)
+    rotating = np.abs(q_deg[:, 2]) > 1e-9
     abducting = np.abs(q_deg[:, 1]) > 1e-9
     assert rotating.any() and abducting.any()
     assert not np.any(rotating & abducting)
@@ -272,17 +272,19 @@ def test_l5_hip_is_in_static_balance_at_x0(l5):
 
 
 def test_l5_thigh_never_goes_into_the_seat_along_the_reference(l5):
-    """The seat depth along q_ref (at rest) stays that of the start pose, while the pose the
-    document warns about (-10 deg rotation with 20 deg abduction) goes ~20 mm into it."""
+    """The seat depth along q_ref (at rest) stays that of the start pose. With the hip's
+    ISB order abduction and rotation at 90 deg of flexion both keep the thigh level, so
+    even -10 deg of rotation with 20 deg of abduction does too (the paper's order drove
+    the thigh ~20 mm into the seat there, tests/models/test_signs.py)."""
     m = l5.model
     depth0 = _arr(m.outputs(x=l5.x0, u=np.zeros(m.nu))["seat_depth"])
     q, _, _ = l5.reference(np.linspace(0.0, 11.5, 116))
     for qi in q:
         depth = _arr(m.outputs(x=m.state(qi), u=np.zeros(m.nu))["seat_depth"])
         np.testing.assert_allclose(depth, depth0, atol=1e-6)
-    bad = m.state(np.radians([-10.0, 20.0, 90.0, 90.0, 0.0]))
-    deepest = _arr(m.outputs(x=bad, u=np.zeros(m.nu))["seat_depth"]).max()
-    assert deepest == pytest.approx(20e-3, abs=3e-3)
+    combined = m.state(np.radians([90.0, 20.0, -10.0, 90.0, 0.0]))
+    depth = _arr(m.outputs(x=combined, u=np.zeros(m.nu))["seat_depth"])
+    np.testing.assert_allclose(depth, depth0, atol=1e-9)
 
 
 # -- overrides and validation ---------------------------------------------------------------

@@ -33,7 +33,7 @@ from emsmpc.ocp import problems
 from emsmpc.ocp.reachability import ReachabilityReport, check_reachability
 
 #: Dorsiflexion 15 deg with the knee near straight (10 deg), and back.
-DORSIFLEXION_KNEE_STRAIGHT = (((0, 0, 90, 10, 15), 3.0, 1.0), ((0, 0, 90, 90, 0), 3.0, 0.0))
+DORSIFLEXION_KNEE_STRAIGHT = (((90, 0, 0, 10, 15), 3.0, 1.0), ((90, 0, 0, 90, 0), 3.0, 0.0))
 SUBJECT = (
     '[subject]\nname = "{name}"\nbody_mass_kg = 75.0\nheight_m = 1.75\nsex = "male"\n\n'
 )
@@ -162,32 +162,30 @@ def test_l5_is_reachable_with_the_seat_as_a_support(l5_report):
     assert r.joint("hip_flexion").worst_margin == pytest.approx(1.0)  # the seat carries it
     assert np.all(r.series.seat_force > 0)
     margins = {j.joint: j.worst_margin for j in r.joints}
-    # docs/problems.md says every joint keeps >= 60 % in the plant. Measured:
-    # every joint does except hip rotation, 47 % (58 % at nominal strength), see below.
+    # docs/problems.md says every joint keeps >= 60 % in the plant. Measured: every joint
+    # does; the tightest is hip rotation, 72 % (78 % at nominal strength), at the end of
+    # the external rotation (with the paper's hip order it was 47 %, see below).
     for joint, m in margins.items():
-        if joint != "hip_rotation":
-            assert m >= 0.60, (joint, m)
+        assert m >= 0.60, (joint, m)
     rot = r.joint("hip_rotation")
-    assert rot.worst_margin == pytest.approx(0.474, abs=0.01)
-    assert rot.worst_margin_nominal == pytest.approx(0.579, abs=0.01)
-    assert rot.tau_required == pytest.approx(-7.6, abs=0.2)  # external rotators
+    assert rot.worst_margin == pytest.approx(0.719, abs=0.01)
+    assert rot.worst_margin_nominal == pytest.approx(0.775, abs=0.01)
+    assert rot.tau_required == pytest.approx(-4.1, abs=0.2)  # external rotators
     assert rot.capacity == pytest.approx(0.8 * 40 * 0.45, abs=1e-9)  # f_l = 1, at rest
-    np.testing.assert_allclose(np.degrees(rot.pose), [0, 20, 90, 30, -20], atol=0.5)
+    np.testing.assert_allclose(np.degrees(rot.pose), [90, 0, -15, 90, 0], atol=0.5)
 
 
-def test_l5_hip_rotation_need_is_the_seat_pushing_against_the_hamstrings(l5_report):
-    """Why hip rotation has 47 %, not 60 %: in the abducted hold the seat must also push
-    up against the stretched hamstrings' passive hip-extension moment (-22 N m, hip
-    flexion axis only), and with the thigh abducted by 20 deg that push has a lever
-    about the pelvis-fixed rotation axis: sin(20 deg) x the passive moment, against the
-    external rotators' 14.4 N m in the plant. (Gravity's rotation moment is exactly
-    sin(20 deg) x its hip flexion moment, as is the seat's, and they cancel.)"""
+def test_l5_abducted_hold_needs_no_hip_rotation_torque(l5_report):
+    """In the abducted hold the seat pushes up against the stretched hamstrings' passive
+    hip-extension moment (-22 N m). The hip rotation axis is the thigh's own long axis
+    (ISB order), and the seat's push, the thigh's weight (both through that axis) and
+    the weight of the shank and foot (in the vertical plane through it) have no moment
+    about it, so the hold needs no rotation torque at all. (With the paper's order the
+    rotation axis was fixed in the pelvis: the push had a lever of sin(20 deg) about it,
+    7.6 N m, and hip rotation's margin fell to 47 %.)"""
     s, hold = l5_report.series, _hold(l5_report, 7.5, 8.5)
-    rot, hip = 0, 2
-    np.testing.assert_allclose(
-        s.tau_required[hold, rot], math.sin(math.radians(20)) * s.tau_passive[hold, hip],
-        atol=1e-6,
-    )
+    hip, rot = 0, 2
+    np.testing.assert_allclose(s.tau_required[hold, rot], 0.0, atol=1e-6)
     np.testing.assert_allclose(s.tau_passive[hold, hip], -22.1, atol=0.5)
 
 
@@ -209,24 +207,35 @@ def test_dorsiflexion_with_the_knee_near_straight_is_unreachable_at_the_ankle():
 
 def test_dorsiflexion_15_deg_at_the_l5_knee_angle_needs_about_15_n_m():
     """docs/problems.md's 'about 15 N m at 15 deg' is the passive calf at knee 30."""
-    moves = (((0, 0, 90, 30, 15), 3.0, 1.0), ((0, 0, 90, 90, 0), 3.0, 0.0))
+    moves = (((90, 0, 0, 30, 15), 3.0, 1.0), ((90, 0, 0, 90, 0), 3.0, 0.0))
     ankle = check_reachability(problems.l5(moves_deg=moves)).joint("ankle_dorsiflexion")
     assert ankle.tau_required == pytest.approx(15.0, abs=1.0)
     assert ankle.worst_margin_nominal < 0 and ankle.worst_margin < 0
 
 
-def test_rotation_with_abduction_drives_the_thigh_into_the_seat():
-    moves = (((-10, 20, 90, 90, 0), 3.0, 1.0), ((0, 0, 90, 90, 0), 3.0, 0.0))
+def test_rotation_with_abduction_keeps_the_thigh_on_the_seat():
+    """With the ISB hip, abduction and rotation together leave the seated thigh level: the
+    combined pose the paper's hip order drove 20 mm into the seat is reachable."""
+    moves = (((90, 20, -10, 90, 0), 3.0, 1.0), ((90, 0, 0, 90, 0), 3.0, 0.0))
+    r = check_reachability(problems.l5(moves_deg=moves))
+    assert not r.thigh_into_seat and r.reachable
+    assert r.max_seat_penetration < 1e-4
+    assert "INTO THE SEAT" not in reachability_text(r)
+
+
+def test_a_seat_obstacle_is_reported():
+    """Lowering the thigh at the hip (hip flexion 85 deg with the knee 90) pushes it into
+    the seat: the check says so and calls the exercise unreachable."""
+    moves = (((80, 0, 0, 90, 0), 3.0, 1.0), ((90, 0, 0, 90, 0), 3.0, 0.0))
     r = check_reachability(problems.l5(moves_deg=moves))
     assert r.thigh_into_seat and not r.reachable
-    assert r.max_seat_penetration == pytest.approx(0.020, abs=0.002)  # "20 mm into it"
-    assert all(j.reachable for j in r.joints)  # the seat, not a muscle, is the obstacle
+    assert r.max_seat_penetration > 5e-3
     assert "INTO THE SEAT" in reachability_text(r)
 
 
 def test_thigh_lifted_off_the_seat_gets_no_support():
     """Lifted 10 deg off the seat, the hip flexors alone hold the thigh: they cannot."""
-    moves = (((0, 0, 100, 90, 0), 3.0, 1.0), ((0, 0, 90, 90, 0), 3.0, 0.0))
+    moves = (((100, 0, 0, 90, 0), 3.0, 1.0), ((90, 0, 0, 90, 0), 3.0, 0.0))
     r = check_reachability(problems.l5(moves_deg=moves))
     hip = r.joint("hip_flexion")
     assert not hip.reachable and hip.q_deg == pytest.approx(100.0, abs=1.0)
@@ -301,7 +310,7 @@ def test_text_has_a_row_per_joint_and_the_verdict(l5_report, k1_10_report):
     for j in l5_report.joint_names:
         assert j in text
     assert "margin_%" in text and "capacity_Nm" in text and "verdict: reachable" in text
-    assert "47.4" in text and "hip_external_rotators" in text
+    assert "71.9" in text and "hip_external_rotators" in text
     bad = reachability_text(k1_10_report)
     assert "UNREACHABLE" in bad and "verdict: NOT reachable" in bad and "-37.8" in bad
 

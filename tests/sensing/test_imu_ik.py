@@ -40,7 +40,7 @@ def test_a_rotated_pelvis_is_found_with_the_joints(limb, ik):
     """A common rotation of every segment (the trunk leaning, a heading) is the pelvis's."""
     from emsmpc.models.opensim_frames import pelvis_rotation
 
-    q = np.radians([10.0, 5.0, 70.0, 40.0, -10.0])
+    q = np.radians([70.0, 5.0, 10.0, 40.0, -10.0])
     P = pelvis_rotation(0.2, -0.1, 0.5)
     res = ik.solve(P @ segment_rotations(limb, SEGS, q), ik.initial_x())
     assert np.abs(res.x[:3] - [0.2, -0.1, 0.5]).max() < 1e-9
@@ -52,13 +52,13 @@ def test_a_pose_beyond_the_rom_stops_at_the_bound(limb, ik):
     bound) and shares the 10 deg between the thigh (hip flexion 80 measured) and the
     shank and foot (90 in the sagittal plane): hip flexion lands in between, the
     out-of-plane joints stay at 0."""
-    q = np.radians([0.0, 0.0, 80.0, -10.0, 5.0])
+    q = np.radians([80.0, 0.0, 0.0, -10.0, 5.0])
     res = ik.solve(segment_rotations(limb, SEGS, q), ik.initial_x())
     assert res.converged
     assert res.q[3] == pytest.approx(limb.q_min[3], abs=1e-12)
     assert np.all(res.x >= ik.lo) and np.all(res.x <= ik.hi)
-    assert 80.5 < math.degrees(res.q[2]) < 89.5
-    assert np.abs(np.degrees(res.q[[0, 1]])).max() < 1e-6
+    assert 80.5 < math.degrees(res.q[0]) < 89.5
+    assert np.abs(np.degrees(res.q[[1, 2]])).max() < 1e-6
     assert res.rms_error_deg > 1.0
 
 
@@ -107,8 +107,8 @@ def test_the_left_leg_is_the_mirror_of_the_right(limb):
     for s in (right, left):
         cal = calibrated(limb, s)
         ang = ImuJointAngles(limb, cal)
-        q = np.radians([8.0, 12.0, 75.0, 50.0, 10.0])
-        qd = np.array([0.3, -0.2, 0.5, -1.0, 0.4])
+        q = np.radians([75.0, 12.0, 8.0, 50.0, 10.0])
+        qd = np.array([0.5, -0.2, 0.3, -1.0, 0.4])
         quats, gyro = s.sample(0.0, q, qd)
         m = ang.update(0.0, quats, gyro)
         out[s.side] = (m.q, m.qd)
@@ -121,8 +121,8 @@ def test_joint_rates_from_gyros_agree_with_finite_differences_of_the_fit(limb, i
     """With exact gyros the rates equal the time derivative of the fitted angles
     (central differences of two fits 1e-6 s apart)."""
     sensors = ImuSensorModel(limb, EXACT, seed=2)
-    q0 = np.radians([5.0, 10.0, 60.0, 70.0, 0.0])
-    qd = np.array([0.4, -0.3, 1.0, -2.0, 1.5])
+    q0 = np.radians([60.0, 10.0, 5.0, 70.0, 0.0])
+    qd = np.array([1.0, -0.3, 0.4, -2.0, 1.5])
     h = 1e-6
     Rp = segment_rotations(limb, SEGS, q0 + h * qd)
     Rm = segment_rotations(limb, SEGS, q0 - h * qd)
@@ -151,7 +151,7 @@ def test_a_down_weighted_sensor_matters_less(limb, ik):
     weight 1 it moves the joints by degrees towards the odd sensor."""
     from scipy.spatial.transform import Rotation
 
-    q = np.radians([0.0, 0.0, 90.0, 90.0, 0.0])
+    q = np.radians([90.0, 0.0, 0.0, 90.0, 0.0])
     R = segment_rotations(limb, SEGS, q)
     R[2] = R[2] @ Rotation.from_rotvec([math.radians(10.0), 0.0, 0.0]).as_matrix()
     light = ImuInverseKinematics(limb, SEGS, weights=[1.0, 1.0, 1e-3, 1.0])

@@ -62,7 +62,7 @@ def test_calibration_inputs_are_checked(limb):
 
     R = rotations_from_quaternions(quats)
     with pytest.raises(ConfigError, match=r"knee_flexion = 160.0 deg is outside its range"):
-        calibrate(limb, sensors.labels, R, pose=np.radians([0, 0, 90, 160, 0]))
+        calibrate(limb, sensors.labels, R, pose=np.radians([90, 0, 0, 160, 0]))
     with pytest.raises(ConfigError, match=r"base IMU 'torso_imu' is not among"):
         calibrate(limb, sensors.labels, R, base_imu="torso_imu")
     with pytest.raises(ConfigError, match=r"'hand_imu' is on no segment of the r leg"):

@@ -22,7 +22,7 @@ def setup(limb):
 def test_a_bad_frame_is_an_invalid_measurement_and_the_next_good_one_is_exact(limb, setup):
     sensors, cal = setup
     angles = ImuJointAngles(limb, cal)
-    q = np.radians([5.0, 5.0, 80.0, 60.0, 5.0])
+    q = np.radians([80.0, 5.0, 5.0, 60.0, 5.0])
     good, _ = sensors.sample(0.0, q)
     assert np.abs(angles.update(0.0, good).q - q).max() < 1e-9
     nan = good.copy()
@@ -37,7 +37,7 @@ def test_a_bad_frame_is_an_invalid_measurement_and_the_next_good_one_is_exact(li
         m = angles.update(t, frame)
         assert np.all(np.isnan(m.q)) and np.all(np.isnan(m.qd))
         assert re.search(why, angles.fault), angles.fault
-    q2 = q + np.radians([1.0, -1.0, 2.0, -3.0, 1.0])
+    q2 = q + np.radians([2.0, -1.0, 1.0, -3.0, 1.0])
     frame, _ = sensors.sample(0.05, q2)
     m = angles.update(0.05, frame)
     assert angles.fault == ""
@@ -50,7 +50,7 @@ def test_without_gyros_the_rate_filter_follows_a_steady_motion(limb, setup):
     sensors, cal = setup
     angles = ImuJointAngles(limb, cal, velocity="filter")
     t = np.arange(0.0, 1.0, 0.01)
-    q = np.tile(np.radians([0.0, 0.0, 90.0, 30.0, 0.0]), (t.size, 1))
+    q = np.tile(np.radians([90.0, 0.0, 0.0, 30.0, 0.0]), (t.size, 1))
     q[:, 3] += 1.0 * t
     qd = np.zeros_like(q)
     qd[:, 3] = 1.0

@@ -116,7 +116,7 @@ def test_antagonist_pairs_of_k1_and_l5():
     assert joint == "knee_flexion"
     assert names[i] == "knee_flexors" and names[j] == "knee_extensors"
     l5_pairs = antagonist_pairs(l5.model.stimulated)
-    assert [p[0] for p in l5_pairs] == ["hip_rotation", "hip_abduction", "hip_flexion",
+    assert [p[0] for p in l5_pairs] == ["hip_flexion", "hip_abduction", "hip_rotation",
                                         "knee_flexion", "ankle_dorsiflexion"]
     got = {joint: (l5.model.stimulated[i], l5.model.stimulated[j]) for joint, i, j in l5_pairs}
     assert got["hip_flexion"] == ("hip_flexors", "hip_extensors")

@@ -21,9 +21,9 @@ SAGITTAL = [2, 3, 4]  # hip flexion, knee, ankle
 def _seated_motion(duration: float = 20.0, rate: float = 100.0):
     """Every joint moving (0.13-0.3 Hz), around a seated pose, in the RoM."""
     t = np.arange(0.0, duration, 1.0 / rate)
-    A = np.radians([5.0, 4.0, 10.0, 30.0, 10.0])
-    f = np.array([0.13, 0.17, 0.2, 0.25, 0.3])
-    q0 = np.radians([0.0, 5.0, 80.0, 60.0, 0.0])
+    A = np.radians([10.0, 4.0, 5.0, 30.0, 10.0])
+    f = np.array([0.2, 0.17, 0.13, 0.25, 0.3])
+    q0 = np.radians([80.0, 5.0, 0.0, 60.0, 0.0])
     arg = 2 * np.pi * f * t[:, None]
     return t, q0 + A * np.sin(arg), A * 2 * np.pi * f * np.cos(arg)
 

@@ -451,7 +451,7 @@ def test_plant_measure_reads_the_plant_state_through_its_sensor(k1_model):
 @pytest.mark.parametrize("case", [NOMINAL_NOISE, IMU_NOISE], ids=lambda c: c.name)
 def test_noise_std_and_mean_match_the_noise_case(case):
     n, t = 4000, 7.3
-    q, qd = np.radians([5.0, -10.0, 90.0, 45.0, 0.0]), np.array([0.1, 0.0, -0.5, 1.0, 2.0])
+    q, qd = np.radians([90.0, -10.0, 5.0, 45.0, 0.0]), np.array([-0.5, 0.0, 0.1, 1.0, 2.0])
     sensor = JointSensor(case, 5, seed=11)
     qm, qdm = _measure_many(sensor, n, t, q, qd)
     sq, sqd = math.radians(case.q_noise_deg), math.radians(case.qd_noise_deg_s)

@@ -34,7 +34,7 @@ def test_check_cells_give_the_margins_of_the_library(check_study, check_sequenti
         assert row["status"] == ("ok" if report.reachable else "failed")
         assert row["body_mass_kg"] == subject.mass
     failed = [r for r in rows if r["status"] == "failed"]
-    assert failed and all(r["error"].startswith("not reachable at strength x0.4") for r in failed)
+    assert failed and all(r["error"].startswith("not reachable at strength x0.2") for r in failed)
     # the table on disk: one row per cell, in the study's order
     table = read_csv_table(check_sequential.table)
     assert [t["cell"] for t in table] == [c.key for c in check_study.cells]
