@@ -105,6 +105,7 @@ def calibration_from_file(
     *,
     first_row_only: bool = False,
     pose: Sequence[float] | None = None,
+    posture: str = "auto",
     side: str = "r",
     sensor_to_opensim: Sequence[float] = DEFAULT_SENSOR_TO_OPENSIM,
     base_imu: str | None = DEFAULT_BASE_IMU,
@@ -122,7 +123,8 @@ def calibration_from_file(
     R = table.rotations()[:, [table.labels.index(lab) for lab in labels]]
     if first_row_only:
         R = R[:1]
-    return calibrate(limb, labels, R, pose=pose, side=side, sensor_to_opensim=sensor_to_opensim,
+    return calibrate(limb, labels, R, pose=pose, posture=posture, side=side,
+                     sensor_to_opensim=sensor_to_opensim,
                      base_imu=base_imu, base_heading_axis=base_heading_axis,
                      source=str(table.path or "table"))
 
@@ -134,6 +136,7 @@ def ik_from_files(
     *,
     side: str = "r",
     pose: Sequence[float] | None = None,
+    posture: str = "auto",
     sensor_to_opensim: Sequence[float] = DEFAULT_SENSOR_TO_OPENSIM,
     base_imu: str | None = DEFAULT_BASE_IMU,
     base_heading_axis: str | None = DEFAULT_HEADING_AXIS,
@@ -148,7 +151,9 @@ def ik_from_files(
         orientations: the recording (.sto, quaternions) or its table.
         calibration: a static-trial file, default the recording's first row.
         side: "r" or "l".
-        pose: (5,) rad, the static trial's pose; default seated (hip 90, knee 90).
+        pose: (5,) rad, the static trial's leg pose instead of the posture's.
+        posture: the calibration pose by name ("seated", "standing", "supine") or "auto"
+            (told from the trial where it can be: :func:`emsmpc.sensing.calibrate`).
         sensor_to_opensim, base_imu, base_heading_axis: OpenSense's settings
             (:func:`emsmpc.sensing.calibrate`).
         locked: joint name -> angle (rad) held fixed.
@@ -159,10 +164,12 @@ def ik_from_files(
     labels, ignored = imu_columns(table, side)
     if calibration is None:
         cal = calibration_from_file(limb, table, labels, first_row_only=True, pose=pose,
+                                    posture=posture,
                                     side=side, sensor_to_opensim=sensor_to_opensim,
                                     base_imu=base_imu, base_heading_axis=base_heading_axis)
     else:
-        cal = calibration_from_file(limb, calibration, labels, pose=pose, side=side,
+        cal = calibration_from_file(limb, calibration, labels, pose=pose, posture=posture,
+                                    side=side,
                                     sensor_to_opensim=sensor_to_opensim, base_imu=base_imu,
                                     base_heading_axis=base_heading_axis)
     w = None
@@ -226,6 +233,10 @@ def ik_summary_text(run: IkRun) -> str:
         f"  calibration: {run.calibration.source}, heading correction "
         f"{run.calibration.heading_deg:.1f} deg, static spread "
         f"{', '.join(f'{v:.2f}' for v in run.calibration.residual_deg)} deg",
+        f"  calibration pose: {run.calibration.posture} ("
+        + ", ".join(f"{j} {v:g}" for j, v in zip(
+            JOINT_NAMES, np.round(np.degrees(run.calibration.pose), 3), strict=True))
+        + f" deg), {run.calibration.posture_reason}",
         f"  RMS orientation error of the fit: median {np.median(run.rms_error_deg):.3f} deg, "
         f"max {np.max(run.rms_error_deg):.3f} deg",
         f"  time per frame: median {1e6 * np.median(run.solve_time_s):.0f} us, p99 "

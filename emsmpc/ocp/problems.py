@@ -307,6 +307,7 @@ def chain(
     subject: Subject | None = None,
     *,
     moves_deg: tuple[tuple[tuple[float, ...], float, float], ...] = L5_MOVES_DEG,
+    posture: str | Posture = Posture.SEATED,
     fatigue: bool = False,
     recruitment: str | Recruitment = Recruitment.SMOOTH,
     device: DeviceProfile | None = None,
@@ -321,17 +322,24 @@ def chain(
 
     - Free: ``free_joints`` (any order; the model keeps chain order, which is also the
       order of q, of the reference and of ``Problem.q_min``).
-    - Locked: every other joint, at the seated pose :data:`SEATED_POSE_DEG` (hip flexion
-      90, abduction 0, rotation 0, knee 90, ankle 0 deg), as K1 locks hip and ankle.
-      The seat stays (placed for the seated pose, as in K1 and L5); with hip flexion
-      locked it only acts through the free hip joints, if any.
+    - Posture: seated (default), standing or supine (:class:`~emsmpc.models.Posture`:
+      gravity in the pelvis frame, the start pose, the seat only when seated). The
+      joint angles are anatomical in every posture, so the range of motion bounds the
+      same motions lying or standing as seated.
+    - Locked: every other joint, at the posture's start pose (seated:
+      :data:`SEATED_POSE_DEG`, hip flexion 90, abduction 0, rotation 0, knee 90, ankle 0
+      deg, as K1 locks hip and ankle; standing and supine: the leg straight, q = 0).
+      Seated, the seat stays (placed for the seated pose, as in K1 and L5); with hip
+      flexion locked it only acts through the free hip joints, if any. Supine, a locked
+      hip flexion stands for the table that carries the leg.
     - Stimulated: both groups of every free joint (2 n controls, the subject's
       electrodes permitting), none on a locked joint: nu = 2 n and nx = 4 n (q, qd and
       one activation per group; 6 n with fatigue).
     - Reference: the L5 via-poses ``moves_deg`` (5-joint poses, deg; default
-      :data:`L5_MOVES_DEG`, period 11.5 s) restricted to the free joints, from the seated
-      pose: the same timeline as L5, so a joint that does not move in a segment holds
-      (the knee alone holds 90 deg for the first 4.5 s, then extends to 30 deg).
+      :data:`L5_MOVES_DEG`, period 11.5 s, seated only: another posture needs its own)
+      restricted to the free joints, from the start pose: the same timeline as L5, so a
+      joint that does not move in a segment holds (the knee alone holds 90 deg for the
+      first 4.5 s, then extends to 30 deg).
     - Name: ``f"L{n}"``; ``chain(JOINT_NAMES)`` is the same problem as :func:`l5` (same
       ODE, reference, bounds and settings), under the name "L5".
 
@@ -340,6 +348,12 @@ def chain(
     Raises ConfigError for an unknown, repeated or empty ``free_joints``.
     """
     free = _checked_free_joints(free_joints)
+    posture = Posture.parse(posture)
+    if posture is not Posture.SEATED and moves_deg is L5_MOVES_DEG and reference is None:
+        raise ConfigError(
+            f"moves_deg must be given for a {posture.value} problem: the L5 moves are seated "
+            "(hip flexion 90 deg), e.g. moves_deg=(((0, 30, 0, 0, 0), 2.0, 1.0), "
+            "((0, 0, 0, 0, 0), 2.0, 0.0)) for a supine hip abduction")
     for target, _, _ in moves_deg:
         if len(target) != len(JOINT_NAMES):
             raise ConfigError(
@@ -347,12 +361,13 @@ def chain(
                 f"got {target!r}"
             )
     idx = [JOINT_NAMES.index(j) for j in free]
-    pose = [math.radians(v) for v in SEATED_POSE_DEG]
+    start_deg = posture.default_q_deg
+    pose = [math.radians(v) for v in start_deg]
     locked = {j: pose[i] for i, j in enumerate(JOINT_NAMES) if j not in free}
     groups = tuple(g.name for g in MUSCLE_GROUPS if JOINT_NAMES[g.joint] in free)
     model = LegModel(
         subject,
-        "seated",
+        posture,
         stimulated=_electrodes(subject, groups),
         locked=locked,
         fatigue=fatigue,
@@ -362,14 +377,15 @@ def chain(
     )
     reference = reference or via_pose_reference_deg(
         free,
-        tuple(SEATED_POSE_DEG[i] for i in idx),
+        tuple(start_deg[i] for i in idx),
         tuple((tuple(target[i] for i in idx), d, h) for target, d, h in moves_deg),
     )
     name = f"L{len(free)}"
-    held = ", ".join(f"{j} {SEATED_POSE_DEG[JOINT_NAMES.index(j)]:g}" for j in locked) or "none"
+    held = ", ".join(f"{j} {start_deg[JOINT_NAMES.index(j)]:g}" for j in locked) or "none"
+    what = "the L5 exercise" if moves_deg is L5_MOVES_DEG else "an exercise"
     desc = (
-        f"{name}: the L5 exercise with {', '.join(free)} free; locked (deg): {held}; "
-        f"{len(model.stimulated)} groups stimulated"
+        f"{name}: {what}, {posture.value}, with {', '.join(free)} free; locked (deg): "
+        f"{held}; {len(model.stimulated)} groups stimulated"
     )
     return _assemble(name, model, reference, desc, settings, _CHAIN_KEYWORDS)
 
@@ -391,5 +407,5 @@ def _electrodes(subject: Subject | None, wanted: tuple[str, ...]) -> tuple[str, 
 _COMMON_KEYWORDS = ("subject", "fatigue", "recruitment", "device", "reference")
 _K1_KEYWORDS = (*_COMMON_KEYWORDS, "knee_start_deg", "knee_target_deg", "move_s", "hold_s")
 _L5_KEYWORDS = (*_COMMON_KEYWORDS, "moves_deg")
-_CHAIN_KEYWORDS = (*_L5_KEYWORDS, "free_joints")
+_CHAIN_KEYWORDS = (*_L5_KEYWORDS, "free_joints", "posture")
 PROBLEMS = {"K1": k1, "L5": l5}

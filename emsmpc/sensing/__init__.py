@@ -49,13 +49,16 @@ from emsmpc.sensing.emg_filters import (
 )
 from emsmpc.sensing.imu_ik import IkResult, ImuInverseKinematics
 from emsmpc.sensing.imu_setup import (
+    CALIBRATION_POSES,
     DEFAULT_BASE_IMU,
     DEFAULT_HEADING_AXIS,
     DEFAULT_SENSOR_TO_OPENSIM,
     QUATERNION_NORM_TOLERANCE,
     SEATED_POSE_DEG,
+    CalibrationPose,
     ImuCalibration,
     calibrate,
+    detect_posture,
     quaternions_from_rotations,
     rotations_from_quaternions,
     segment_rotations,
@@ -65,6 +68,7 @@ from emsmpc.sensing.imu_stream import ImuFrame, ImuJointAngles
 from emsmpc.sensing.measurement import Measurement
 
 __all__ = [
+    "CALIBRATION_POSES",
     "DEFAULT_BASE_IMU",
     "DEFAULT_HEADING_AXIS",
     "DEFAULT_SENSOR_TO_OPENSIM",
@@ -75,6 +79,7 @@ __all__ = [
     "ActivationParameters",
     "ActivationSamples",
     "ArtefactSettings",
+    "CalibrationPose",
     "EmgActivation",
     "EmgBlock",
     "EmgEstimate",
@@ -92,6 +97,7 @@ __all__ = [
     "activation_offline",
     "activation_shape",
     "calibrate",
+    "detect_posture",
     "envelope_offline",
     "process_emg",
     "pulse_train",

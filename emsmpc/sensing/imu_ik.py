@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from emsmpc.codegen import BufferedFunction, compiled
 from emsmpc.errors import ConfigError
@@ -280,11 +281,17 @@ class ImuInverseKinematics:
 
     # -- solving ----------------------------------------------------------------------
 
-    def initial_x(self, q: Sequence[float] | None = None) -> np.ndarray:
-        """(nx,) the pelvis upright and the free joints at q (5,) rad (default the
-        posture's default pose), clipped to the bounds."""
+    def initial_x(self, q: Sequence[float] | None = None,
+                  ground_0: np.ndarray | None = None) -> np.ndarray:
+        """(nx,) the free joints at q (5,) rad (default the posture's default pose) and the
+        pelvis at the attitude of ``ground_0`` ((3, 3) our frame {0}'s axes in ground;
+        default upright, angles 0), clipped to the bounds."""
         qf = np.asarray(self.limb.q_default if q is None else q, dtype=float)[self.free_index]
-        return np.clip(np.concatenate([np.zeros(3), qf]), self.lo, self.hi)
+        pelvis = np.zeros(3)
+        if ground_0 is not None:
+            P = np.asarray(ground_0, dtype=float) @ PELVIS_AXES_IN_OPENSIM.T
+            pelvis = Rotation.from_matrix(P).as_euler("ZXY")  # intrinsic: Rz Rx Ry
+        return np.clip(np.concatenate([pelvis, qf]), self.lo, self.hi)
 
     def solve(self, segment_rotations: np.ndarray, x0: np.ndarray) -> IkResult:
         """Fit one frame: (m, 3, 3) measured segment orientations in ground (or their

@@ -94,7 +94,8 @@ class ImuJointAngles:
     def reset(self, q: Sequence[float] | None = None) -> None:
         """Forget the past; warm-start from the full pose q (5,) rad (default the
         calibration pose)."""
-        self._x = self.ik.initial_x(self.calibration.pose if q is None else q)
+        self._x = self.ik.initial_x(self.calibration.pose if q is None else q,
+                                    self.calibration.ground_0)
         self._t: float | None = None
         self._q_prev: np.ndarray | None = None
         self._qd = np.zeros(self.ik.nf)
