@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from emsmpc.errors import ConfigError
-from emsmpc.io.opensim import OPENSIM_COORDINATES
+from emsmpc.io.opensim import opensim_columns
 from emsmpc.io.orientation_files import OrientationTable, read_orientations, write_motion
 from emsmpc.io.reference_files import describe_file
 from emsmpc.models.lower_limb import LowerLimb
@@ -210,8 +210,7 @@ def ik_motion_columns(run: IkRun) -> dict[str, np.ndarray]:
     """OpenSim coordinate -> (K,) rad: the pelvis's three, then our five joints mapped
     (name with the side's suffix, OpenSim = sign x ours)."""
     cols = {name: run.pelvis[:, i] for i, name in enumerate(PELVIS_COORDINATES)}
-    for c in OPENSIM_COORDINATES:
-        cols[f"{c.coordinate}_{run.side}"] = c.sign * run.q[:, JOINT_NAMES.index(c.joint)]
+    cols.update(opensim_columns(JOINT_NAMES, run.q, side=run.side))
     return cols
 
 

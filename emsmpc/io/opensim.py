@@ -114,6 +114,50 @@ OPENSIM_COORDINATES: tuple[CoordinateMapping, ...] = (
     CoordinateMapping("ankle_dorsiflexion", "ankle_angle", +1,
                       "both + dorsiflexion, 0 = foot perpendicular to the shank"),
 )
+def opensim_columns(
+    joint_names: Sequence[str],
+    q: np.ndarray,
+    *,
+    locked: dict[str, float] | None = None,
+    side: str = "r",
+    knee_sign: int = 1,
+) -> dict[str, np.ndarray]:
+    """OpenSim coordinate -> (K,) rad of our joint angles (the inverse of reading them).
+
+    Args:
+        joint_names: (n,) our joints, the columns of ``q`` (any of ``OPENSIM_COORDINATES``).
+        q: (K, n) rad.
+        locked: our joint -> angle (rad) for joints held fixed: written as constant
+            columns, so the file holds a whole pose.
+        side: "r" or "l" (the suffix).
+        knee_sign: +1 (Rajagopal2015, + flexion) or -1 (gait2392).
+
+    The mapping is exact in every posture: OpenSim = sign x ours with the signs of
+    :data:`OPENSIM_COORDINATES`, our hip turning in OpenSim's own sequence.
+    """
+    if side not in SIDES:
+        raise ConfigError(f"side must be one of {list(SIDES)}, got {side!r}")
+    if knee_sign not in (1, -1):
+        raise ConfigError(f"knee_sign must be +1 or -1, got {knee_sign!r}")
+    q = np.asarray(q, dtype=float).reshape(-1, len(joint_names))
+    held = dict(locked or {})
+    cols: dict[str, np.ndarray] = {}
+    for c in OPENSIM_COORDINATES:
+        sign = c.sign * (knee_sign if c.joint == "knee_flexion" else 1)
+        if c.joint in joint_names:
+            values = q[:, list(joint_names).index(c.joint)]
+        elif c.joint in held:
+            values = np.full(q.shape[0], float(held[c.joint]))
+        else:
+            continue
+        cols[f"{c.coordinate}_{side}"] = sign * values + 0.0  # + 0.0: no -0.0
+    unknown = set(joint_names) - {c.joint for c in OPENSIM_COORDINATES}
+    if unknown:
+        raise ConfigError(f"joints {sorted(unknown)} have no OpenSim coordinate; joints are "
+                          f"{[c.joint for c in OPENSIM_COORDINATES]}")
+    return cols
+
+
 #: Knee sign of files written with Rajagopal2015 and its descendants (knee range 0..120 deg).
 KNEE_SIGN_RAJAGOPAL2015 = 1
 #: Knee sign of files written with gait2392 and its descendants (knee range -120..10 deg).

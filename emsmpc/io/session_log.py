@@ -23,6 +23,9 @@ from typing import Any
 import numpy as np
 
 from emsmpc.errors import ConfigError
+from emsmpc.io.opensim import opensim_columns
+from emsmpc.io.orientation_files import write_motion
+from emsmpc.models.chain import HIP_CONVENTION
 from emsmpc.models.muscle import DeviceProfile
 from emsmpc.sim.closed_loop import ClosedLoopTrace, metrics
 
@@ -38,6 +41,38 @@ class SessionLog:
     dropped_lines: int
     trace: ClosedLoopTrace
     path: Path = field(default_factory=Path)
+
+    @property
+    def hip_angles_are_isb(self) -> bool:
+        """Whether the hip angles are ISB / OpenSim's (logs of format version 2 on);
+        True too for a log with no hip joint among its free joints (the knee and the
+        ankle never changed)."""
+        hips = {"hip_flexion", "hip_abduction", "hip_rotation"}
+        return (self.header.get("hip_convention") == HIP_CONVENTION
+                or not hips & set(self.header.get("joint_names", ())))
+
+
+def write_session_motion(path: str | Path, log: SessionLog) -> Path:
+    """The measured joint angles of a session as an OpenSim motion file (degrees, the
+    locked joints at their angles), for review in OpenSim next to its models.
+
+    ConfigError for a log written before the hip angles were ISB / OpenSim's (its hip
+    angles mean other motions away from the seated pose, so they cannot be written
+    under OpenSim's names)."""
+    if not log.hip_angles_are_isb:
+        raise ConfigError(
+            f"session log {log.path}: its hip angles predate the ISB / OpenSim convention "
+            "(format version 1, the paper's hip order): no OpenSim motion file from it")
+    trace = log.trace
+    cols = opensim_columns(trace.joint_names, trace.q_meas,
+                           locked=log.header.get("locked") or {})
+    keep = np.isfinite(trace.t_s) & np.all(np.isfinite(np.column_stack(list(cols.values()))),
+                                           axis=1)
+    t = trace.t_s[keep]
+    if t.size == 0:
+        raise ConfigError(f"session log {log.path}: no step with valid joint angles")
+    return write_motion(path, t, {k: v[keep] for k, v in cols.items()}, in_degrees=True,
+                        name="session")
 
 
 def _floats(rows: list[Any], n: int) -> np.ndarray:

@@ -223,6 +223,10 @@ def _thigh_inertia(seg: Segment) -> tuple[tuple[float, float, float], ...]:
 
 DEG = math.pi / 180.0
 
+#: The hip's angles, written into files that carry joint angles (session logs): the ISB /
+#: OpenSim sequence of :func:`leg5_chain`. Files without it predate it (the paper's order).
+HIP_CONVENTION = "isb"
+
 #: Range of motion (deg) of the seed's Table 1, anatomical (ISB) angles, in q order.
 LEG5_ROM_DEG: dict[str, tuple[float, float]] = {
     "hip_flexion": (-30.0, 100.0),

@@ -48,6 +48,7 @@ from emsmpc.controllers.base import Command, Controller, Status
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.devices.base import DeviceError, SendResult, Stimulator, StimulatorConfig
 from emsmpc.errors import ConfigError, EmsmpcError
+from emsmpc.models.chain import HIP_CONVENTION
 from emsmpc.ocp.problems import Problem, samples_for
 from emsmpc.runtime.clock import Clock
 from emsmpc.runtime.session_log import LOG_FORMAT, LOG_VERSION, SessionLogWriter
@@ -285,6 +286,7 @@ class Runner:
             "problem": p.name, "description": p.description,
             "controller": getattr(self.controller, "name", type(self.controller).__name__),
             "joint_names": list(m.free_joints), "group_names": list(self.groups),
+            "hip_convention": HIP_CONVENTION, "locked": dict(m.locked),
             "dt": self.dt, "q_min": p.q_min, "q_max": p.q_max,
             "thresholds": [m.muscles[g].u_thr for g in self.groups],
             "device": asdict(m.device), "channels": list(self.channels),

@@ -24,7 +24,9 @@ import numpy as np
 
 #: Version of the log format (the header's ``format``).
 LOG_FORMAT = "emsmpc-session-log"
-LOG_VERSION = 1
+#: 2: the header carries ``hip_convention`` ("isb": ISB / OpenSim hip angles) and
+#: ``locked`` (joint -> rad); version 1 logs predate the ISB hip angles.
+LOG_VERSION = 2
 LOG_NAME = "session.jsonl"
 
 

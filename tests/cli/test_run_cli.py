@@ -51,6 +51,39 @@ def test_replay_replots_the_log(session, tmp_path, capsys):
         assert (tmp_path / "angles.png").read_bytes()[:8] == PNG_MAGIC
 
 
+def test_the_session_is_written_as_an_opensim_motion_exact_to_the_log(session, tmp_path):
+    """motion.mot: the measured angles under OpenSim's names (Rajagopal2015's knee sign),
+    the locked hip and ankle at their angles; read back, the log's angles to 1e-12 rad."""
+    from emsmpc.io.opensim import read_storage
+    from emsmpc.io.session_log import read_session_log
+
+    _, out = session
+    log = read_session_log(out / "session.jsonl")
+    assert log.header["version"] == 2 and log.header["hip_convention"] == "isb"
+    table = read_storage(out / "motion.mot")
+    assert table.in_degrees
+    assert set(table.labels) == {"time", "hip_flexion_r", "hip_adduction_r", "hip_rotation_r",
+                                 "knee_angle_r", "ankle_angle_r"}
+    knee = np.radians(table.column("knee_angle_r"))
+    np.testing.assert_allclose(knee, log.trace.q_meas[:, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(table.column("hip_flexion_r"), 90.0, atol=1e-12)
+    for held in ("hip_adduction_r", "hip_rotation_r", "ankle_angle_r"):
+        np.testing.assert_allclose(table.column(held), 0.0, atol=1e-12)
+    # A log written before the ISB hip angles (version 1, no hip_convention) with hip
+    # joints among its free joints cannot be written under OpenSim's names.
+    lines = (out / "session.jsonl").read_text().splitlines()
+    head = json.loads(lines[0])
+    head.update(version=1, joint_names=["hip_rotation"], q_min=[-0.8], q_max=[0.7])
+    head.pop("hip_convention")
+    old = tmp_path / "old.jsonl"
+    old.write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
+    from emsmpc.errors import ConfigError
+    from emsmpc.io.session_log import write_session_motion
+
+    with pytest.raises(ConfigError, match="predate the ISB / OpenSim convention"):
+        write_session_motion(tmp_path / "m.mot", read_session_log(old))
+
+
 @pytest.mark.slow
 def test_run_can_replay_a_recording(session, tmp_path):
     _, out = session
