@@ -51,15 +51,28 @@ from emsmpc.embedded.libraries import HPIPM_CHOICES, LAPACK_CHOICES
 from emsmpc.errors import ConfigError, EmsmpcError, ModelError
 from emsmpc.models import LowerLimb, Posture
 from emsmpc.ocp.qp.backends import DEFAULT_QP
+from emsmpc.sensing.imu_setup import POSTURE_CHOICES
 
 
 def _model(args: argparse.Namespace) -> int:
     from emsmpc.io.model_report import model_report
     from emsmpc.io.subject_files import load_subject
 
-    leg = LowerLimb(load_subject(args.subject) if args.subject else None, posture=args.posture)
+    subject = load_subject(args.subject) if args.subject else None
+    if args.figure is not None and Path(args.figure).suffix.lower() != ".png":
+        raise ConfigError(f"--figure must be a .png path, got {args.figure!r}")
+    chain = None
+    if args.hip_order == "paper":
+        from emsmpc.models.chain import paper_leg5_chain
+        from emsmpc.models.subject import Subject
+
+        s = subject if subject is not None else Subject()
+        chain = paper_leg5_chain(s.segments(), s.hip_half_width_m, s.range_of_motion)
+    leg = LowerLimb(subject, posture=args.posture, chain=chain)
     if args.q_deg is None:
         q = leg.q_default
+        if args.hip_order == "paper":  # the posture's pose, hip angles in the paper's order
+            q = q[[2, 1, 0, 3, 4]]
     else:
         if len(args.q_deg) != leg.n:
             raise ModelError(
@@ -78,6 +91,14 @@ def _model(args: argparse.Namespace) -> int:
         from emsmpc.io.urdf_files import write_urdf
 
         print(f"URDF written to {write_urdf(leg, args.urdf)}")
+    if args.figure is not None:
+        from emsmpc.io.model_plots import plot_hip_coordinates
+
+        try:
+            path = plot_hip_coordinates(args.figure, subject)
+        except ModuleNotFoundError as exc:
+            raise ConfigError(f"--figure: {exc}") from None
+        print(f"figure written to {path}")
     return 0
 
 
@@ -594,7 +615,7 @@ def _write_session(log_path: Path, out: Path, command: str, extra: dict | None =
     ``out``; print the summary and the session's stop reason. Returns (paths, log)."""
     from emsmpc.io.closed_loop_files import trace_summary_text, write_trace
     from emsmpc.io.closed_loop_plots import plot_trace
-    from emsmpc.io.session_log import read_session_log
+    from emsmpc.io.session_log import read_session_log, write_session_motion
 
     log = read_session_log(log_path)
     trace = log.trace
@@ -610,6 +631,12 @@ def _write_session(log_path: Path, out: Path, command: str, extra: dict | None =
           + (f"; {log.dropped_lines} partial line dropped" if log.dropped_lines else ""))
     paths = list(write_trace(trace, out, extra={"session_log": str(log_path),
                                                 **(extra or {})}).values())
+    if log.hip_angles_are_isb:
+        paths.append(write_session_motion(out / "motion.mot", log))
+    else:
+        print(f"emsmpc {command}: warning: {log_path} predates the ISB / OpenSim hip "
+              "angles (format version 1): its hip angles mean other motions away from the "
+              "seated pose; no motion.mot written", file=sys.stderr)
     try:
         paths += plot_trace(trace, out)
     except ModuleNotFoundError as exc:  # matplotlib is an optional extra
@@ -753,7 +780,7 @@ def _ik(args: argparse.Namespace) -> int:
     print(f"emsmpc ik: {args.orientations} ({args.side} leg), calibration "
           f"{args.calibration or 'its first row'} ...", flush=True)
     run = ik_from_files(limb, args.orientations, args.calibration, side=args.side, pose=pose,
-                        sensor_to_opensim=s2o, base_imu=args.base_imu,
+                        posture=args.pose, sensor_to_opensim=s2o, base_imu=args.base_imu,
                         base_heading_axis=heading, progress=not args.quiet)
     text = ik_summary_text(run)
     print(text)
@@ -1018,7 +1045,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     m = sub.add_parser(
         "model",
-        help="print the leg model (segments, DH table, frame poses, mass matrix); write its URDF",
+        help="print the leg model (segments, DH table, the motion of each coordinate, frame "
+        "poses, mass matrix); write its URDF or a figure of the hip's coordinates",
     )
     m.add_argument(
         "--subject", metavar="FILE", help="subject TOML file (default: 75 kg, 1.75 m male)"
@@ -1026,10 +1054,22 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--posture", default="seated", choices=[p.value for p in Posture])
     m.add_argument(
         "--q-deg", type=float, nargs="+", metavar="DEG",
-        help="joint angles in deg (hip rotation, abduction, flexion, knee, ankle); "
-        "default: the posture's pose",
+        help="joint angles in deg (hip flexion, abduction, rotation, knee, ankle; with "
+        "--hip-order paper: hip rotation, abduction, flexion, knee, ankle); default: the "
+        "posture's pose",
+    )
+    m.add_argument(
+        "--hip-order", default="isb", choices=["isb", "paper"],
+        help="isb: the model's hip (ISB / OpenSim: flexion, then abduction, then rotation); "
+        "paper: the source paper's Table 2 order (rotation, abduction, flexion), printed for "
+        "comparison only (default: %(default)s)",
     )
     m.add_argument("--urdf", metavar="PATH", help="write the model as URDF to PATH")
+    m.add_argument(
+        "--figure", metavar="PATH.png",
+        help="draw the leg at +20 deg of each hip coordinate, seated and standing (and the "
+        "paper's order, standing) to PATH.png; needs matplotlib",
+    )
     m.set_defaults(func=_model)
 
     c = sub.add_parser(
@@ -1235,10 +1275,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="IMU inverse kinematics: joint angles from an OpenSense orientation file "
         "(.sto quaternions), written as an OpenSim .mot and a plot",
         description="Calibrates the IMUs on a static trial (--calibration, all its rows, "
-        "or the recording's first row) with the leg in --pose-deg (default seated: hip 90, "
-        "knee 90), then fits every frame of --orientations by IMU inverse kinematics on "
-        "the subject's leg. Columns follow OpenSense: pelvis_imu, femur_<side>_imu, "
-        "tibia_<side>_imu, calcn_<side>_imu, each w,x,y,z. Writes ik.mot (OpenSim "
+        "or the recording's first row) in a known pose (--pose: seated, standing or supine; "
+        "by default told from the trial where it can be: an upright pelvis is taken as "
+        "seated, and the summary says which pose was assumed), then fits every frame of "
+        "--orientations by IMU inverse kinematics on the subject's leg. Columns follow "
+        "OpenSense: pelvis_imu, femur_<side>_imu, tibia_<side>_imu, calcn_<side>_imu, "
+        "each w,x,y,z. Writes ik.mot (OpenSim "
         "coordinates in degrees: loads in OpenSim and as an --exercise file), "
         "summary.txt and ik.png to --out.",
     )
@@ -1251,9 +1293,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the leg the IMUs are on (default: %(default)s)")
     k.add_argument("--subject", metavar="FILE",
                    help="subject TOML file (default: 75 kg, 1.75 m male)")
+    k.add_argument("--pose", default="auto", choices=list(POSTURE_CHOICES),
+                   help="the static trial's pose: seated (hip flexion 90, knee 90 deg), "
+                   "standing (the leg straight) or supine (lying on the back, the leg "
+                   "straight; --heading-axis is then the base IMU's axis toward the feet); "
+                   "auto tells the pelvis's attitude from gravity in the base IMU and takes "
+                   "an upright pelvis as seated (default: %(default)s)")
     k.add_argument("--pose-deg", metavar="A,B,C,D,E",
-                   help="the static trial's pose: hip rotation, abduction, flexion, knee, "
-                   "ankle in deg (default: 0,0,90,90,0, seated)")
+                   help="the leg's angles in the static trial instead of the pose's: hip "
+                   "flexion, abduction, rotation, knee, ankle in deg (e.g. 90,0,0,60,0)")
     k.add_argument("--sensor-to-opensim-deg", default="-90,0,0", metavar="X,Y,Z",
                    help="OpenSense's sensor_to_opensim_rotations in deg, space-fixed X, Y, "
                    "Z (default: %(default)s, Z-up sensor data)")
@@ -1261,8 +1309,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the heading correction's IMU (default: %(default)s)")
     k.add_argument("--heading-axis", default="z",
                    choices=["x", "-x", "y", "-y", "z", "-z", "none"],
-                   help="the base IMU's axis that points forward; none for no heading "
-                   "correction (default: %(default)s)")
+                   help="the base IMU's axis that points forward (toward the feet for "
+                   "--pose supine); none for no heading correction (default: %(default)s)")
     k.add_argument("--out", metavar="DIR", default="emsmpc-out/ik",
                    help="directory for the files (default: %(default)s)")
     k.add_argument("--quiet", action="store_true", help="no progress lines")
