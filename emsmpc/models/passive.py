@@ -51,14 +51,14 @@ Anderson's thesis (Table G.2), as used in Falisse's 3dpredictsim
 
 Mid-range stiffness (ours, [U]): tau3 -= k_rot q3, tau2 -= k_abd q2, k = 5 N m/rad.
 Anderson's moments are limit moments, practically zero mid-range (slope 5e-4 N m/rad
-at 0), and the seat is frictionless. With nothing else, the seated leg is a saddle:
-the hip-rotation/abduction stiffness block at rest measured [[-10.2, 2.4], [2.4, 0.0]]
-N m/rad (the geometric cross term of seat force and gravity does not cancel), one real
-eigenvalue +0.52 1/s, and the unstimulated thigh slides sideways across the seat.
-Relaxed tissue and seat friction, which the model omits, hold a real leg; 5 N m/rad
-(0.09 N m/deg, small next to any stimulated torque) stands in for them and makes the
-pose stable (any k_abd > 0.55 N m/rad does with k_rot = 0). Set both to 0 for the pure
-Anderson model.
+at 0), and the seat is frictionless. Relaxed tissue and seat friction, which the model
+omits, hold a real leg; 5 N m/rad (0.09 N m/deg, small next to any stimulated torque)
+stands in for them. Measured seated at rest, (abduction, rotation) stiffness block:
+[[0, 0], [0, -10.6]] N m/rad without it (the hanging shank holds the rotation;
+abduction, about the vertical across the frictionless seat, is neutral), [[-5, 0],
+[0, -15.6]] with it; the linearised leg is stable either way (largest real eigenvalue
+-0.035 1/s). (With the paper's hip order it was a saddle without it: [[-10.2, 2.4],
+[2.4, 0]], an eigenvalue of +0.52 1/s.) Set both to 0 for the pure Anderson model.
 
 Damping
 -------
