@@ -133,9 +133,8 @@ def dh_table(leg: LowerLimb) -> str:
     header = ["i", "joint", "alpha_{i-1}_deg", "a_{i-1}_m", "d_i_m", "theta_i_deg", "rom_deg"]
     notes = [f"base {{0}} -> row 1: {chain.base_note}"]
     notes += [f"{j.name}: {j.note}" for j in (*chain.joints, chain.tip) if j.note]
-    return _table(header, rows) + "\nNotes on each row (how it departs from the paper's printed Table 2):\n" + "\n".join(
-        f"  - {n}" for n in notes
-    )
+    head = "\nNotes on each row (how it departs from the paper's printed Table 2):\n"
+    return _table(header, rows) + head + "\n".join(f"  - {n}" for n in notes)
 
 
 #: The hip orders :func:`hip_order` recognises, by their first three joint names.
