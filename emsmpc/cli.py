@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -763,6 +764,22 @@ def _angles_deg(text: str, count: int, option: str) -> np.ndarray:
     return np.radians(vals)
 
 
+def _imu_weights(text: str) -> dict[str, float]:
+    """``LABEL=W,LABEL=W`` -> {label: weight}, or ConfigError naming --weights."""
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        label, sep, value = item.partition("=")
+        try:
+            w = float(value)
+        except ValueError:
+            w = math.nan
+        if not sep or not label.strip() or not (math.isfinite(w) and w >= 0):
+            raise ConfigError(f"--weights must be LABEL=W pairs with W >= 0 (e.g. "
+                              f"tibia_r_imu=0.1,calcn_r_imu=0.1), got {item!r}")
+        out[label.strip()] = w
+    return out
+
+
 def _ik(args: argparse.Namespace) -> int:
     """``emsmpc ik``: IMU inverse kinematics of an orientation file."""
     from emsmpc.io.imu_files import ik_from_files, ik_summary_text, write_ik_motion
@@ -772,6 +789,7 @@ def _ik(args: argparse.Namespace) -> int:
     pose = _angles_deg(args.pose_deg, 5, "--pose-deg") if args.pose_deg else None
     s2o = _angles_deg(args.sensor_to_opensim_deg, 3, "--sensor-to-opensim-deg")
     heading = None if args.heading_axis == "none" else args.heading_axis
+    weights = _imu_weights(args.weights) if args.weights else None
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -781,7 +799,8 @@ def _ik(args: argparse.Namespace) -> int:
           f"{args.calibration or 'its first row'} ...", flush=True)
     run = ik_from_files(limb, args.orientations, args.calibration, side=args.side, pose=pose,
                         posture=args.pose, sensor_to_opensim=s2o, base_imu=args.base_imu,
-                        base_heading_axis=heading, progress=not args.quiet)
+                        base_heading_axis=heading, weights=weights,
+                        progress=not args.quiet)
     text = ik_summary_text(run)
     print(text)
     paths = [write_ik_motion(out / "ik.mot", run)]
@@ -1311,6 +1330,10 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=["x", "-x", "y", "-y", "z", "-z", "none"],
                    help="the base IMU's axis that points forward (toward the feet for "
                    "--pose supine); none for no heading correction (default: %(default)s)")
+    k.add_argument("--weights", metavar="LABEL=W,...",
+                   help="orientation weights per IMU (OpenSense's orientation_weights; "
+                   "default 1 each), e.g. tibia_r_imu=0.1,calcn_r_imu=0.1 to keep a knee "
+                   "that the model's hinge cannot follow from pulling the hip")
     k.add_argument("--out", metavar="DIR", default="emsmpc-out/ik",
                    help="directory for the files (default: %(default)s)")
     k.add_argument("--quiet", action="store_true", help="no progress lines")

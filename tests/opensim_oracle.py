@@ -30,7 +30,10 @@ calcn_r, the joints as gait2392 and Rajagopal2015 define them, numbers in
 :data:`STANDARD_MODELS`), writes and reads motion files with OpenSim's table classes
 (:func:`opensim_write_motion`, :func:`opensim_read_motion`) and sets a model file's
 default coordinate values (:func:`set_default_coordinates`; IMUPlacer poses the model
-at them).
+at them). Synthetic IMU trials whose truth is OpenSim coordinates: the sensors'
+orientations are OpenSim's body orientations times fixed mountings
+(:func:`imu_quaternions`, :func:`random_mountings`; a standing trial's truth:
+:func:`hip_circles`); these run in the parent (scipy), the kinematics in the child.
 """
 
 from __future__ import annotations
@@ -86,7 +89,8 @@ def opensim_version() -> str:
 
 def model_summary(model_path: str | Path) -> dict:
     """The model after ``initSystem()``: bodies (mass, mass_center, inertia) and each
-    coordinate's range, default value, locked flag and value in the initial state."""
+    coordinate's range, default value, locked and clamped flags and value in the initial
+    state."""
     return _call("summary", model_path=str(model_path))
 
 
@@ -400,15 +404,19 @@ def imu_quaternions(
     return q.reshape(K, m, 4)
 
 
-def hip_circles(seconds: float, rate_hz: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def hip_circles(seconds: float, rate_hz: float, knee_deg: tuple[float, float] = (2.0, 20.0)
+                ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """A standing trial's truth, OpenSim coordinates (rad) at ``rate_hz`` for ``seconds``:
     hip circles (one per 2 s, the radius growing over the first) of flexion 9 + 31 sin
     (-22..40 deg) and adduction -10 + 25 cos (-35..15 deg), with rotation 28 sin (+-28
-    deg); the knee 5..95 deg (0.4 Hz), the ankle -23..13 deg (0.55 Hz); the pelvis tilting
-    (+-4 deg), listing (+-3) and turning (+-6); subtalar 0. Inside the ranges of
+    deg); the knee over ``knee_deg`` (0.4 Hz; by default 2..20 deg, the leg swung about
+    the hip with the knee nearly straight, as a standing hip exercise is done; 5..95 deg
+    bends it as far as a walking trial does), the ankle -23..13 deg (0.55 Hz); the pelvis
+    tilting (+-4 deg), listing (+-3) and turning (+-6); subtalar 0. Inside the ranges of
     Rajagopal2015 and of emsmpc's leg, with margin (the IK bounds them)."""
     t = np.arange(round(seconds * rate_hz)) / rate_hz
     d = math.pi / 180.0
+    k_mid, k_amp = (knee_deg[0] + knee_deg[1]) / 2, (knee_deg[1] - knee_deg[0]) / 2
     ramp = np.minimum(1.0, t / 2.0)
     phi = 2.0 * np.pi * t / 2.0
     return t, {
@@ -418,7 +426,7 @@ def hip_circles(seconds: float, rate_hz: float) -> tuple[np.ndarray, dict[str, n
         "hip_flexion_r": (9 + 31 * ramp * np.sin(phi)) * d,
         "hip_adduction_r": (-10 + 25 * ramp * np.cos(phi)) * d,
         "hip_rotation_r": 28 * d * ramp * np.sin(phi + 0.8),
-        "knee_angle_r": (50 - 45 * np.cos(2 * np.pi * 0.4 * t)) * d,
+        "knee_angle_r": (k_mid - k_amp * np.cos(2 * np.pi * 0.4 * t)) * d,
         "ankle_angle_r": (-5 + 18 * np.sin(2 * np.pi * 0.55 * t)) * d,
         "subtalar_angle_r": 0.0 * t,
     }
@@ -457,6 +465,7 @@ def _w_summary(model_path: str) -> dict:
             "range": [c.getRangeMin(), c.getRangeMax()],
             "default": c.getDefaultValue(),
             "locked": bool(c.getDefaultLocked()),
+            "clamped": bool(c.getDefaultClamped()),
             "locked_in_state": bool(c.getLocked(state)),
             "value": c.getValue(state),
             "joint": c.getJoint().getName(),

@@ -44,9 +44,12 @@ Why a name and a sign are exact for the hip: our hip turns in OpenSim's own sequ
 adduction about the X that flexion left, then rotation about the femur's Y; see
 :func:`emsmpc.models.chain.leg5_chain`), so the femur's orientation relative to the
 pelvis is the same rotation in both models for every pose, not only near one posture.
-Only the sign of the second angle differs. The knee and the ankle each turn about one
-axis in both; the distance between the models there (a knee that also translates, an
-oblique ankle axis) is measured in ``docs/imu.md``.
+Only the sign of the second angle differs. The knee and the ankle are one hinge each
+here; OpenSim's are not quite (gait2392's knee also translates, Rajagopal2015's walker
+knee also turns the tibia about its long axis and into varus as it flexes, and both
+ankles turn about an oblique axis), so there a coordinate carries the main motion and
+not the whole pose; how far apart the two models are is measured in ``docs/imu.md``
+(``benchmarks/opensim_agreement.py``).
 
 The knee's sign depends on the model that wrote the file. In gait2392 (and the models
 built on it) the knee coordinate turns about the +z axis of the femur, so flexion is

@@ -29,9 +29,10 @@ X, then ``pelvis_rotation`` about the new Y (body-fixed Z-X-Y):
 
 OpenSim's body frames: in gait2392 and Rajagopal2015 every body's frame is aligned with
 the pelvis's (X anterior, Y up, Z right) when all coordinates are 0, i.e. standing, our
-q = 0, and sits at the segment's proximal joint centre in our model (femur: the hip
-centre; tibia: the knee; calcn: the ankle; OpenSim's own femur and tibia origins are
-the hip and knee centres too). :func:`opensim_body_in_link` gives that frame in our
+q = 0. In our export each sits at the segment's proximal joint centre (femur: the hip
+centre; tibia: the knee; calcn: the ankle); OpenSim's own models put the femur's origin
+at the hip centre too, the tibia's near the knee (9 mm from it in Rajagopal2015) and
+the calcaneus's at the subtalar joint, which changes positions, not orientations. :func:`opensim_body_in_link` gives that frame in our
 link frame, a constant per segment: our femur frame {3} times it is OpenSim's femur
 frame, at every pose.
 

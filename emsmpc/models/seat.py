@@ -51,7 +51,7 @@ import numpy as np
 from emsmpc.checks import is_real
 from emsmpc.errors import ConfigError
 from emsmpc.models.chain import KinematicChain
-from emsmpc.models.kinematics import frame_transforms, point_jacobian, point_position
+from emsmpc.models.kinematics import frame_transforms, point_jacobian
 
 #: Frame that carries the contact points (the thigh, frame {3} of the leg5 chain).
 THIGH_FRAME = 3
@@ -145,14 +145,20 @@ def _geometry(
 ) -> tuple[list[ca.SX], list[ca.SX]]:
     """Per contact: the height n . p - r of the thigh's underside (m) and its gradient
     n' J_p (1, n) (m/rad)."""
-    up = up_direction(gravity)
+    up = ca.DM(up_direction(gravity))
     poses = frame_transforms(chain, q)
+    # The axis points lie on the line from the hip centre (fixed in {0}) to the knee
+    # centre (frame {4}'s origin): n . p is linear in the knee's height, and its gradient
+    # the knee's, scaled (fewer nodes than each point's own transform and Jacobian).
+    hip = ca.DM(chain.base_matrix[:3, 3])
+    knee = poses[THIGH_FRAME][:3, 3]
+    h_hip, h_knee = float(ca.dot(up, hip)), ca.dot(up, knee)
+    Jv = point_jacobian(chain, poses, THIGH_FRAME, knee)[:3, :]
+    g_knee = ca.mtimes(up.T, Jv)
     heights, grads = [], []
-    for point in contact_points(chain, p):
-        pos = point_position(poses[THIGH_FRAME - 1], point)
-        Jv = point_jacobian(chain, poses, THIGH_FRAME, pos)[:3, :]
-        heights.append(ca.dot(ca.DM(up), pos) - p.thigh_radius)
-        grads.append(ca.mtimes(up.reshape(1, 3), Jv))
+    for f in p.point_fractions:
+        heights.append((1.0 - f) * h_hip + f * h_knee - p.thigh_radius)
+        grads.append(f * g_knee)
     return heights, grads
 
 

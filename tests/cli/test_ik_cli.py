@@ -96,12 +96,40 @@ def test_ik_a_calibration_that_does_not_match_is_an_error(tmp_path, capsys):
     (["--pose-deg", "0,0,90"], "--pose-deg must be 5 comma-separated"),
     (["--pose-deg", "90,0,0,170,0"], "knee_flexion = 170.0 deg is outside its range"),
     (["--sensor-to-opensim-deg", "a,b,c"], "--sensor-to-opensim-deg must be 3"),
+    (["--weights", "tibia_r_imu=-1"], "--weights must be LABEL=W pairs with W >= 0"),
+    (["--weights", "hand_imu=0.5"], "weights name IMU columns ['hand_imu'] that are not used"),
+    (["--pose", "lying"], "invalid choice: 'lying'"),
 ])
 def test_ik_bad_options(tmp_path, capsys, extra, message):
     argv = ["ik", "--orientations", str(IMU / "seated_leg_orientations.sto"),
             "--out", str(tmp_path / "o"), *extra]
     assert run_cli(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_ik_pose_and_weights_reach_the_fit(tmp_path, capsys):
+    """--pose standing on the seated example is told in the summary (and the angles move
+    by the calibration pose's 90 deg); --weights change the fit (a lighter shank and foot
+    leave the hip to the thigh IMU)."""
+    rec = str(IMU / "seated_leg_orientations.sto")
+    cal = str(IMU / "seated_static.sto")
+    base = ["ik", "--orientations", rec, "--calibration", cal, "--quiet"]
+    assert run_cli([*base, "--out", str(tmp_path / "a")]) == 0
+    assert "calibration pose: seated" in (tmp_path / "a" / "summary.txt").read_text()
+    assert "cannot tell seated from standing" in (tmp_path / "a" / "summary.txt").read_text()
+    assert run_cli([*base, "--pose", "standing", "--out", str(tmp_path / "b")]) == 0
+    summary = (tmp_path / "b" / "summary.txt").read_text()
+    assert "calibration pose: standing" in summary and ", given" in summary
+    assert run_cli([*base, "--weights", "tibia_r_imu=0.01,calcn_r_imu=0.01",
+                    "--out", str(tmp_path / "c")]) == 0
+    from emsmpc.io.opensim import read_storage
+
+    a, b, c = (read_storage(tmp_path / d / "ik.mot") for d in "abc")
+    # seated calibration: hip flexion about 90; standing calibration: about 0
+    assert abs(np.median(a.column("hip_flexion_r")) - 90) < 6
+    assert abs(np.median(b.column("hip_flexion_r"))) < 15
+    shift = np.abs(a.column("hip_rotation_r") - c.column("hip_rotation_r")).max()
+    assert 0.05 < shift < 10  # the weights matter, and only a little on this leg
 
 
 def test_simulate_through_imus(tmp_path, capfd):
