@@ -272,6 +272,27 @@ def _hip_base(hip_half_width: float) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(r) for r in base)
 
 
+def _leg(segments: Mapping[str, Segment], hip_half_width: float, hip: tuple[DHRow, ...],
+         distal: tuple[DHRow, DHRow], tip: DHRow, thigh: LinkInertia,
+         limits: Mapping[str, tuple[float, float]] | None) -> KinematicChain:
+    """The chain of three hip rows (two massless links between them), knee, ankle, tip."""
+    sh, ft = segments["shank"], segments["foot"]
+    virtual = "virtual link between intersecting hip axes"
+    links = (
+        LinkInertia(f"{hip[0].name}_link", 0.0, source=virtual),
+        LinkInertia(f"{hip[1].name}_link", 0.0, source=virtual),
+        thigh,
+        LinkInertia("shank", sh.mass, (sh.com, 0.0, 0.0), _principal_inertia(sh), sh.source),
+        LinkInertia("foot", ft.mass, (ft.com, 0.0, 0.0), _principal_inertia(ft), ft.source),
+    )
+    chain = KinematicChain(
+        joints=(*hip, *distal), tip=tip, links=links, base=_hip_base(hip_half_width),
+        frame_names=(hip[0].name, hip[1].name, "thigh", "shank", "foot", "toe"),
+        base_name="pelvis", base_note=_BASE_NOTE, aliases=_ALIASES,
+    )
+    return chain.with_limits(limits) if limits else chain
+
+
 def leg5_chain(
     segments: Mapping[str, Segment],
     hip_half_width: float,
@@ -344,28 +365,10 @@ def leg5_chain(
         ),
     )
     distal, tip = _distal_rows(l2, l3, rom, knee)
-    th, sh, ft = segments["thigh"], segments["shank"], segments["foot"]
-    zero = LinkInertia
-    links = (
-        zero("hip_flexion_link", 0.0, source="virtual link between intersecting hip axes"),
-        zero("hip_abduction_link", 0.0, source="virtual link between intersecting hip axes"),
-        LinkInertia("thigh", th.mass, (0.0, 0.0, th.com - l1), _thigh_inertia(th), th.source),
-        LinkInertia("shank", sh.mass, (sh.com, 0.0, 0.0), _principal_inertia(sh), sh.source),
-        LinkInertia("foot", ft.mass, (ft.com, 0.0, 0.0), _principal_inertia(ft), ft.source),
-    )
-    chain = KinematicChain(
-        joints=(*hip, *distal),
-        tip=tip,
-        links=links,
-        base=_hip_base(hip_half_width),
-        frame_names=("hip_flexion", "hip_abduction", "thigh", "shank", "foot", "toe"),
-        base_name="pelvis",
-        base_note=_BASE_NOTE,
-        aliases=_ALIASES,
-    )
-    if limits:
-        chain = chain.with_limits(limits)
-    return chain
+    th = segments["thigh"]
+    thigh = LinkInertia("thigh", th.mass, (0.0, 0.0, th.com - l1), _thigh_inertia(th),
+                        th.source)
+    return _leg(segments, hip_half_width, hip, distal, tip, thigh, limits)
 
 
 def paper_leg5_chain(
@@ -418,25 +421,7 @@ def paper_leg5_chain(
         ),
     )
     distal, tip = _distal_rows(l2, l3, rom, knee)
-    th, sh, ft = segments["thigh"], segments["shank"], segments["foot"]
-    zero = LinkInertia
-    links = (
-        zero("hip_rotation_link", 0.0, source="virtual link between intersecting hip axes"),
-        zero("hip_abduction_link", 0.0, source="virtual link between intersecting hip axes"),
-        LinkInertia("thigh", th.mass, (th.com, 0.0, 0.0), _principal_inertia(th), th.source),
-        LinkInertia("shank", sh.mass, (sh.com, 0.0, 0.0), _principal_inertia(sh), sh.source),
-        LinkInertia("foot", ft.mass, (ft.com, 0.0, 0.0), _principal_inertia(ft), ft.source),
-    )
-    chain = KinematicChain(
-        joints=(*hip, *distal),
-        tip=tip,
-        links=links,
-        base=_hip_base(hip_half_width),
-        frame_names=("hip_rotation", "hip_abduction", "thigh", "shank", "foot", "toe"),
-        base_name="pelvis",
-        base_note=_BASE_NOTE,
-        aliases=_ALIASES,
-    )
-    if limits:
-        chain = chain.with_limits(limits)
-    return chain
+    th = segments["thigh"]
+    thigh = LinkInertia("thigh", th.mass, (th.com, 0.0, 0.0), _principal_inertia(th),
+                        th.source)
+    return _leg(segments, hip_half_width, hip, distal, tip, thigh, limits)
