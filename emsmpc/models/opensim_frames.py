@@ -32,9 +32,9 @@ the pelvis's (X anterior, Y up, Z right) when all coordinates are 0, i.e. standi
 q = 0. In our export each sits at the segment's proximal joint centre (femur: the hip
 centre; tibia: the knee; calcn: the ankle); OpenSim's own models put the femur's origin
 at the hip centre too, the tibia's near the knee (9 mm from it in Rajagopal2015) and
-the calcaneus's at the subtalar joint, which changes positions, not orientations. :func:`opensim_body_in_link` gives that frame in our
-link frame, a constant per segment: our femur frame {3} times it is OpenSim's femur
-frame, at every pose.
+the calcaneus's at the subtalar joint, which changes positions, not orientations.
+:func:`opensim_body_in_link` gives that frame in our link frame, a constant per
+segment: our femur frame {3} times it is OpenSim's femur frame, at every pose.
 
 Left-leg data: our model is a right leg. OpenSim's left leg is its mirror image in the
 sagittal plane (ground Z -> -Z); :func:`mirror_rotation` maps a left-leg orientation to

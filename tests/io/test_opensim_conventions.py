@@ -379,4 +379,4 @@ def test_the_agreement_benchmark_runs_in_quick_mode(oracle, tmp_path):
     assert set(noisy) == set(COLUMNS) and set(run["seated"]["columns"]) == set(COLUMNS)
     assert run["model_differences"]["knee"][-1]["knee_deg"] == 120.0
     assert run["model_differences"]["knee"][-1]["tibia_orientation_deg"] > 10.0
-    assert (tmp_path / "opensim_agreement_quick.md").read_text().count("| hip_flexion_r |") == 3
+    assert (tmp_path / "opensim_agreement_quick.md").read_text().count("| hip_flexion_r |") == 5
