@@ -1,7 +1,8 @@
 """The ``emsmpc`` command line.
 
     emsmpc model [--subject FILE] [--posture seated|supine|standing]
-                 [--q-deg Q1 Q2 Q3 Q4 Q5] [--urdf PATH]
+                 [--q-deg Q1 Q2 Q3 Q4 Q5] [--hip-order isb|paper] [--urdf PATH]
+                 [--figure PATH.png]
     emsmpc check --problem K1|L5 [--exercise FILE [--knee-sign auto|1|-1]]
                  [--subject FILE] [--out DIR]
     emsmpc optimize --problem K1|L5 [--exercise FILE [--knee-sign ...]] [--subject FILE]
@@ -17,7 +18,8 @@
                     [--exercise FILE [--knee-sign ...]] [--subject FILE]
                     [--out DIR] [--quiet]
     emsmpc ik --orientations FILE.sto [--calibration FILE.sto] [--side r|l]
-              [--subject FILE] [--pose-deg A,B,C,D,E] [--out DIR]
+              [--subject FILE] [--pose auto|seated|standing|supine]
+              [--pose-deg A,B,C,D,E] [--weights LABEL=W,...] [--out DIR]
     emsmpc emg --file FILE --subject FILE [--pulses FILE.csv] [--out DIR]
     emsmpc demo [--out DIR] [--duration S] [--exercise FILE] [--subject FILE]
     emsmpc run [--problem K1|L5] [--source sim|replay FILE|udp PORT] [--device sim|rehastim2]
