@@ -75,7 +75,9 @@ def _model(args: argparse.Namespace) -> int:
     if args.q_deg is None:
         q = leg.q_default
         if args.hip_order == "paper":  # the posture's pose, hip angles in the paper's order
-            q = q[[2, 1, 0, 3, 4]]
+            from emsmpc.models.subject import JOINT_NAMES
+
+            q = leg.posture.default_q[[JOINT_NAMES.index(j) for j in leg.joint_names]]
     else:
         if len(args.q_deg) != leg.n:
             raise ModelError(

@@ -117,6 +117,8 @@ OPENSIM_COORDINATES: tuple[CoordinateMapping, ...] = (
     CoordinateMapping("ankle_dorsiflexion", "ankle_angle", +1,
                       "both + dorsiflexion, 0 = foot perpendicular to the shank"),
 )
+
+
 def opensim_columns(
     joint_names: Sequence[str],
     q: np.ndarray,
@@ -142,6 +144,10 @@ def opensim_columns(
         raise ConfigError(f"side must be one of {list(SIDES)}, got {side!r}")
     if knee_sign not in (1, -1):
         raise ConfigError(f"knee_sign must be +1 or -1, got {knee_sign!r}")
+    unknown = set(joint_names) - {c.joint for c in OPENSIM_COORDINATES}
+    if unknown:
+        raise ConfigError(f"joints {sorted(unknown)} have no OpenSim coordinate; joints are "
+                          f"{[c.joint for c in OPENSIM_COORDINATES]}")
     q = np.asarray(q, dtype=float).reshape(-1, len(joint_names))
     held = dict(locked or {})
     cols: dict[str, np.ndarray] = {}
@@ -154,10 +160,6 @@ def opensim_columns(
         else:
             continue
         cols[f"{c.coordinate}_{side}"] = sign * values + 0.0  # + 0.0: no -0.0
-    unknown = set(joint_names) - {c.joint for c in OPENSIM_COORDINATES}
-    if unknown:
-        raise ConfigError(f"joints {sorted(unknown)} have no OpenSim coordinate; joints are "
-                          f"{[c.joint for c in OPENSIM_COORDINATES]}")
     return cols
 
 

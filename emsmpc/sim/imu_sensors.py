@@ -36,6 +36,7 @@ from emsmpc.models.kinematics import frame_transforms
 from emsmpc.models.leg import LegModel
 from emsmpc.models.lower_limb import LowerLimb
 from emsmpc.models.opensim_frames import PELVIS_AXES_IN_OPENSIM, SAGITTAL_MIRROR, imu_label
+from emsmpc.models.posture import Posture
 from emsmpc.models.subject import JOINT_NAMES
 from emsmpc.sensing.imu_setup import (
     calibrate,
@@ -228,8 +229,12 @@ class ImuMeasurement:
         """Calibrate on a static trial with the free joints at q_free (rad)."""
         pose = self._full(np.asarray(q_free, float))
         _, quats = self.sensors.static_trial(pose, t0=-STATIC_TRIAL_S)
+        # The synthetic sensors hold the pelvis upright whatever the model's posture: the
+        # pose is given, and so is the upright attitude (no telling it from the trial).
+        upright = "seated" if self.model.posture is Posture.SEATED else "standing"
         cal = calibrate(self.model.limb, self.sensors.labels, rotations_from_quaternions(quats),
-                        pose=pose, sensor_to_opensim=self.imu.sensor_to_opensim,
+                        pose=pose, posture=upright,
+                        sensor_to_opensim=self.imu.sensor_to_opensim,
                         source="static trial at the start pose")
         if self.angles is None:
             self.angles = ImuJointAngles(self.model.limb, cal, locked=self.model.locked)
