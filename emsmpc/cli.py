@@ -598,9 +598,21 @@ def _int_or_text(text: str):
         return text
 
 
-def _stimulator(name: str, port: str | None, device):
+def _stimulator(name: str, port: str | None, device, guardian: bool | None = None,
+                guardian_log: Path | None = None):
     """--device sim (the recording SimulatedStimulator) or rehastim2 (RehaStim2 over
-    ScienceMode2 on ``port``; needs the optional extra ``device``)."""
+    ScienceMode2 on ``port``; needs the optional extra ``device``); with ``guardian``
+    (default: for rehastim2) owned by a guardian process (GuardedStimulator)."""
+    if name not in ("sim", "rehastim2"):
+        raise ConfigError(f"--device must be one of ['rehastim2', 'sim'], got {name!r}")
+    if name == "rehastim2" and not port:
+        raise ConfigError("--device rehastim2 needs --port (e.g. /dev/ttyUSB0)")
+    if guardian if guardian is not None else name == "rehastim2":
+        from emsmpc.devices import GuardedStimulator, GuardianSpec
+
+        spec = (GuardianSpec(backend="rehastim2", port=port, profile=device)
+                if name == "rehastim2" else GuardianSpec(backend="simulated", profile=device))
+        return GuardedStimulator(spec, log_path=guardian_log)
     if name == "sim":
         from emsmpc.devices import SimulatedStimulator
 
@@ -630,10 +642,15 @@ def _write_session(log_path: Path, out: Path, command: str, extra: dict | None =
     jitter = ("n/a" if off["median"] is None else
               f"median {1e3 * off['median']:.2f}, p99 {1e3 * off['p99']:.2f}, max "
               f"{1e3 * off['max']:.2f}")
-    print(f"session: {sess['steps']} steps, {sess['ramp_steps']} ramp steps, "
+    print(f"session: {sess['steps']} steps, {sess['lower_steps']} lowering and "
+          f"{sess['ramp_steps']} ramp steps, "
           f"{sess['misses']} deadline misses; command sent after its deadline (ms): "
           f"{jitter}; stop: {sess['stop_reason'] or 'none recorded'} ({sess['message']})"
           + (f"; {log.dropped_lines} partial line dropped" if log.dropped_lines else ""))
+    if sess["end_path"] is not None:
+        speed = sess["end_peak_speed_rad_s"]
+        print(f"end: {sess['end_path']} ({sess['end_note']}) in {sess['end_s']:.2f} s; peak "
+              f"joint speed during it {speed:.2f} rad/s ({math.degrees(speed):.0f} deg/s)")
     paths = list(write_trace(trace, out, extra={"session_log": str(log_path),
                                                 **(extra or {})}).values())
     if log.hip_angles_are_isb:
@@ -698,7 +715,8 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
     source = _session_source(args.source, problem, ClosedLoopSettings(noise=case), args.seed,
                              args.subject, args.calibration)
-    stimulator = _stimulator(args.device, args.port, problem.model.device)
+    stimulator = _stimulator(args.device, args.port, problem.model.device, args.guardian,
+                             out / "guardian.jsonl")
     quiet = args.quiet
     if not quiet:
         print(problem.description)
@@ -717,7 +735,7 @@ def _run(args: argparse.Namespace) -> int:
     if not quiet:
         print(f"running {duration:g} s: source {source.name}, device {stimulator.name}, "
               f"{'virtual' if args.virtual_clock else 'real-time'} clock; log {log_path}; "
-              "Ctrl-C ramps the stimulation to zero and stops", flush=True)
+              "Ctrl-C lowers the leg to rest and stops (again: ramps out at once)", flush=True)
     t0 = time.perf_counter()
     try:
         result = runner.run()
@@ -730,10 +748,13 @@ def _run(args: argparse.Namespace) -> int:
     if not quiet:
         print(f"session over after {time.perf_counter() - t0:.1f} s wall time")
     paths, _ = _write_session(log_path, out, "run")
+    guardian_log = out / "guardian.jsonl"
+    if getattr(stimulator, "log_path", None) == guardian_log and guardian_log.exists():
+        paths.append(guardian_log)
     for path in [log_path, *paths]:
         print(f"{path} written")
     ok = (StopReason.COMPLETED, StopReason.INTERRUPTED, StopReason.SIGTERM,
-          StopReason.SOURCE_ENDED)
+          StopReason.OPERATOR, StopReason.SOURCE_ENDED)
     if result.stop_reason not in ok:
         print(f"emsmpc run: stopped early ({result.stop_reason.value}): {result.message}; "
               "exit code 1", file=sys.stderr)
@@ -1253,6 +1274,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "rehastim2: RehaStim2 over ScienceMode2 (extra 'device') on --port "
                    "(default: %(default)s)")
     r.add_argument("--port", metavar="DEV", help="the stimulator's serial port, e.g. /dev/ttyUSB0")
+    r.add_argument("--guardian", action=argparse.BooleanOptionalAction, default=None,
+                   help="own the stimulator in a guardian process that stops it when this "
+                   "one dies (docs/devices.md); its log is guardian.jsonl in --out "
+                   "(default: on for rehastim2, off for sim)")
     r.add_argument("--channels", metavar="C1,C2,...",
                    help="device channel of each stimulated group, in the problem's order "
                    "(default: 1, 2, ...)")

@@ -8,7 +8,14 @@ plan, fall back, limit. They define no physics and build no QPs.
     cmd = ctrl.step(t, Measurement(t, q, qd))   # Command: u (safety-limited), status, why
 """
 
-from emsmpc.controllers.base import Command, Controller, FallbackReason, Measurement, Status
+from emsmpc.controllers.base import (
+    Command,
+    Controller,
+    Event,
+    FallbackReason,
+    Measurement,
+    Status,
+)
 from emsmpc.controllers.comfort import ComfortSettings, ThresholdHold, reciprocal_bounds
 from emsmpc.controllers.delay_estimation import DelayEstimation, OnlineDelayEstimator
 from emsmpc.controllers.estimation import (
@@ -30,6 +37,7 @@ __all__ = [
     "DisturbanceEKF",
     "Drive",
     "EstimateResult",
+    "Event",
     "FallbackReason",
     "Measurement",
     "NmpcController",

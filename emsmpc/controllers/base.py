@@ -9,7 +9,8 @@ A controller is built once from a problem, then driven by its owner's loop:
 
 ``Command.u`` is always inside the safety limits (see :mod:`emsmpc.controllers.safety`);
 ``status`` says what happened and ``fallback_reason`` why, when the controller did not
-use its fresh solution.
+use its fresh solution; ``event`` names a moment worth a line of the session log that is
+no fallback (the first valid measurement after a gap).
 """
 
 from __future__ import annotations
@@ -40,6 +41,19 @@ class FallbackReason(str, Enum):
     INVALID_MEASUREMENT = "invalid_measurement"
     STALE_MEASUREMENT = "stale_measurement"
     ROM_EXCEEDED = "rom_exceeded"
+    #: The linearisation or the QP data was not finite (NaN, inf): the step ramps down
+    #: rather than take the shifted plan, which was planned along the same trajectory.
+    NOT_FINITE = "not_finite"
+
+
+class Event(str, Enum):
+    """A moment in the loop the session log should show, whatever the status."""
+
+    #: The first valid measurement after one or more rejected (or unusable) samples:
+    #: the estimator corrected its prediction, or re-initialised q, qd from the
+    #: measurement after a gap in which it held the estimate (the message says which);
+    #: after such a gap the controller also drops its plan and its warm start.
+    REENTRY = "reentry"
 
 
 @dataclass(frozen=True)
@@ -57,6 +71,7 @@ class Command:
             this command: what sits between measurement and stimulation.
         iterations: solver iterations in this step.
         message: free text (the solver's status, a measurement problem...).
+        event: see :class:`Event`, or None.
         limited: (nu,) bool, which channels the safety layer changed.
         current_ma, pulse_width_us, charge_uc: (nu,) the command in device units.
     """
@@ -74,6 +89,7 @@ class Command:
     current_ma: np.ndarray = field(default_factory=lambda: np.zeros(0))
     pulse_width_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     charge_uc: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    event: Event | None = None
 
 
 class Controller(Protocol):

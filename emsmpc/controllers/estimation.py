@@ -58,17 +58,56 @@ Measurements that are not finite (or have the wrong shape) are not used: the fil
 predicts only and says so in the result (``corrected=False`` and a reason); intensities
 that are NaN or outside [0, 1] are clipped (NaN as 0) and noted in the result's message.
 :meth:`DisturbanceEKF.update` raises only for a u_applied of the wrong length, a
-programming error. Estimated activations and fitness are clipped to
-[0, 1] after every step. Angles are not clipped to the range of motion: the RoM is a
-soft limit of the passive moment, the plant does cross it (K1 open loop at u = 0.5
-overshoots to -0.6 deg knee flexion), and clipping there was measured to put a 0.01 rad
-error in q and a 0.5 N m spike in d on a plant equal to the model.
+programming error.
+
+Bounds (:attr:`DisturbanceEKF.z_min`, :attr:`~DisturbanceEKF.z_max`), applied after every
+prediction and every correction:
+
+* activations and fitness in [0, 1];
+* q within the range of motion widened by :data:`ROM_MARGIN_RAD` (10 deg) on each side.
+  The RoM is a soft limit of the passive moment and the plant does cross it (K1 open
+  loop at u = 0.5 overshoots to -0.6 deg knee flexion); clipping at the RoM itself was
+  measured to put a 0.01 rad error in q and a 0.5 N m spike in d on a plant equal to
+  the model, so the bound sits beyond the safety layer's RoM guard (5 deg), where the
+  plant does not go;
+* |qd| per joint at most the fastest shortening velocity ``omega_max`` of the joint's
+  muscle groups (:func:`speed_bounds`; Anderson et al. 2007 through the model's muscle
+  parameters: knee 26.6, ankle 17.3, hip flexion 8.9, hip ab/adduction and rotation
+  8 rad/s): beyond it no group adds concentric torque, and gravity alone swings a
+  seated shank at about 7 rad/s;
+* |d| per joint at most the able-bodied maximal isometric torque of the joint's
+  strongest group (:func:`disturbance_bounds`, ``T_max_able``: knee 210 N m): the
+  disturbance stands for torque the model misses (a weaker muscle, fatigue, the
+  person's own effort), and no muscle torque is larger.
+
+Gaps (consecutive samples without a correction: :meth:`~DisturbanceEKF.predict_only`, or
+an unusable measurement): for the first ``coast_s`` (default :data:`COAST_S`, 0.1 s) the
+filter predicts with the model as usual; after that it stops trusting the open-loop
+model and *holds* the estimate: q stays, qd decays to zero with time constant
+``coast_s``, the activations and fitness follow the model's activation dynamics under the
+applied stimulation, d stays. The variances of q and qd become (at least) those of a
+uniform distribution over their bounds, uncorrelated with the rest (all the filter knows
+is that the leg is within its range and its speeds; propagated by the model instead,
+over a 2 s gap at L5's start pose the q std stayed at 0.2 deg and the qd std fell from
+0.45 to 0.04 rad/s); the rest is propagated as usual (d grows more uncertain with its
+random walk). The first valid measurement after a gap is the event
+:attr:`~emsmpc.controllers.base.Event.REENTRY` (``EstimateResult.event``). After a gap in
+which the estimate was held, q and qd are re-initialised from the measurement (their
+covariance R's, their cross-covariances zero; d, a and fit keep their estimates and
+covariances); after a shorter gap, the measurement corrects the coasted prediction as
+usual. Why: readings that do not answer the stimulation (a leg whose electrodes came
+off, a stream that is not the stimulated leg's) drive the disturbance estimate to the
+torque that cancels the stimulation (82 N m on K1); when the data stop and the
+stimulation ramps down, the model swung the old estimate of the knee through the end of
+its range (210.6 deg, 19.9 rad/s after 0.3 s; 212 deg and 22 rad/s in issue 29's run),
+and correcting that prediction with the next measurement put d at -153 N m.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -76,9 +115,11 @@ import numpy as np
 
 from emsmpc.checks import integer, number, positive, vector
 from emsmpc.codegen import BufferedFunction, compiled
-from emsmpc.controllers.base import Measurement
+from emsmpc.controllers.base import Event, Measurement
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import LegModel
+from emsmpc.models.muscle import MuscleGroupParameters, muscle_group
+from emsmpc.models.subject import JOINT_NAMES
 from emsmpc.ocp.delay import piecewise_rk4, segment_rk4
 from emsmpc.ocp.integrators import default_substeps, rk4
 from emsmpc.ocp.problems import Problem
@@ -99,6 +140,41 @@ NOMINAL_SENSOR_NOISE_DEG = (0.5, 5.0)
 #: 0.77 deg (6 s) with co-contraction 0.047, 0.092, 0.172. 5 is the compromise; with a
 #: long delay (100 ms) 10 tracks better (K1 1.37 deg against 1.63 at 5).
 DEFAULT_DISTURBANCE_STD = 5.0
+#: rad, how far beyond the range of motion an estimated angle may go (module docstring):
+#: twice the safety layer's RoM guard margin, a quarter of its plausibility bound.
+ROM_MARGIN_RAD = math.radians(10.0)
+#: s, how long the filter predicts with the model without a correction before it holds
+#: the estimate (module docstring). On K1 with a leg that does not answer the stimulation
+#: the open-loop estimate had moved 1.5 deg after 0.1 s and 27 deg after 0.2 s.
+COAST_S = 0.1
+
+
+def speed_bounds(model: LegModel) -> np.ndarray:
+    """(nq,) rad/s, the largest |qd| the estimate may take per free joint: the fastest
+    shortening velocity ``omega_max`` (f_v = 0) among the joint's muscle groups in the
+    model's parameters (module docstring)."""
+    return _per_joint(model, lambda prm: prm.omega_max, "omega_max")
+
+
+def disturbance_bounds(model: LegModel) -> np.ndarray:
+    """(nq,) N m, the largest |d| per free joint: the able-bodied maximal isometric
+    torque ``T_max_able`` of the joint's strongest group in the model's parameters."""
+    return _per_joint(model, lambda prm: prm.T_max_able, "T_max_able")
+
+
+def _per_joint(model: LegModel, value: Callable[[MuscleGroupParameters], float],
+               what: str) -> np.ndarray:
+    """(nq,) the largest ``value`` of the groups acting on each free joint."""
+    out = np.zeros(model.nq)
+    for i, joint in enumerate(model.free_joints):
+        k = JOINT_NAMES.index(joint)
+        vals = [float(value(prm)) for name, prm in model.muscles.items()
+                if muscle_group(name).joint == k]
+        if not vals:
+            raise ConfigError(f"the model has no muscle group on {joint!r} to bound its "
+                              f"estimate by ({what})")
+        out[i] = max(vals)
+    return out
 
 
 @dataclass(frozen=True)
@@ -120,6 +196,14 @@ class EstimateResult:
         t: s, the measurement's time stamp (NaN without a measurement).
         time_s: s, wall time of the step.
         message: free text (what was sanitised or went wrong).
+        gap_samples: the samples without a correction so far, this one included when it
+            was not corrected; on a re-entry, the gap's length (0 otherwise).
+        held: the estimate was held this sample instead of predicted by the model (the
+            gap had outlasted ``coast_s``).
+        event: :attr:`Event.REENTRY` for the first corrected sample after a gap, else
+            None.
+        reinitialised: on a re-entry, q and qd were set from the measurement (the gap
+            held the estimate).
     """
 
     x_hat: np.ndarray
@@ -133,6 +217,10 @@ class EstimateResult:
     t: float = math.nan
     time_s: float = 0.0
     message: str = ""
+    gap_samples: int = 0
+    held: bool = False
+    event: Event | None = None
+    reinitialised: bool = False
 
 
 def _positive_std(name: str, value: object, n: int) -> np.ndarray:
@@ -170,11 +258,18 @@ class DisturbanceEKF:
             f > 0, :meth:`update` takes u_applied as (2, nu): (older, newer).
         variable_delay: f is given to every :meth:`update` (an online delay estimate
             moves it); each of the two parts then takes ``substeps`` RK4 steps.
+        q_min, q_max: rad, (nq,) the range of motion the estimated angles stay within
+            (widened by ``rom_margin_rad``); default the model's.
+        rom_margin_rad: rad, >= 0, how far beyond the RoM the estimate may go.
+        coast_s: s, > 0, how long a gap is predicted with the model before the estimate
+            is held (module docstring); None: never held (pure prediction).
 
     Attributes:
         transition: Function ``(z, U, s) -> (z_next, A)`` ("exact") or
             ``(z_next, J_start, J_end)`` ("averaged"); U (nu, 2) the two inputs of the
             sample (the same twice without a delay), s = [dstrength, a_vol] (2 n_stim,).
+        z_min, z_max: (nz,) the bounds of [x; d] kept after every step.
+        coast_samples: samples of a gap predicted before the hold (None: no hold).
         substeps, jacobian_mode, nz, build_time_s.
     """
 
@@ -197,6 +292,10 @@ class DisturbanceEKF:
         jacobian: str = "auto",
         delay_fraction: float = 0.0,
         variable_delay: bool = False,
+        q_min: np.ndarray | None = None,
+        q_max: np.ndarray | None = None,
+        rom_margin_rad: float = ROM_MARGIN_RAD,
+        coast_s: float | None = COAST_S,
     ) -> None:
         t0 = time.perf_counter()
         self.variable_delay = bool(variable_delay)
@@ -245,11 +344,17 @@ class DisturbanceEKF:
             self._dstrength = model.parameters(strength_scale=strength_scale)[:ns]
         self.H = np.zeros((2 * nq, self.nz))
         self.H[:, : 2 * nq] = np.eye(2 * nq)
-        # Bounds kept after every step: a and fit in [0, 1]; q, qd and d are free.
-        self._z_min = np.full(self.nz, -np.inf)
-        self._z_max = np.full(self.nz, np.inf)
-        self._z_min[2 * nq : nx] = model.x_min[2 * nq :]
-        self._z_max[2 * nq : nx] = model.x_max[2 * nq :]
+        self._z_min, self._z_max = self._bounds(q_min, q_max, rom_margin_rad)
+        # The variance of q, qd uniform over their bounds: what a hold knows.
+        self._hold_var = (self._z_max - self._z_min)[: 2 * nq] ** 2 / 12.0
+        if coast_s is None:
+            self.coast_samples: int | None = None
+            self._hold_decay = 1.0
+        else:
+            coast_s = positive(coast_s, "coast_s", "s")
+            self.coast_samples = math.ceil(coast_s / self.dt - 1e-9)
+            self._hold_decay = math.exp(-self.dt / coast_s)
+        self._gap = 0
         self.transition = self._build_transition()
         self.transition_status = "vm"
         self._call = BufferedFunction(self.transition)
@@ -276,6 +381,8 @@ class DisturbanceEKF:
         (default :data:`NOMINAL_SENSOR_NOISE_DEG`); keywords override the rest."""
         q_deg, qd_deg = NOMINAL_SENSOR_NOISE_DEG
         kwargs.setdefault("substeps", default_substeps(problem))
+        kwargs.setdefault("q_min", problem.q_min)
+        kwargs.setdefault("q_max", problem.q_max)
         ekf = cls(problem.model if model is None else model, problem.dt,
                   q_std=math.radians(q_deg) if q_std is None else q_std,
                   qd_std=math.radians(qd_deg) if qd_std is None else qd_std, **kwargs)
@@ -283,6 +390,33 @@ class DisturbanceEKF:
         return ekf
 
     # -- construction ------------------------------------------------------------------
+
+    def _bounds(self, q_min: np.ndarray | None, q_max: np.ndarray | None,
+                margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """(z_min, z_max) (nz,): q in [q_min - margin, q_max + margin], |qd| and |d| by
+        :func:`speed_bounds` and :func:`disturbance_bounds`, a and fit in [0, 1]."""
+        m, nq = self.model, self.nq
+        margin = number(margin, "rom_margin_rad", "rad", low=0.0, low_open=False)
+        lo = m.x_min[:nq] if q_min is None else np.asarray(q_min, dtype=float).ravel()
+        hi = m.x_max[:nq] if q_max is None else np.asarray(q_max, dtype=float).ravel()
+        if (lo.shape != (nq,) or hi.shape != (nq,) or not np.all(np.isfinite(lo))
+                or not np.all(np.isfinite(hi)) or not np.all(lo < hi)):
+            raise ConfigError(f"q_min, q_max must be {nq} finite angles (rad) with q_min "
+                              f"< q_max ({m.free_joints}), got {q_min!r}, {q_max!r}")
+        speed, torque = speed_bounds(m), disturbance_bounds(m)
+        z_min = np.concatenate([lo - margin, -speed, m.x_min[2 * nq :], -torque])
+        z_max = np.concatenate([hi + margin, speed, m.x_max[2 * nq :], torque])
+        return z_min, z_max
+
+    @property
+    def z_min(self) -> np.ndarray:
+        """(nz,) lower bounds of [q rad, qd rad/s, a, (fit), d N m] (module docstring)."""
+        return self._z_min.copy()
+
+    @property
+    def z_max(self) -> np.ndarray:
+        """(nz,) upper bounds of [x; d]."""
+        return self._z_max.copy()
 
     def _build_transition(self) -> ca.Function:
         """(z, U (nu, 2), s) -> z_next and A (or the two Jacobians): column 0 of U held
@@ -378,6 +512,7 @@ class DisturbanceEKF:
             P = 0.5 * (P + P.T)
         self._z = np.clip(np.concatenate([x0, d]), self._z_min, self._z_max)
         self._P = P
+        self._gap = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -418,6 +553,16 @@ class DisturbanceEKF:
         """(nz, nz) the current covariance of [x; d]."""
         return self._P.copy()
 
+    @property
+    def gap_samples(self) -> int:
+        """Consecutive samples without a correction so far (0 after a correction)."""
+        return self._gap
+
+    def _holds_next(self) -> bool:
+        """Whether the next sample without a correction holds the estimate (the gap,
+        that sample included, outlasts the coast)."""
+        return self.coast_samples is not None and self._gap + 1 > self.coast_samples
+
     # -- filtering ---------------------------------------------------------------------
 
     def predict_only(self, u_applied: np.ndarray,
@@ -425,8 +570,10 @@ class DisturbanceEKF:
         """Advance one sample with the applied intensities (nu,) (or (2, nu), see
         :meth:`update`), without correction."""
         t0 = time.perf_counter()
-        message = self._predict(u_applied, delay_fraction)
-        return self._result(False, "predict_only", t0, message=message)
+        held = self._holds_next()
+        message = self._predict(u_applied, delay_fraction, hold=held)
+        self._gap += 1
+        return self._result(False, "predict_only", t0, message=message, held=held)
 
     def update(
         self, u_applied: np.ndarray | None, measurement: Measurement,
@@ -438,16 +585,22 @@ class DisturbanceEKF:
         (not finite, wrong shape) is skipped: the result says ``corrected=False``.
         ``delay_fraction`` (filters built with ``variable_delay``; default the
         constructor's) is the part of the sample the older command of a (2, nu)
-        u_applied acted."""
+        u_applied acted. The first correction after a gap is a re-entry
+        (module docstring): the result's ``event``."""
         t0 = time.perf_counter()
-        message = "" if u_applied is None else self._predict(u_applied, delay_fraction)
+        gap = self._gap
+        held = u_applied is not None and self._holds_next()
+        message = "" if u_applied is None else self._predict(u_applied, delay_fraction,
+                                                             hold=held)
         t_meas = float(getattr(measurement, "t", math.nan))
         y = self._measurement_vector(measurement)
         if y is None:
             text = "measurement not finite or of the wrong shape; predicted only"
-            return self._result(
-                False, "invalid_measurement", t0, t_meas, _join(message, text)
-            )
+            return self._uncorrected("invalid_measurement", t0, t_meas,
+                                     _join(message, text), held)
+        if gap > 0 and self.coast_samples is not None and gap >= self.coast_samples:
+            # The gap held the estimate (or this sample's prediction did).
+            return self._reinitialise(y, gap, t0, t_meas, message)
         H, z, P, R = self.H, self._z, self._P, self.R
         rows = self._evoked_rows(measurement)
         if rows is not None:
@@ -464,24 +617,58 @@ class DisturbanceEKF:
             K = np.linalg.solve(S, PHt.T).T
             nis = float(innovation @ np.linalg.solve(S, innovation))
         except np.linalg.LinAlgError:
-            return self._result(
-                False, "singular_innovation", t0, t_meas,
-                _join(message, "innovation covariance singular; predicted only"),
+            return self._uncorrected(
+                "singular_innovation", t0, t_meas,
+                _join(message, "innovation covariance singular; predicted only"), held,
             )
         z_new = z + K @ innovation
         IKH = self._eye - K @ H
         P_new = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form
         if not (np.all(np.isfinite(z_new)) and np.all(np.isfinite(P_new))):
-            return self._result(
-                False, "correction_failed", t0, t_meas,
-                _join(message, "correction not finite; predicted only"),
+            return self._uncorrected(
+                "correction_failed", t0, t_meas,
+                _join(message, "correction not finite; predicted only"), held,
             )
         self._z = np.clip(z_new, self._z_min, self._z_max)
         self._P = 0.5 * (P_new + P_new.T)
-        return self._result(True, None, t0, t_meas, message, innovation[: 2 * self.nq], nis)
+        self._gap = 0
+        event = None
+        if gap > 0:
+            event = Event.REENTRY
+            message = _join(message, f"re-entry after {gap} sample{'s' if gap > 1 else ''}"
+                                     " without a correction: corrected the prediction")
+        return self._result(True, None, t0, t_meas, message, innovation[: 2 * self.nq], nis,
+                            gap_samples=gap, event=event)
 
-    def _predict(self, u_applied: np.ndarray, delay_fraction: float | None = None) -> str:
-        """One prediction step; returns a note when something was sanitised."""
+    def _uncorrected(self, reason: str, t0: float, t_meas: float, message: str,
+                     held: bool) -> EstimateResult:
+        """The result of an update that could not correct: one more gap sample."""
+        self._gap += 1
+        return self._result(False, reason, t0, t_meas, message, held=held)
+
+    def _reinitialise(self, y: np.ndarray, gap: int, t0: float, t_meas: float,
+                      message: str) -> EstimateResult:
+        """Re-entry after a held gap: q, qd from the measurement y (2 nq,) (within the
+        bounds), their covariance R's and their cross-covariances zero; d, a and fit
+        keep their estimates. An evoked activation in the measurement is not used in
+        this sample."""
+        n = 2 * self.nq
+        innovation = y - self._z[:n]
+        self._z[:n] = np.clip(y, self._z_min[:n], self._z_max[:n])
+        self._P[:n, :] = 0.0
+        self._P[:, :n] = 0.0
+        self._P[:n, :n] = self.R
+        self._gap = 0
+        text = (f"re-entry after {gap} samples ({gap * self.dt:.2f} s) without a correction:"
+                " the estimate was held; q, qd re-initialised from the measurement")
+        return self._result(True, None, t0, t_meas, _join(message, text), innovation,
+                            gap_samples=gap, event=Event.REENTRY, reinitialised=True)
+
+    def _predict(self, u_applied: np.ndarray, delay_fraction: float | None = None,
+                 hold: bool = False) -> str:
+        """One prediction step; returns a note when something was sanitised. ``hold``:
+        keep q, let qd decay, and take only the activations and fitness from the model
+        (a gap longer than the coast; module docstring)."""
         m = self.model
         message = ""
         u = np.asarray(u_applied, dtype=float)
@@ -509,6 +696,15 @@ class DisturbanceEKF:
             A = self._averaged_transition(out[1].reshape(nz, nz, order="F"),
                                           out[2].reshape(nz, nz, order="F"))
         P_next = A @ self._P @ A.T + self.Q
+        if hold:
+            n = self.nq
+            z_next[:n] = self._z[:n]
+            z_next[n : 2 * n] = self._hold_decay * self._z[n : 2 * n]
+            var = np.maximum(np.diag(self._P)[: 2 * n], self._hold_var)
+            P_next[: 2 * n, :] = 0.0
+            P_next[:, : 2 * n] = 0.0
+            P_next[: 2 * n, : 2 * n] = np.diag(var)
+            message = _join(message, "estimate held (gap longer than the coast)")
         if not (np.all(np.isfinite(z_next)) and np.all(np.isfinite(P_next))):
             # Keep the last estimate and widen its uncertainty rather than propagate NaN.
             self._P = self._P + self.Q
@@ -560,6 +756,11 @@ class DisturbanceEKF:
         message: str = "",
         innovation: np.ndarray | None = None,
         nis: float = math.nan,
+        *,
+        gap_samples: int | None = None,
+        held: bool = False,
+        event: Event | None = None,
+        reinitialised: bool = False,
     ) -> EstimateResult:
         return EstimateResult(
             x_hat=self.x,
@@ -575,6 +776,10 @@ class DisturbanceEKF:
             t=t,
             time_s=time.perf_counter() - t0,
             message=message,
+            gap_samples=self._gap if gap_samples is None else gap_samples,
+            held=held,
+            event=event,
+            reinitialised=reinitialised,
         )
 
 

@@ -116,6 +116,12 @@ class NmpcController(RecedingHorizonController):
         self._lam_g: np.ndarray | None = None
         self._lam_w: np.ndarray | None = None
 
+    def _skip_sample(self) -> None:
+        """A sample without a plan: the warm start (primal and dual) moves on one stage."""
+        if self._w is not None:
+            self._w, self._lam_g, self._lam_w = self.transcription.shift(
+                self._w, self._lam_g, self._lam_w)
+
     def _initialise(self, x0: np.ndarray) -> None:
         """The Gauss-Newton SQP's first warm start: Ipopt's plan at the start state."""
         if self._init_solver is None:

@@ -3,16 +3,23 @@
 :class:`RecedingHorizonController` owns the per-sample logic around an optimiser:
 
 1. check the measurement (NaN, implausible, stale) -> if invalid: predict the estimate
-   without correction and ramp the stimulation down;
+   without correction (the estimator holds it once the gap outlasts its coast), advance
+   the shifted plan and the warm start by one sample, and ramp the stimulation down;
 2. update the estimate (EKF over activations and a disturbance torque) with the
    stimulation the plant felt over the last sample (with a delay tau, the commands sent
-   tau earlier, two of them when tau is not a whole number of samples);
+   tau earlier, two of them when tau is not a whole number of samples). The first valid
+   measurement after a gap is a re-entry (:attr:`~emsmpc.controllers.base.Event.REENTRY`
+   on the Command, and in its message); when the estimator had to hold its estimate
+   (and re-initialised q, qd from the measurement), the plan and the warm start from
+   before the gap are dropped, so nothing is linearised along a stale trajectory and a
+   failed re-entry step ramps down;
 3. with a delay, predict the state at t + tau through the commands still in flight
    (:class:`~emsmpc.ocp.delay.DelayPredictor`): the horizon starts there, on the
    reference from t + tau, and its first control is the command sent now;
 4. ask the subclass for a plan over the horizon (:meth:`_plan`), timing it;
 5. if the solve failed or took longer than the deadline: use the previous plan shifted
-   by one sample while it lasts, else ramp down. A late but successful plan is not
+   by one sample while it lasts, else ramp down; a plan whose linearisation or QP data
+   was not finite ramps down (``not_finite``). A late but successful plan is not
    thrown away: it takes over from the first sample whose deadline it met (shifted by
    the samples it was late), the old plan bridging the samples in between;
 6. keep the stimulation bearable (:mod:`emsmpc.controllers.comfort`: hold a channel
@@ -41,16 +48,17 @@ from typing import Any
 import numpy as np
 
 from emsmpc.checks import positive
-from emsmpc.controllers.base import Command, FallbackReason, Measurement, Status
+from emsmpc.controllers.base import Command, Event, FallbackReason, Measurement, Status
 from emsmpc.controllers.comfort import ComfortSettings, ThresholdHold
 from emsmpc.controllers.delay_estimation import DelayEstimation, OnlineDelayEstimator
-from emsmpc.controllers.estimation import DisturbanceEKF
+from emsmpc.controllers.estimation import DisturbanceEKF, EstimateResult
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.errors import ConfigError, parse_choice
 from emsmpc.models.leg import LegModel, Recruitment
 from emsmpc.models.muscle import antagonist_pairs
 from emsmpc.ocp.delay import DelayPredictor, applied_over_last_sample, delay_split, in_flight
 from emsmpc.ocp.problems import Problem, check_delay
+from emsmpc.ocp.references import Reference
 
 
 class Drive(str, Enum):
@@ -134,6 +142,7 @@ class Plan:
     prep_time_s: float = 0.0
     feedback_time_s: float = 0.0
     prepared_early: bool = False  # the preparation ran before the measurement
+    finite: bool = True  # False: the linearisation or the QP data was not finite
 
 
 class RecedingHorizonController:
@@ -257,6 +266,7 @@ class RecedingHorizonController:
         self.N = problem.N
         self._x_lo, self._x_hi = problem.x_min, problem.x_max
         self._ref_table = self._tabulate_reference()
+        self._retarget: tuple[Reference, float] | None = None
         self.reset(problem.x0)
 
     #: The keyword arguments of the base class (what subclasses pass on).
@@ -307,6 +317,10 @@ class RecedingHorizonController:
     def _reset_solver(self) -> None:
         """Forget warm starts."""
 
+    def _skip_sample(self) -> None:
+        """A sample passed without a plan (its measurement was rejected): move the warm
+        start on by one stage, as the shifted plan is."""
+
     def _plan(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray, u_prev: np.ndarray) -> Plan:
         raise NotImplementedError
 
@@ -327,6 +341,7 @@ class RecedingHorizonController:
             keep = max(keep, self.delay_estimator.max_history)
         self._sent: deque[np.ndarray] = deque([np.zeros(m.nu)] * keep, maxlen=keep)
         self._fallback: np.ndarray | None = None  # remaining shifted plan (k, nu)
+        self._retarget = None
         self._reset_solver()
         try:
             self._initialise(np.clip(np.asarray(x0, float), self._x_lo, self._x_hi))
@@ -357,9 +372,27 @@ class RecedingHorizonController:
         v = np.asarray(v, dtype=float)
         return self.response.stimulation_for(v) if self.drive is Drive.RECRUITMENT else v
 
+    def retarget(self, reference: Reference | None, t0: float = 0.0) -> None:
+        """Track ``reference(t - t0)`` from now on instead of the problem's exercise
+        (e.g. a :class:`~emsmpc.ocp.references.RestMove` that lowers the leg at the end of
+        a session); None: the exercise again. The optimiser is not rebuilt: only the
+        reference it is given changes. :meth:`reset` returns to the exercise."""
+        if reference is None:
+            self._retarget = None
+            return
+        names = tuple(getattr(reference, "joint_names", ()))
+        if names != tuple(self.problem.model.free_joints):
+            raise ConfigError(f"retarget: the reference's joints {list(names)} are not the "
+                              f"problem's free joints {list(self.problem.model.free_joints)}")
+        self._retarget = (reference, float(t0))
+
     def reference_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(q_ref, qd_ref) (N+1, nq) from t on the controller grid."""
         dt = self.problem.dt
+        if self._retarget is not None:
+            ref, t0 = self._retarget
+            q, qd, _ = ref(t - t0 + dt * np.arange(self.N + 1))
+            return q, qd
         k = round(t / dt)
         if self._ref_table is not None and abs(t - k * dt) <= 1e-9 * max(1.0, abs(t)):
             q_tab, qd_tab = self._ref_table
@@ -409,14 +442,25 @@ class RecedingHorizonController:
         fraction = delay_split(self.delay_estimate_s, self.problem.dt)[1]
         if reason is not None:
             self._estimate_delay(None)
-            self.estimator.predict_only(self.felt(), fraction)
-            return self._finish(self.safety.ramp_down(self.u_last), Status.FALLBACK_RAMP,
-                                reason, 0.0, f"measurement rejected: {reason.value}",
-                                measurement)
+            est = self.estimator.predict_only(self.felt(), fraction)
+            # The sample passes: the shifted plan and the warm start move on with it.
+            self._skip_sample()
+            u, _ = self._next_fallback(use_plan=False)
+            message = f"measurement rejected: {reason.value}"
+            if est.held:
+                message += f"; estimate held ({est.gap_samples} samples without data)"
+            return self._finish(u, Status.FALLBACK_RAMP, reason, 0.0, message, measurement)
         x_prev, p_prev = self.estimator.x, self.estimator.p
         self._take_volitional(measurement)
         est = self.estimator.update(self.felt(), measurement, fraction)
-        next_delay = self._estimate_delay((x_prev, p_prev, measurement))
+        reentry = est.event is Event.REENTRY
+        if reentry and est.reinitialised:
+            # The plan and the trajectory of the warm start predate the gap.
+            self._fallback = None
+            self._reset_solver()
+        # After a held gap the previous estimate says nothing about the delay.
+        next_delay = self._estimate_delay(
+            None if est.reinitialised else (x_prev, p_prev, measurement))
         p_hat = est.p_hat if self.offset_free else self.problem.model.p_nominal
         # The horizon starts from an estimate inside the bounds (noise can put it just
         # outside, which would make the initial-state constraint infeasible), carried
@@ -440,11 +484,16 @@ class RecedingHorizonController:
         fresh = plan.success and bool(np.all(np.isfinite(plan.u)))
         if fresh and not late:
             self._fallback = plan.u[1:].copy()
-            return self._finish(plan.u[0], Status.OK, None, elapsed, plan.message,
-                                measurement, plan)
-        u, status = self._next_fallback()
+            cmd = self._finish(plan.u[0], Status.OK, None, elapsed, plan.message,
+                               measurement, plan)
+            return _announce(cmd, est) if reentry else cmd
         message = plan.message
-        if fresh:
+        if not plan.finite:
+            # The shifted plan was planned along the trajectory that just failed.
+            u, status = self._next_fallback(use_plan=False)
+            why = FallbackReason.NOT_FINITE
+        elif fresh:
+            u, status = self._next_fallback()
             # Late but good: this sample's output was due before the plan existed, so it
             # comes from the old plan; the new one takes over at the first sample whose
             # deadline it met, n samples on, the old plan bridging the samples between
@@ -460,8 +509,10 @@ class RecedingHorizonController:
                        f"its plan applies from {n} sample{'s' if n > 1 else ''} on")
             why = FallbackReason.DEADLINE_MISSED
         else:
+            u, status = self._next_fallback()
             why = FallbackReason.SOLVER_FAILED
-        return self._finish(u, status, why, elapsed, message, measurement, plan)
+        cmd = self._finish(u, status, why, elapsed, message, measurement, plan)
+        return _announce(cmd, est) if reentry else cmd
 
     def _take_volitional(self, measurement: Measurement) -> None:
         """An EMG-derived volitional activation in the measurement goes to the estimator
@@ -490,12 +541,14 @@ class RecedingHorizonController:
                             np.asarray(meas.qd, float).ravel()])
         return self.delay_estimator.update(x_prev, p_prev, history, y)
 
-    def _next_fallback(self) -> tuple[np.ndarray, Status]:
+    def _next_fallback(self, use_plan: bool = True) -> tuple[np.ndarray, Status]:
         """The next sample of the shifted plan (consumed), or a ramp down when none is
-        left (or the buffer holds no plan for this sample)."""
+        left (or the buffer holds no plan for this sample). ``use_plan=False``: the
+        sample is consumed all the same (the plan stays aligned with time) and the
+        output ramps down."""
         if self._fallback is not None and len(self._fallback) > 0:
             u, self._fallback = self._fallback[0], self._fallback[1:]
-            if np.all(np.isfinite(u)):
+            if use_plan and np.all(np.isfinite(u)):
                 return u, Status.FALLBACK_SHIFTED
         return self.safety.ramp_down(self.u_last), Status.FALLBACK_RAMP
 
@@ -528,3 +581,14 @@ class RecedingHorizonController:
                      "feedback_time_s": plan.feedback_time_s}
         return self.safety.command(u, status, reason, solve_time_s=solve_time,
                                    message=message, limited=limited | stopped, **extra)
+
+
+def _announce(cmd: Command, est: EstimateResult) -> Command:
+    """The Command of a re-entry: its event, and the estimator's account first in the
+    message (how long the gap was, whether q, qd were re-initialised)."""
+    n = est.gap_samples
+    what = f"reentry after {n} rejected sample{'s' if n != 1 else ''}"
+    if est.reinitialised:
+        what += ": q, qd re-initialised from the measurement, plan and warm start reset"
+    return dataclasses.replace(cmd, event=Event.REENTRY,
+                               message=f"{what}; {cmd.message}" if cmd.message else what)

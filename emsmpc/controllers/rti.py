@@ -113,6 +113,14 @@ class RtiController(RecedingHorizonController):
         self._prepared: tuple[float, PreparedQp] | None = None
         self.qp_problem.reset()
 
+    def _skip_sample(self) -> None:
+        """A sample without a plan: the linearisation trajectory moves on one stage (a
+        preparation made for this sample is void)."""
+        self._prepared = None
+        if self._w is not None:
+            tr = self.transcription
+            self._w = np.clip(tr.shift(self._w)[0], tr.lbw, tr.ubw)
+
     def _linearisation_point(self, t: float, x0: np.ndarray, u_prev: np.ndarray,
                              p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(w, P) of the QP for the horizon starting at t (s): the previous solution
@@ -196,4 +204,5 @@ class RtiController(RecedingHorizonController):
         _, u = tr.unpack(w + step.dw)
         return Plan(u=u, success=step.success, message=step.status,
                     iterations=step.iterations, prep_time_s=prep + step.prep_time_s,
-                    feedback_time_s=step.feedback_time_s, prepared_early=early)
+                    feedback_time_s=step.feedback_time_s, prepared_early=early,
+                    finite=step.finite)

@@ -342,6 +342,25 @@ class SafetyLayer:
         )
         self.device_cap = self._device_cap()
         self.u_cap = np.where(self.has_electrode, np.minimum(u_max, self.device_cap), 0.0)
+        self._ceiling = self.u_cap.copy()
+
+    def set_ceiling(self, u_ceiling: Any | None) -> None:
+        """A ceiling on u per channel ((nu,) or a scalar, in [0, 1]) on top of u_cap, for
+        as long as it is set: it can only lower what leaves (the release at the end of
+        a session ramps it to zero while the controller holds the leg at rest). None:
+        back to u_cap."""
+        if u_ceiling is None:
+            self._ceiling = self.u_cap.copy()
+            return
+        c = np.broadcast_to(np.asarray(u_ceiling, dtype=float), (self.nu,))
+        if not np.all(np.isfinite(c)):
+            raise ConfigError(f"u_ceiling must be finite numbers in [0, 1], got {u_ceiling!r}")
+        self._ceiling = np.minimum(np.clip(c, 0.0, 1.0), self.u_cap)
+
+    @property
+    def ceiling(self) -> np.ndarray:
+        """(nu,) the ceiling on u now: u_cap, or lower while :meth:`set_ceiling` holds."""
+        return self._ceiling.copy()
 
     # ------------------------------------------------------------------ construction
 
@@ -394,9 +413,10 @@ class SafetyLayer:
         return arr if arr.shape == (n,) else None
 
     def _static(self, u: np.ndarray) -> np.ndarray:
-        """Non-finite -> 0, clamp to [0, u_cap] (0 without electrode)."""
+        """Non-finite -> 0, clamp to [0, ceiling] (u_cap unless lowered; 0 without
+        electrode)."""
         u = np.where(np.isfinite(u), u, 0.0)
-        return np.minimum(np.maximum(u, 0.0), self.u_cap)
+        return np.minimum(np.maximum(u, 0.0), self._ceiling)
 
     def limit(self, u_request: Any, u_prev: Any) -> tuple[np.ndarray, np.ndarray]:
         """(u, limited): the request within every limit, and which channels changed.

@@ -6,7 +6,9 @@ per muscle group, and their device units: mA, us, uC) into the stimulator's own 
 Whatever the controller did, a backend re-checks every command against the device
 profile's limits before it is sent and refuses (raises :class:`DeviceError`, sends
 nothing) a command outside them. ``with stimulator:`` opens and, on any exit (normal,
-exception, KeyboardInterrupt), stops stimulation and closes.
+exception, KeyboardInterrupt), stops stimulation and closes. The backends of emsmpc
+(subclasses of :class:`~emsmpc.devices.backend.StimulatorBase`) share one state machine:
+after a Stop nothing is sent until ``configure`` again.
 """
 
 from __future__ import annotations
@@ -87,7 +89,9 @@ class Stimulator(Protocol):
         ...
 
     def stop(self) -> None:
-        """Stop all stimulation now (safe to call twice, and on a closed device)."""
+        """Stop all stimulation now (safe to call twice, and on a closed device). In a
+        :class:`~emsmpc.devices.backend.StimulatorBase` backend nothing is sent after it
+        until ``configure`` again."""
         ...
 
     def close(self) -> None:

@@ -45,15 +45,33 @@ sends: ``init_channel``, ``start_stimulation(upd_list_channels=...)``, ``end_sti
 replaces two things: the ack reader (a deadline, frames checked for start byte, stuffing,
 length and checksum, every ack's result checked, StimulationError turned into a
 DeviceError; what is waiting before a command is drained first, so a stale ack is
-never taken for the command's own and a StimulationError reported between updates refuses
-the next one), and the free-running watchdog thread, which it does not start. Instead a
-stall guard thread sends StopChannelListMode when no update was sent for
-``stall_timeout_s`` (default 0.25 s, 12 periods at 50 Hz) while stimulating, and the next
-send then raises a DeviceError (configure again to restart). If even that cannot reach the
-device, the device's own watchdog is the last resort once frames stop (what it does and
-after how long is not in pysciencemode's source; its 0.8 s refresh suggests about 1 s;
-not verified on hardware). Every ack-less or failed send
-is followed by a Stop (by :class:`~emsmpc.devices.backend.StimulatorBase`).
+never taken for the command's own and a StimulationError or an Init (the device reset
+itself) reported between updates refuses the next one), and the free-running watchdog
+thread, which it does not start.
+
+The device's own watchdog, and the stall guard
+----------------------------------------------
+Hasomed's "ScienceMode2 - Description and Protocol" (version 1.24, 2012-12-12; table 7
+and section 5.2) defines a WatchdogTimeout of 1200 ms: when the RehaStim2 receives no
+valid packet for that long, it stops stimulation, resets every mode and sends Init
+again (:data:`DEVICE_WATCHDOG_S`). Nothing enables or configures it: it is armed from
+the connection (InitAck) on, and a Watchdog frame (command 4) only feeds it. This backend
+keeps it armed by never feeding it on its own: pysciencemode's watchdog thread would send
+a Watchdog frame every 0.8 s for as long as the process lives, so a stalled loop would
+keep the device stimulating. (pysciencemode also writes one Watchdog frame right before
+any command after more than 1 s of silence; that one is harmless, a real command
+follows.) At 50 Hz every update feeds the device's watchdog. An Init that arrives
+between commands (the device's watchdog expired) refuses the next command and stops.
+
+Faster than the device's 1.2 s, a stall guard thread stops the device when no update
+was sent for ``stall_timeout_s`` (default 0.25 s, 12 periods at 50 Hz) while
+stimulating: it takes the base class's lock and calls its ``_halt``, so the device is
+STOPPED (:class:`~emsmpc.devices.backend.DeviceState`) exactly as after ``stop()``, and
+the next send raises a DeviceError naming the stall guard (configure again to restart).
+A process that dies takes its stall guard with it; the guardian
+(:mod:`emsmpc.devices.guardian`) is the separate process that stops the device then.
+Every ack-less or failed send is followed by a Stop (by
+:class:`~emsmpc.devices.backend.StimulatorBase`).
 
 Device units are quantised down (floor) to whole mA and us, so what is sent never exceeds
 the command; a channel below 1 mA or below the firmware's 20 us minimum pulse width
@@ -71,11 +89,13 @@ from typing import Any
 import numpy as np
 
 from emsmpc.controllers.safety import SafetyLimits
-from emsmpc.devices.backend import StimulatorBase
+from emsmpc.devices.backend import DeviceState, StimulatorBase
 from emsmpc.devices.base import DeviceConfigError, DeviceError, SendResult, StimulatorConfig
 from emsmpc.models.muscle import DeviceProfile
 
 __all__ = [
+    "DEVICE_WATCHDOG_S",
+    "MAX_RESPONSE_S",
     "MIN_PULSE_WIDTH_US",
     "REHASTIM2_MAX_CURRENT_MA",
     "REHASTIM2_MAX_PULSE_WIDTH_US",
@@ -89,6 +109,12 @@ REHASTIM2_MAX_CURRENT_MA = 130.0
 REHASTIM2_MAX_PULSE_WIDTH_US = 500.0
 #: us, the firmware raises any shorter pulse width to this (channel.py docstring).
 MIN_PULSE_WIDTH_US = 20
+#: s, the device's own watchdog: no valid packet for this long and it stops stimulating,
+#: resets its modes and sends Init again (ScienceMode2 protocol v1.24, WatchdogTimeout).
+DEVICE_WATCHDOG_S = 1.2
+#: s, the longest the device takes to answer a command (protocol: MaxResponseTime
+#: 100 ms, average below 20 ms).
+MAX_RESPONSE_S = 0.1
 
 START_BYTE, STOP_BYTE, STUFFING_BYTE, STUFFING_KEY = 0xF0, 0x0F, 0x81, 0x55
 CMD_INIT, CMD_UNKNOWN, CMD_WATCHDOG = 1, 3, 4
@@ -280,7 +306,7 @@ class RehaStim2(StimulatorBase):
         ack_timeout_s: s, how long to wait for each acknowledgement.
         init_timeout_s: s, how long :meth:`open` waits for the device's Init packet.
         stall_timeout_s: s, the stall guard stops stimulation when no update was sent for
-            this long; None: no guard (then only the device's own watchdog).
+            this long; None: no guard (then only the device's own watchdog, 1.2 s).
 
     Attributes:
         interval_ms: ms, the main stimulation period sent (1000 / frequency_hz rounded to
@@ -320,10 +346,8 @@ class RehaStim2(StimulatorBase):
         self._link: Any = None
         self._channels: list[Any] = []
         self._order: np.ndarray = np.zeros(0, dtype=int)
-        self._lock = threading.RLock()
-        self._stimulating = False
         self._initialised = False
-        self._last_send = 0.0
+        self._answered = False  # the device acknowledged a command since InitAck
         self._guard: threading.Thread | None = None
         self._guard_stop = threading.Event()
 
@@ -343,10 +367,18 @@ class RehaStim2(StimulatorBase):
         return self._link.drain()
 
     def _raise_reported(self, frames: list[Frame]) -> None:
-        """DeviceError for a StimulationError the device sent between commands."""
+        """DeviceError for a StimulationError the device sent between commands, or an
+        Init (the device reset itself, e.g. its watchdog expired)."""
         from pysciencemode.acks import rehastim_error
 
         for f in frames:
+            # before the first ack, an Init is one the device repeated before our InitAck
+            if f.command == CMD_INIT and self._answered:
+                raise DeviceError(
+                    "RehaStim2: the device restarted (sent Init: its watchdog expires after "
+                    f"{DEVICE_WATCHDOG_S:g} s without a frame, or it was switched off and "
+                    "on); open again to reconnect; nothing sent"
+                )
             if f.command == CMD_STIM_ERROR:
                 code = _signed(f.data[0]) if f.data else 0
                 raise DeviceError(
@@ -382,6 +414,7 @@ class RehaStim2(StimulatorBase):
         except Exception as exc:  # pyserial: SerialException, termios.error, ValueError
             raise DeviceError(f"RehaStim2: cannot open {self.port!r}: {exc}") from None
         self._link = link
+        self._answered = False
         try:
             init = link.read_frame(self.init_timeout_s, {CMD_INIT})
             self._io("InitAck", link.send_generic_packet, "InitAck",
@@ -415,13 +448,13 @@ class RehaStim2(StimulatorBase):
             for i in order
         ]
         with self._lock:
-            self._stimulating = False
             self.stalled_s = None
             self._raise_reported(self._link_drain())
             self._link.last_frame = None
             self._io("InitChannelListMode", self._link.init_channel, interval, channels)
             self._expect("InitChannelListMode", CMD_INIT_ACK_LIST, "Stimulation initialized",
                          init_stimulation_ack)
+            self._answered = True
         self._channels, self._order = channels, order
         self.interval_ms = interval
         self._initialised = True
@@ -437,12 +470,7 @@ class RehaStim2(StimulatorBase):
         if np.any(off & (current_ma > 0)):
             notes.append(f"below 1 mA or {MIN_PULSE_WIDTH_US} us sent as 0 mA")
         amps = np.where(off, 0, amps)
-        with self._lock:
-            if self.stalled_s is not None:
-                raise DeviceError(
-                    f"RehaStim2: stimulation was stopped by the stall guard after "
-                    f"{self.stalled_s:.3f} s without a send; configure again to restart"
-                )
+        with self._lock:  # the base class holds it too: the stall guard cannot interleave
             self._raise_reported(self._link_drain())
             for ch, i in zip(self._channels, self._order, strict=True):
                 ch.set_amplitude(int(amps[i]))
@@ -454,8 +482,6 @@ class RehaStim2(StimulatorBase):
             self._expect("StartChannelListMode", CMD_START_ACK, "Stimulation started",
                          start_stimulation_ack)
             latency = time.perf_counter() - t0
-            self._last_send = time.perf_counter()
-            self._stimulating = True
         return SendResult(
             t=float(t),
             current_ma=tuple(float(a) for a in amps),
@@ -471,7 +497,6 @@ class RehaStim2(StimulatorBase):
         if self._link is None or not self._initialised:
             return
         with self._lock:
-            self._stimulating = False
             try:  # a reported error must not keep Stop from being sent
                 self._link_drain()
             except DeviceError:
@@ -496,25 +521,24 @@ class RehaStim2(StimulatorBase):
     # ------------------------------------------------------------------ the stall guard
 
     def _stall_guard(self) -> None:
+        """Stop the device (through the base class: STOPPED, then Stop) when no update was
+        sent for stall_timeout_s while stimulating."""
         assert self.stall_timeout_s is not None
         period = max(self.stall_timeout_s / 5.0, 0.005)
         while not self._guard_stop.wait(period):
-            if not self._stimulating:
+            if self.state is not DeviceState.STIMULATING:
                 continue
-            idle = time.perf_counter() - self._last_send
-            if idle <= self.stall_timeout_s or not self._lock.acquire(timeout=period):
+            if self._seconds_since_send() <= self.stall_timeout_s:
+                continue
+            if not self._lock.acquire(timeout=period):  # a send is under way
                 continue
             try:
-                idle = time.perf_counter() - self._last_send
-                if self._stimulating and idle > self.stall_timeout_s:
+                idle = self._seconds_since_send()
+                if self.state is DeviceState.STIMULATING and idle > self.stall_timeout_s:
                     self.stalled_s = idle
-                    self._stimulating = False
-                    try:
-                        self._link._send_packet("StopChannelListMode")
-                        self._link.read_frame(self.ack_timeout_s, {CMD_STOP_ACK})
-                        self._link.packet_count = 0
-                    except Exception:  # the device's own watchdog is the last resort
-                        pass
+                    last = self._last_t
+                    self._halt(f"stall guard: no update for {idle:.3f} s (stall_timeout_s="
+                               f"{self.stall_timeout_s:g})",
+                               None if last is None else last + idle)
             finally:
                 self._lock.release()
-

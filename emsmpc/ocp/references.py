@@ -602,3 +602,129 @@ def _check_times(t: np.ndarray, where: str = "") -> None:
             f"time must be strictly increasing: t[{k}] = {t[k]:g} s is not after "
             f"t[{k - 1}] = {t[k - 1]:g} s{where}"
         )
+
+
+@dataclass(frozen=True)
+class RestMove(_Sampled):
+    """A move to rest from a moving leg: the quintic from (q0, qd0, qdd = 0) to
+    (rest, 0, 0) over ``duration`` s, then the rest pose held (the end of a session).
+
+    With qd0 = 0 it is the minimum-jerk move of :class:`ViaPoseReference`; with a moving
+    leg it starts at the leg's speed, so the controller does not brake the leg to a
+    standstill before lowering it. Build it with :func:`rest_move`.
+
+    Attributes:
+        joint_names: names of the n joints.
+        q0, qd0: (n,) rad, rad/s, where the move starts and how fast the leg moves there.
+        rest: (n,) rad, the rest pose it ends at.
+        duration: s, > 0.
+    """
+
+    joint_names: tuple[str, ...]
+    q0: tuple[float, ...]
+    qd0: tuple[float, ...]
+    rest: tuple[float, ...]
+    duration: float
+    repeat: bool = False
+
+    def __post_init__(self) -> None:
+        n = len(self.joint_names)
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        for name in ("q0", "qd0", "rest"):
+            object.__setattr__(self, name, _pose(getattr(self, name), n, name))
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ConfigError(f"duration must be a finite number > 0 s, got {self.duration!r}")
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+    def _coefficients(self) -> np.ndarray:
+        """(3, n) c3, c4, c5 of q(tau) = q0 + qd0 T tau + c3 tau^3 + c4 tau^4 + c5 tau^5."""
+        T = self.duration
+        q0, v0, q1 = (np.asarray(v) for v in (self.q0, self.qd0, self.rest))
+        # At tau = 1: position q1, velocity 0, acceleration 0 (rows: c3 + c4 + c5, the
+        # first and the second derivative in tau).
+        M = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])
+        rhs = np.vstack([q1 - q0 - v0 * T, -v0 * T, np.zeros_like(q0)])
+        return np.linalg.solve(M, rhs)
+
+    def __call__(self, t: float | Sequence[float] | np.ndarray) -> tuple[np.ndarray, ...]:
+        """(q, qd, qdd) at times t (s) from the move's start: each (len(t), n) (or (n,)
+        for a scalar t); before 0 the start pose, after ``duration`` the rest pose."""
+        t_arr, scalar = _times(t)
+        T = self.duration
+        tau = np.clip(t_arr / T, 0.0, 1.0)[:, None]
+        c3, c4, c5 = self._coefficients()
+        v0T = np.asarray(self.qd0) * T
+        q = np.asarray(self.q0) + v0T * tau + c3 * tau**3 + c4 * tau**4 + c5 * tau**5
+        qd = (v0T + 3 * c3 * tau**2 + 4 * c4 * tau**3 + 5 * c5 * tau**4) / T
+        qdd = (6 * c3 * tau + 12 * c4 * tau**2 + 20 * c5 * tau**3) / T**2
+        moving = ((t_arr >= 0.0) & (t_arr <= T))[:, None]
+        qd, qdd = np.where(moving, qd, 0.0), np.where(moving, qdd, 0.0)
+        if scalar:
+            return q[0], qd[0], qdd[0]
+        return q, qd, qdd
+
+    def peak_speed(self, resolution: float = 0.005) -> np.ndarray:
+        """(n,) rad/s, the largest |qd| of the move per joint (sampled)."""
+        t = np.arange(0.0, self.duration + resolution, resolution)
+        return np.max(np.abs(self(t)[1]), axis=0)
+
+    def check_within(
+        self, q_min: Sequence[float], q_max: Sequence[float], resolution: float = 0.01
+    ) -> None:
+        """ConfigError naming the joint, time and bound if the move leaves [q_min, q_max]."""
+        _check_resolution(resolution)
+        t = np.arange(0.0, self.duration + resolution, resolution)
+        _check_samples_within(self.joint_names, t, self(t)[0], q_min, q_max)
+
+
+def rest_move(
+    joint_names: Sequence[str],
+    q0: Sequence[float],
+    qd0: Sequence[float],
+    rest: Sequence[float],
+    *,
+    peak_speed: float = 0.8,
+    min_duration: float = 1.0,
+    q_min: Sequence[float] | None = None,
+    q_max: Sequence[float] | None = None,
+) -> RestMove:
+    """The :class:`RestMove` from (q0, qd0) to ``rest`` (all (n,) rad, rad/s).
+
+    Its duration is the shortest (at least ``min_duration`` s) whose peak joint speed is
+    at most ``peak_speed`` rad/s (a minimum-jerk move peaks at 1.875 times its mean
+    speed); with the range of motion (q_min, q_max (n,) rad) given, the move must also
+    stay inside it. The leg's own speed qd0 counts: a longer move carries it further, so
+    durations from a quarter to 15 times the speed-based one are tried. If none stays
+    inside the range of motion, the move starts at rest (qd0 = 0: a minimum-jerk move
+    between two poses inside the range never leaves it) and the controller brakes the
+    leg first."""
+    if not (math.isfinite(peak_speed) and peak_speed > 0):
+        raise ConfigError(f"peak_speed must be a finite number > 0 rad/s, got {peak_speed!r}")
+    if not (math.isfinite(min_duration) and min_duration > 0):
+        raise ConfigError(f"min_duration must be a finite number > 0 s, got {min_duration!r}")
+    names, q0, qd0, rest = tuple(joint_names), tuple(q0), tuple(qd0), tuple(rest)
+    dq = np.abs(np.asarray(rest, float) - np.asarray(q0, float))
+    T0 = max(min_duration, float(np.max(1.875 * dq / peak_speed, initial=0.0)))
+    inside = []
+    for k in range(-6, 13):
+        T = T0 * 1.25**k
+        if T < min_duration - 1e-12:
+            continue
+        move = RestMove(names, q0, qd0, rest, T)
+        if q_min is not None and not _inside(move, q_min, q_max):
+            continue
+        if move.peak_speed().max() <= peak_speed * (1 + 1e-9):
+            return move
+        inside.append(move)
+    if inside:  # inside the range, but the leg is too fast for the speed bound
+        return min(inside, key=lambda m: float(m.peak_speed().max()))
+    return RestMove(names, q0, tuple(0.0 for _ in q0), rest, T0)
+
+
+def _inside(move: RestMove, q_min: Sequence[float], q_max: Sequence[float] | None) -> bool:
+    t = np.arange(0.0, move.duration + 0.01, 0.01)
+    q = move(t)[0]
+    return bool(np.all(q >= np.asarray(q_min) - 1e-9) and np.all(q <= np.asarray(q_max) + 1e-9))

@@ -10,7 +10,15 @@ its start-up check and safe stop, the session log written as it goes
 
 from emsmpc.runtime.clock import Clock, MonotonicClock, VirtualClock
 from emsmpc.runtime.progress import ProgressPrinter
-from emsmpc.runtime.runner import Runner, RunnerSettings, SessionResult, StartupError, StopReason
+from emsmpc.runtime.runner import (
+    LOWERING_STOPS,
+    EndPath,
+    Runner,
+    RunnerSettings,
+    SessionResult,
+    StartupError,
+    StopReason,
+)
 from emsmpc.runtime.session_log import LOG_NAME, SessionLogWriter
 from emsmpc.runtime.sources import (
     ReplaySource,
@@ -23,7 +31,9 @@ from emsmpc.runtime.sources import (
 
 __all__ = [
     "LOG_NAME",
+    "LOWERING_STOPS",
     "Clock",
+    "EndPath",
     "MonotonicClock",
     "ProgressPrinter",
     "ReplaySource",

@@ -40,7 +40,8 @@ class ProgressPrinter:
             zip(self.joints, rec["q"], rec["q_ref"], strict=True))
         stim = ", ".join(f"{g} {u:.2f} ({c:.0f} mA)" for g, u, c in
                          zip(self.groups, rec["u"], rec["current_ma"], strict=True))
-        print(f"  t = {t:6.1f} / {self.duration_s:g} s | error (deg) {err} | {stim} | "
+        phase = "" if rec.get("phase", "run") == "run" else f" {rec['phase']}ing to rest |"
+        print(f"  t = {t:6.1f} / {self.duration_s:g} s |{phase} error (deg) {err} | {stim} | "
               f"{rec['status']} | misses {rec['misses']}", file=self.stream, flush=True)
         self.lines += 1
 

@@ -7,9 +7,9 @@ every exit path.
 
 Start-up check, before any current flows (a failure is a :class:`StartupError`, and
 nothing is sent): the stimulator's groups are the controller's (and, when given, the
-subject's electrodes are exactly those groups), one distinct channel each; the
-stimulator opens and accepts the configuration; the source gives a valid reading
-within ``startup_timeout_s``.
+subject's electrodes are exactly those groups), one distinct channel each; the source
+gives a valid reading within ``startup_timeout_s``; the stimulator opens and accepts the
+configuration (last, just before the loop: the controller's reset runs before it).
 
 Step k runs at the deadline t_k = t0 + k dt of the clock (sleeping *until* it, so a
 late step does not shift the later ones): read the source; stop if its newest fresh
@@ -19,14 +19,25 @@ reading is older than ``max_sensor_age_s``; ``controller.step(k dt, measurement)
 *late* (a deadline miss) when its command went out more than ``budget_s`` after t_k;
 ``max_consecutive_misses`` late steps in a row stop the session.
 
-Stopping (:class:`StopReason`): at the end of the duration, on Ctrl-C (SIGINT; a second
-one skips the ramp), on SIGTERM, on a :class:`~emsmpc.devices.base.DeviceError`, on
-stale sensors, when a recording runs out, on repeated deadline misses, and on an
-exception from the controller. In every case but the normal end, the output ramps to
-zero from the last command sent, one :meth:`SafetyLayer.ramp_down` sample per step on
-the same schedule (a device that fails during the ramp is stopped at once), then
-``stimulator.stop()`` and ``close()`` always run. The reason is in the result and the
-log's last line.
+Stopping (:class:`StopReason`) and the way out (:class:`EndPath`):
+
+- the end of the duration, Ctrl-C (SIGINT), SIGTERM and :meth:`Runner.request_stop`
+  (an operator's stop) **lower** the leg: the controller (``retarget``) tracks a
+  :func:`~emsmpc.ocp.references.rest_move` from where the leg is to the rest pose
+  (:func:`~emsmpc.ocp.rest.rest_pose`, where the leg stays without stimulation), holds
+  it, then each channel's ceiling (:meth:`SafetyLayer.set_ceiling`) falls to zero while
+  the controller still holds it. A leg already at rest only ramps out (``at_rest``). A
+  second stop, a stale sensor, a controller error or misses during the lowering end it
+  with the ramp;
+- stale sensors, the end of a recording, repeated deadline misses and an exception from
+  the controller **ramp**: the output falls to zero from the last command sent, one
+  :meth:`SafetyLayer.ramp_down` sample per step on the same schedule (no trusted
+  control is left to lower with);
+- a :class:`~emsmpc.devices.base.DeviceError` **cuts**: the backend has sent Stop and
+  refuses every later update (stopped means stopped), so nothing more is sent.
+
+``stimulator.stop()`` and ``close()`` always run. The reason, the path, its duration and
+the peak joint speed during it are in the result and the log's last line.
 """
 
 from __future__ import annotations
@@ -50,6 +61,8 @@ from emsmpc.devices.base import DeviceError, SendResult, Stimulator, StimulatorC
 from emsmpc.errors import ConfigError, EmsmpcError
 from emsmpc.models.chain import HIP_CONVENTION
 from emsmpc.ocp.problems import Problem, samples_for
+from emsmpc.ocp.references import rest_move
+from emsmpc.ocp.rest import rest_pose
 from emsmpc.runtime.clock import Clock
 from emsmpc.runtime.session_log import LOG_FORMAT, LOG_VERSION, SessionLogWriter
 from emsmpc.runtime.sources import Source
@@ -64,14 +77,29 @@ class StartupError(EmsmpcError):
 class StopReason(str, Enum):
     """Why a session ended."""
 
-    COMPLETED = "completed"  # the duration ran out (no ramp: the plan ends there)
+    COMPLETED = "completed"  # the duration ran out (the leg is lowered to rest)
     INTERRUPTED = "interrupted"  # Ctrl-C (SIGINT, KeyboardInterrupt)
     SIGTERM = "sigterm"
+    OPERATOR = "operator"  # Runner.request_stop (an operator's stop control)
     DEVICE_ERROR = "device_error"
     STALE_SENSOR = "stale_sensor"
     SOURCE_ENDED = "source_ended"
     DEADLINE_MISSES = "deadline_misses"
     CONTROLLER_ERROR = "controller_error"
+
+
+class EndPath(str, Enum):
+    """How a session's stimulation ended (what the leg experienced)."""
+
+    LOWERED = "lowered"  # the controller lowered the leg to the rest pose, then ramped out
+    AT_REST = "at_rest"  # the leg was at the rest pose: the stimulation ramped out
+    RAMP = "ramp"  # an open-loop ramp to zero from the last command (no trusted control)
+    CUT = "cut"  # the device failed: stopped at once, nothing more sent
+
+
+#: The stops that lower the leg under control: planned, or asked for by a person.
+LOWERING_STOPS = frozenset({StopReason.COMPLETED, StopReason.INTERRUPTED,
+                            StopReason.SIGTERM, StopReason.OPERATOR})
 
 
 @dataclass(frozen=True)
@@ -87,6 +115,16 @@ class RunnerSettings:
         max_consecutive_misses: >= 1, this many late steps in a row stop the session.
         startup_timeout_s: s, >= 0, how long the start-up check waits for a reading.
         handle_signals: install SIGINT/SIGTERM handlers (main thread only).
+        lower_peak_speed_rad_s: rad/s, > 0, the peak joint speed of the move that lowers
+            the leg to rest at the end (0.8 rad/s = 46 deg/s, slower than the exercises'
+            own moves: K1 peaks at 0.98 rad/s).
+        lower_min_s: s, > 0, the shortest lowering move.
+        settle_s: s, >= 0, how long the controller holds the rest pose after the move.
+        release_s: s, > 0, then the stimulation's ceiling falls linearly to zero over
+            this time while the controller still holds the rest pose.
+        rest_tolerance_rad: rad, > 0, a leg this close to the rest pose on every joint
+            (and slower than ``rest_speed_rad_s``) is at rest: no lowering needed.
+        rest_speed_rad_s: rad/s, > 0.
     """
 
     duration_s: float = 60.0
@@ -95,8 +133,23 @@ class RunnerSettings:
     max_consecutive_misses: int = 5
     startup_timeout_s: float = 1.0
     handle_signals: bool = True
+    lower_peak_speed_rad_s: float = 0.8
+    lower_min_s: float = 1.0
+    settle_s: float = 0.5
+    release_s: float = 2.0
+    rest_tolerance_rad: float = math.radians(3.0)
+    rest_speed_rad_s: float = 0.1
 
     def __post_init__(self) -> None:
+        for name in ("lower_peak_speed_rad_s", "lower_min_s", "release_s", "rest_tolerance_rad",
+                     "rest_speed_rad_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"runner setting {name} must be a number > 0, got {v!r}")
+        if not (isinstance(self.settle_s, (int, float)) and math.isfinite(self.settle_s)
+                and self.settle_s >= 0):
+            raise ConfigError(f"runner setting settle_s must be a number >= 0 s, got "
+                              f"{self.settle_s!r}")
         for name in ("max_sensor_age_s", *(("budget_s",) if self.budget_s is not None else ())):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -123,6 +176,12 @@ class SessionResult:
         send_offset_s: (steps,) s, command send time minus its deadline (the jitter).
         log_path: the session log.
         last_u: (nu,) the last intensity sent (0 after a ramp).
+        end_path: how the stimulation ended (:class:`EndPath`); end_note: in words.
+        end_s: s of clock time from the stop to the stimulator's Stop.
+        lower_steps: samples of the controlled lowering.
+        end_peak_speed_rad_s: rad/s, the largest measured joint speed during the end.
+        end_peak_true_speed_rad_s: rad/s, the same for the simulated plant's true
+            state (None without one).
     """
 
     stop_reason: StopReason
@@ -136,6 +195,12 @@ class SessionResult:
     send_offset_s: np.ndarray
     log_path: Path
     last_u: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    end_path: EndPath = EndPath.RAMP
+    end_note: str = ""
+    end_s: float = 0.0
+    lower_steps: int = 0
+    end_peak_speed_rad_s: float = 0.0
+    end_peak_true_speed_rad_s: float | None = None
 
     def jitter(self) -> dict[str, float]:
         """Send time minus deadline, s: median, p99, max (NaN without steps)."""
@@ -210,7 +275,13 @@ class Runner:
                                        mode=m.device.mode)
         self.progress = progress
         self.meta = dict(meta or {})
+        #: (nq,) rad, the rest pose a planned end lowers the leg to: where the leg stays
+        #: without stimulation, near the exercise's start (:func:`emsmpc.ocp.rest.rest_pose`).
+        self.rest = rest_pose(problem)
+        self.rest_q = self.rest.q
         self._request: tuple[StopReason, str] | None = None
+        self._reference: tuple[Any, float] = (problem.reference, 0.0)
+        self._phase = "idle"
 
     # ------------------------------------------------------------------ start-up
 
@@ -234,20 +305,18 @@ class Runner:
                                f"one per group {list(ctrl)}")
 
     def _startup(self) -> Measurement:
+        """The start-up check (module docstring). The stimulator is opened and configured
+        last, just before the first update: a RehaStim2 resets itself after 1.2 s
+        without a frame (its watchdog), so nothing slow (the controller's reset, waiting
+        for the sensor) may run between the configuration and the loop."""
         self.check_groups()
-        try:
-            self.stimulator.open()
-            self.stimulator.configure(self.config)
-        except DeviceError as exc:
-            raise StartupError(f"the stimulator {self.stimulator.name!r} did not answer or "
-                               f"refused the configuration: {exc}") from None
         t_give_up = self.clock.now() + self.settings.startup_timeout_s
         while True:
             meas = self.source.read(0.0)
             if meas is not None and self.source.fresh:
                 problem = self.safety.measurement_problem(meas, float(meas.t))
                 if problem is None:
-                    return meas
+                    break
                 why = problem[1]
             else:
                 why = "no reading"
@@ -255,6 +324,13 @@ class Runner:
                 raise StartupError(f"the source {self.source.name!r} gave no valid reading "
                                    f"within {self.settings.startup_timeout_s:g} s: {why}")
             self.clock.sleep_until(self.clock.now() + min(self.dt, 0.01))
+        try:
+            self.stimulator.open()
+            self.stimulator.configure(self.config)
+        except DeviceError as exc:
+            raise StartupError(f"the stimulator {self.stimulator.name!r} did not answer or "
+                               f"refused the configuration: {exc}") from None
+        return meas
 
     # ------------------------------------------------------------------- signals
 
@@ -267,11 +343,19 @@ class Runner:
             saved.append((sig, signal.signal(sig, self.handle_signal)))
         return saved
 
+    def request_stop(self, message: str = "operator stop") -> None:
+        """Stop at the next step along the planned end (the leg lowered to rest, then
+        the ramp), as Ctrl-C does; callable from another thread (an operator's control).
+        During the lowering it ends the lowering with the open-loop ramp."""
+        self._request = (StopReason.OPERATOR, str(message))
+
     def handle_signal(self, signum: int, frame: object = None) -> None:
-        """SIGTERM: stop at the next step with a ramp. SIGINT: the same; a second SIGINT
-        raises KeyboardInterrupt (the ramp is cut short, the stimulator still stops)."""
+        """SIGINT or SIGTERM: stop at the next step along the planned end (lower, then
+        ramp). A second one during the lowering ramps out at once; a SIGINT during that
+        ramp raises KeyboardInterrupt (the ramp is cut short, the stimulator still
+        stops)."""
         if signum == signal.SIGINT:
-            if self._request is not None and self._request[0] is StopReason.INTERRUPTED:
+            if self._phase == "ramp":
                 raise KeyboardInterrupt
             self._request = (StopReason.INTERRUPTED, "Ctrl-C (SIGINT)")
         else:
@@ -297,7 +381,8 @@ class Runner:
         }
 
     def _q_ref(self, ts: float) -> np.ndarray:
-        q_ref = self.problem.reference(np.array([ts]))[0]
+        ref, t_from = self._reference
+        q_ref = ref(np.array([ts - t_from]))[0]
         return np.asarray(q_ref, dtype=float).reshape(-1)
 
     def _estimate(self) -> list[float] | None:
@@ -328,6 +413,9 @@ class Runner:
         }
         if cmd.message:
             rec["message"] = cmd.message
+        event = getattr(cmd, "event", None)
+        if event is not None:
+            rec["event"] = getattr(event, "value", str(event))
         x_hat = self._estimate()
         if x_hat is not None:
             rec["x_hat"] = x_hat
@@ -344,9 +432,11 @@ class Runner:
         """Start-up check, the loop, the safe stop; see the module docstring."""
         wall0 = time.perf_counter()
         self._request = None
+        self._reference = (self.problem.reference, 0.0)
         log = SessionLogWriter(self.log_path)
         try:
             log.write(self._header(time.time()))
+            self.controller.reset(self.problem.x0)
             try:
                 self._startup()
             except StartupError as exc:
@@ -354,7 +444,6 @@ class Runner:
                            "message": str(exc), "steps": 0})
                 self._safe_stop()
                 raise
-            self.controller.reset(self.problem.x0)
             saved = self._install()
             try:
                 return self._loop(log, wall0)
@@ -371,91 +460,199 @@ class Runner:
             except Exception:
                 pass
 
-    def _loop(self, log: SessionLogWriter, wall0: float) -> SessionResult:
+    def _control_step(self, log: SessionLogWriter, t0: float, k: int, phase: str,
+                      tally: _Tally, prepare_next: bool) -> None:
+        """Step k on its deadline t0 + k dt: read, check, control, send, log. Raises
+        _StopError when the session must stop (a request, the sensor, the controller,
+        the device, repeated misses)."""
         clock, dt = self.clock, self.dt
-        nu = len(self.groups)
+        deadline = t0 + k * dt
+        clock.sleep_until(deadline)
+        if self._request is not None:
+            raise _StopError(*self._request)
+        ts = k * dt
+        t_start = clock.now()
+        meas = self.source.read(ts)
+        truth = self._truth()
+        age = self.source.age(ts)
+        ended = self.source.finished and not self.source.fresh
+        if meas is None or ended or not age <= self.settings.max_sensor_age_s:
+            what = "the recording ran out" if ended else f"no fresh reading for {age:.3g} s"
+            raise _StopError(StopReason.SOURCE_ENDED if ended else StopReason.STALE_SENSOR,
+                             f"{self.source.name}: {what} (max "
+                             f"{self.settings.max_sensor_age_s:g} s) at t = {ts:.2f} s")
+        try:
+            cmd = self.controller.step(ts, meas)
+        except Exception as exc:
+            raise _StopError(StopReason.CONTROLLER_ERROR,
+                             f"controller raised at t = {ts:.2f} s: {exc!r}\n"
+                             + traceback.format_exc(limit=3)) from None
+        t_send = clock.now()
+        try:
+            res = self.stimulator.send(cmd, ts)
+        except DeviceError as exc:
+            raise _StopError(StopReason.DEVICE_ERROR, f"at t = {ts:.2f} s: {exc}") from None
+        t_sent = clock.now()
+        tally.u_sent = np.asarray(cmd.u, dtype=float).copy()
+        self.source.apply(tally.u_sent, ts)
+        offset = t_sent - deadline
+        tally.offsets.append(offset)
+        late = offset > self.budget_s
+        tally.misses += late
+        tally.run = tally.run + 1 if late else 0
+        tally.longest = max(tally.longest, tally.run)
         prepare = getattr(self.controller, "prepare", None)
-        u_sent = np.zeros(nu)
-        offsets: list[float] = []
-        misses = run = longest = 0
+        if prepare is not None and prepare_next:
+            prepare((k + 1) * dt)
+        times = {"start_s": t_start - deadline, "send_s": t_send - deadline,
+                 "sent_s": offset, "end_s": clock.now() - deadline}
+        rec = self._record(k, phase, meas, cmd, res, times, late, tally.misses, truth)
+        q, qd = np.asarray(meas.q, float), np.asarray(meas.qd, float)
+        if np.all(np.isfinite(q)) and np.all(np.isfinite(qd)):  # where a lowering starts
+            tally.last_q, tally.last_qd = q, qd
+        if phase != "run":
+            tally.end_speeds(meas.qd, truth)
+        log.write(rec)
+        if self.progress is not None:
+            self.progress(rec)
+
+    def _check_misses(self, tally: _Tally, k: int) -> None:
+        """_StopError after ``max_consecutive_misses`` late steps in a row (step k last)."""
+        if tally.run >= self.settings.max_consecutive_misses:
+            raise _StopError(StopReason.DEADLINE_MISSES,
+                             f"{tally.run} consecutive deadline misses (budget "
+                             f"{1e3 * self.budget_s:.1f} ms) at t = {k * self.dt:.2f} s")
+
+    def _loop(self, log: SessionLogWriter, wall0: float) -> SessionResult:
+        clock = self.clock
+        tally = _Tally(u_sent=np.zeros(len(self.groups)))
         reason, message = StopReason.COMPLETED, f"completed {self.K} steps"
         k = 0
         t0 = clock.now()
+        self._phase = "run"
         try:
             try:
                 while k < self.K:
-                    deadline = t0 + k * dt
-                    clock.sleep_until(deadline)
-                    if self._request is not None:
-                        raise _StopError(*self._request)
-                    ts = k * dt
-                    t_start = clock.now()
-                    meas = self.source.read(ts)
-                    truth = self._truth()
-                    age = self.source.age(ts)
-                    ended = self.source.finished and not self.source.fresh
-                    if meas is None or ended or not age <= self.settings.max_sensor_age_s:
-                        what = "the recording ran out" if ended else (
-                            f"no fresh reading for {age:.3g} s")
-                        raise _StopError(StopReason.SOURCE_ENDED if ended
-                                         else StopReason.STALE_SENSOR,
-                                    f"{self.source.name}: {what} (max "
-                                    f"{self.settings.max_sensor_age_s:g} s) at t = {ts:.2f} s")
-                    try:
-                        cmd = self.controller.step(ts, meas)
-                    except Exception as exc:
-                        raise _StopError(StopReason.CONTROLLER_ERROR,
-                                    f"controller raised at t = {ts:.2f} s: {exc!r}\n"
-                                    + traceback.format_exc(limit=3)) from None
-                    t_send = clock.now()
-                    try:
-                        res = self.stimulator.send(cmd, ts)
-                    except DeviceError as exc:
-                        raise _StopError(StopReason.DEVICE_ERROR,
-                                         f"at t = {ts:.2f} s: {exc}") from None
-                    t_sent = clock.now()
-                    u_sent = np.asarray(cmd.u, dtype=float).copy()
-                    self.source.apply(u_sent, ts)
-                    offset = t_sent - deadline
-                    offsets.append(offset)
-                    late = offset > self.budget_s
-                    misses += late
-                    run = run + 1 if late else 0
-                    longest = max(longest, run)
-                    if prepare is not None and k + 1 < self.K:
-                        prepare((k + 1) * dt)
-                    times = {"start_s": t_start - deadline, "send_s": t_send - deadline,
-                             "sent_s": offset, "end_s": clock.now() - deadline}
-                    rec = self._record(k, "run", meas, cmd, res, times, late, misses, truth)
-                    log.write(rec)
-                    if self.progress is not None:
-                        self.progress(rec)
+                    self._control_step(log, t0, k, "run", tally, k + 1 < self.K
+                                       or self._lowers(StopReason.COMPLETED))
                     k += 1
-                    if run >= self.settings.max_consecutive_misses:
-                        raise _StopError(StopReason.DEADLINE_MISSES,
-                                    f"{run} consecutive deadline misses (budget "
-                                    f"{1e3 * self.budget_s:.1f} ms) at t = {ts:.2f} s")
+                    self._check_misses(tally, k - 1)
             except KeyboardInterrupt:
                 raise _StopError(StopReason.INTERRUPTED, "Ctrl-C (KeyboardInterrupt)") from None
         except _StopError as stop:
             reason, message = stop.reason, stop.message
-        ramp_steps = 0
-        if reason is not StopReason.COMPLETED:
-            u_sent, ramp_steps = self._ramp(log, t0, k, u_sent, misses)
+        steps = k
+        t_end = clock.now()
+        end = self._end(log, t0, k, reason, tally)
         self._safe_stop()
+        self._phase = "stopped"
         session_time = clock.now() - t0
+        end_s = clock.now() - t_end
         log.write({"type": "end", "stop_reason": reason.value, "message": message,
-                   "steps": k, "ramp_steps": ramp_steps, "misses": misses,
-                   "max_run_of_misses": longest, "session_time_s": session_time,
-                   "last_u": u_sent})
-        return SessionResult(reason, message, k, ramp_steps, misses, longest, session_time,
-                             time.perf_counter() - wall0, np.array(offsets), self.log_path,
-                             u_sent)
+                   "steps": steps, "lower_steps": end.lower_steps,
+                   "ramp_steps": end.ramp_steps, "misses": tally.misses,
+                   "max_run_of_misses": tally.longest, "session_time_s": session_time,
+                   "last_u": tally.u_sent, "end_path": end.path.value, "end_note": end.note,
+                   "end_s": end_s, "end_peak_speed_rad_s": tally.peak_speed,
+                   "end_peak_true_speed_rad_s": tally.peak_true_speed,
+                   "rest_q": self.rest_q})
+        return SessionResult(reason, message, steps, end.ramp_steps, tally.misses,
+                             tally.longest, session_time, time.perf_counter() - wall0,
+                             np.array(tally.offsets), self.log_path, tally.u_sent,
+                             end_path=end.path, end_note=end.note, end_s=end_s,
+                             lower_steps=end.lower_steps,
+                             end_peak_speed_rad_s=tally.peak_speed,
+                             end_peak_true_speed_rad_s=tally.peak_true_speed)
 
-    def _ramp(self, log: SessionLogWriter, t0: float, k: int, u: np.ndarray, misses: int
-              ) -> tuple[np.ndarray, int]:
-        """Ramp from u to zero on the schedule from step k; (last u sent, samples)."""
+    # ----------------------------------------------------------------- the end
+
+    def _lowers(self, reason: StopReason) -> bool:
+        """Whether this stop lowers the leg under control (a planned end or an
+        operator's stop, with a controller that can follow another reference)."""
+        return reason in LOWERING_STOPS and hasattr(self.controller, "retarget")
+
+    def _end(self, log: SessionLogWriter, t0: float, k: int, reason: StopReason,
+             tally: _Tally) -> _End:
+        """The way out after the stop at step k (module docstring): lower, ramp or cut."""
+        if reason is StopReason.DEVICE_ERROR:
+            return _End(EndPath.CUT, "the device failed: stopped at once, nothing more sent")
+        self._request = None
+        if reason not in LOWERING_STOPS:
+            self._phase = "ramp"
+            n = self._ramp(log, t0, k, tally)
+            return _End(EndPath.RAMP, f"{reason.value}: no trusted control, open-loop ramp",
+                        ramp_steps=n)
+        if not self._lowers(reason) or tally.last_q is None:
+            self._phase = "ramp"
+            n = self._ramp(log, t0, k, tally)
+            why = ("the controller cannot follow a lowering (no retarget)"
+                   if tally.last_q is not None else "no reading to lower from")
+            return _End(EndPath.RAMP, why, ramp_steps=n)
+        st = self.settings
+        q, qd = tally.last_q, tally.last_qd
+        if (np.max(np.abs(q - self.rest_q)) <= st.rest_tolerance_rad
+                and np.max(np.abs(qd)) <= st.rest_speed_rad_s):
+            self._phase = "ramp"
+            n = self._ramp(log, t0, k, tally)
+            return _End(EndPath.AT_REST, "at the rest pose: ramped out", ramp_steps=n)
+        t_from = k * self.dt
+        try:
+            move = rest_move(self.problem.model.free_joints,
+                             np.clip(q, self.problem.q_min, self.problem.q_max), qd,
+                             self.rest_q, peak_speed=st.lower_peak_speed_rad_s,
+                             min_duration=st.lower_min_s, q_min=self.problem.q_min,
+                             q_max=self.problem.q_max)
+            self.controller.retarget(move, t_from)  # type: ignore[attr-defined]
+        except Exception as exc:  # the end must not raise: ramp out instead
+            self._phase = "ramp"
+            n = self._ramp(log, t0, k, tally)
+            return _End(EndPath.RAMP, f"no lowering ({exc!r}); open-loop ramp", ramp_steps=n)
+        self._reference = (move, t_from)
+        self._phase = "lower"
+        n_hold = math.ceil((move.duration + st.settle_s) / self.dt - 1e-9)
+        n_release = max(1, math.ceil(st.release_s / self.dt - 1e-9))
+        note = (f"lowered to the rest pose along a {move.duration:.2f} s move, held "
+                f"{st.settle_s:g} s, released over {n_release * self.dt:g} s")
+        done = 0
+        try:
+            try:
+                for i in range(n_hold + n_release):
+                    if i >= n_hold:
+                        # The release: each channel's ceiling falls linearly from what it
+                        # had to 0 while the controller holds the leg at rest.
+                        if i == n_hold:
+                            c0 = np.maximum(tally.u_sent, 0.0)
+                        self.safety.set_ceiling(c0 * (1.0 - (i + 1 - n_hold) / n_release))
+                    self._control_step(log, t0, k + i, "lower", tally, True)
+                    done += 1
+                    self._check_misses(tally, k + i)
+            finally:
+                self.safety.set_ceiling(None)
+        except _StopError as stop:
+            if stop.reason is StopReason.DEVICE_ERROR:
+                return _End(EndPath.CUT, f"lowering cut by a device failure: {stop.message}",
+                            lower_steps=done)
+            note = (f"lowering abandoned after {done} steps ({stop.reason.value}: "
+                    f"{stop.message.splitlines()[0]}); open-loop ramp")
+            self._phase = "ramp"
+            n = self._ramp(log, t0, k + done, tally)
+            return _End(EndPath.RAMP, note, lower_steps=done, ramp_steps=n)
+        except KeyboardInterrupt:
+            self._phase = "ramp"
+            n = self._ramp(log, t0, k + done, tally)
+            return _End(EndPath.RAMP, "lowering cut short by Ctrl-C; open-loop ramp",
+                        lower_steps=done, ramp_steps=n)
+        self._phase = "ramp"
+        n = self._ramp(log, t0, k + done, tally)
+        return _End(EndPath.LOWERED, note, lower_steps=done, ramp_steps=n)
+
+    def _ramp(self, log: SessionLogWriter, t0: float, k: int, tally: _Tally) -> int:
+        """Ramp from the last command sent to zero on the schedule from step k; returns
+        the samples sent. A device that fails or refuses during the ramp ends it at once."""
         n = 0
+        u = tally.u_sent
+        if not np.any(u > 0):
+            return 0
         try:
             while True:
                 u = self.safety.ramp_down(u)
@@ -471,21 +668,58 @@ class Runner:
                 try:
                     res = self.stimulator.send(cmd, ts)
                 except DeviceError:
-                    log.write(self._record(k + n, "ramp", meas, cmd, None, {}, False, misses,
-                                           truth))
-                    return u, n + 1
+                    log.write(self._record(k + n, "ramp", meas, cmd, None, {}, False,
+                                           tally.misses, truth))
+                    return n + 1
+                tally.u_sent = np.asarray(cmd.u, dtype=float).copy()
                 try:
                     self.source.apply(cmd.u, ts)
                 except Exception:
                     pass
+                if meas is not None:
+                    tally.end_speeds(meas.qd, truth)
                 offset = self.clock.now() - deadline
                 log.write(self._record(k + n, "ramp", meas, cmd, res, {"sent_s": offset},
-                                       False, misses, truth))
+                                       False, tally.misses, truth))
                 n += 1
                 if not np.any(u > 0):
-                    return u, n
-        except KeyboardInterrupt:  # a second Ctrl-C: stop now (the caller stops)
-            return u, n
+                    return n
+        except KeyboardInterrupt:  # Ctrl-C during the ramp: stop now (the caller stops)
+            return n
 
 
-__all__ = ["Runner", "RunnerSettings", "SessionResult", "StartupError", "StopReason"]
+@dataclass
+class _Tally:
+    """What the loop counts as it goes (one per session)."""
+
+    u_sent: np.ndarray
+    offsets: list[float] = field(default_factory=list)
+    misses: int = 0
+    run: int = 0
+    longest: int = 0
+    last_q: np.ndarray | None = None
+    last_qd: np.ndarray | None = None
+    peak_speed: float = 0.0
+    peak_true_speed: float | None = None
+
+    def end_speeds(self, qd: Any, truth: dict[str, list[float]] | None) -> None:
+        """Track the peak joint speeds (measured, and the simulated plant's true one)
+        during the end of the session."""
+        v = np.abs(np.asarray(qd, dtype=float))
+        if v.size and np.all(np.isfinite(v)):
+            self.peak_speed = max(self.peak_speed, float(np.max(v)))
+        if truth is not None and truth.get("qd") is not None:
+            vt = float(np.max(np.abs(np.asarray(truth["qd"], dtype=float))))
+            self.peak_true_speed = max(self.peak_true_speed or 0.0, vt)
+
+
+@dataclass(frozen=True)
+class _End:
+    path: EndPath
+    note: str
+    lower_steps: int = 0
+    ramp_steps: int = 0
+
+
+__all__ = ["LOWERING_STOPS", "EndPath", "Runner", "RunnerSettings", "SessionResult", "StartupError",
+           "StopReason"]

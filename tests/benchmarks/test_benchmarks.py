@@ -164,6 +164,36 @@ def test_runtime_loop_quick(tmp_path):
     assert (tmp_path / "runtime_loop_quick.md").read_text().startswith("# The real-time runner")
 
 
+def test_guardian_quick(tmp_path, cores):
+    pytest.importorskip("pysciencemode")
+    data = run_quick("guardian", tmp_path)
+    rt = data["round_trip"]
+    for key in ("heartbeat_ms", "simulated_guarded_ms", "rehastim2_guarded_ms",
+                "rehastim2_guarded_50hz_ms"):
+        assert rt[key]["median"] > 0 and rt[key]["n"] > 0
+    assert data["kill"]["runs"] == 1 and data["kill"]["kill_to_stop_s"]["n"] == 1
+    assert data["hang"]["last_update_to_stop_s"]["median"] >= 90.0  # ms, the heartbeat
+    assert (tmp_path / "guardian_quick.md").read_text().startswith("# The guardian process")
+
+
+def test_fault_soak_quick(tmp_path, cores):
+    """One session of every fault class (the runner's death in a child process, through
+    the guardian): nothing out of bounds, nothing after Stop, nothing escaping, every
+    log complete, every session ended as its fault class should."""
+    data = run_quick("fault_soak", tmp_path)
+    s = data["soak"]
+    assert {r["fault"] for r in s["rows"]} >= {"none", "nan", "device_timeout",
+                                              "runner_restart"}
+    assert s["sends_checked"] > 1000
+    for key in ("out_of_bounds", "updates_after_stop", "exceptions_escaped",
+                "logs_incomplete", "not_as_expected", "estimate_out_of_bounds"):
+        assert s[key] == 0, (key, s[key])
+    assert s["nan_sessions_one_reentry"] == s["nan_sessions"] >= 1
+    assert s["kills_while_stimulating"] == s["kills"] == 1 and s["kills_without_stop"] == 0
+    assert all(x is not None and x < 150.0 for x in s["kill_to_stop_ms"])
+    assert (tmp_path / "fault_soak_quick.md").read_text().startswith("# Fault soak")
+
+
 def test_c_step_quick(tmp_path):
     """The C-step benchmark builds K1's step against the casadi wheel's libraries and the
     tuned ones (scipy-openblas32 is in the dev extra), each with DAQP and with HPIPM's

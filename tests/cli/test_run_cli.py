@@ -28,14 +28,18 @@ def test_run_on_the_virtual_clock_writes_a_log_with_one_record_per_step(session,
     lines = [json.loads(x) for x in (out / "session.jsonl").read_text().splitlines()]
     assert lines[0]["type"] == "header" and lines[0]["virtual_clock"] is True
     steps = [r for r in lines if r["type"] == "step"]
-    assert len(steps) == 250 and lines[-1] == {**lines[-1], "type": "end",
-                                               "stop_reason": "completed"}
+    run = [r for r in steps if r["phase"] == "run"]
+    # 5 s of the exercise, then the planned end: the knee lowered to rest and released.
+    assert len(run) == 250 and lines[-1] == {**lines[-1], "type": "end",
+                                             "stop_reason": "completed", "end_path": "lowered"}
+    assert len(steps) == 250 + lines[-1]["lower_steps"] + lines[-1]["ramp_steps"]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["session"]["steps"] == 250 and metrics["session"]["misses"] == 0
+    assert metrics["session"]["lower_steps"] == lines[-1]["lower_steps"] > 0
     assert metrics["rmse_deg"]["knee_flexion"] < 1.5  # measured 0.58 deg over 5 s
     arrays = read_trace_npz(out / "trace.npz")
-    assert arrays["t_s"].shape == (250,)
-    np.testing.assert_allclose(arrays["t_s"], 0.02 * np.arange(250), atol=1e-12)
+    assert arrays["t_s"].shape == (len(steps),)
+    np.testing.assert_allclose(arrays["t_s"], 0.02 * np.arange(len(steps)), atol=1e-12)
 
 
 def test_replay_replots_the_log(session, tmp_path, capsys):
@@ -89,9 +93,11 @@ def test_run_can_replay_a_recording(session, tmp_path):
     _, out = session
     rc = run_cli(["run", "--source", "replay", str(out / "trace.npz"), "--virtual-clock",
                   "--duration", "10", "--out", str(tmp_path), "--quiet"])
-    assert rc == 0  # the recording ends after 5 s: a normal end
+    assert rc == 0  # the recording (the session with its end) runs out: a normal end
+    n = read_trace_npz(out / "trace.npz")["t_s"].shape[0]
     end = json.loads((tmp_path / "session.jsonl").read_text().splitlines()[-1])
-    assert end["stop_reason"] == "source_ended" and end["steps"] == 250
+    assert end["stop_reason"] == "source_ended" and end["steps"] == n > 250
+    assert end["end_path"] == "ramp"  # no lowering without a live sensor
 
 
 def test_run_drives_a_rehastim2_on_its_pty_fake(tmp_path, capsys):

@@ -13,9 +13,17 @@ import time
 import numpy as np
 import pytest
 
-from emsmpc.controllers.base import Measurement
-from emsmpc.controllers.estimation import DisturbanceEKF, EstimateResult
+from emsmpc.controllers.base import Event, Measurement
+from emsmpc.controllers.estimation import (
+    COAST_S,
+    ROM_MARGIN_RAD,
+    DisturbanceEKF,
+    EstimateResult,
+    disturbance_bounds,
+    speed_bounds,
+)
 from emsmpc.errors import ConfigError
+from emsmpc.models.muscle import muscle_group
 from emsmpc.ocp.integrators import RK4_STABILITY_MARGIN, default_substeps, stiffness
 from emsmpc.sim.plant import Plant
 from emsmpc.sim.scenario import NOMINAL_NOISE, NoiseCase
@@ -276,3 +284,118 @@ def test_an_evoked_activation_measurement_corrects_the_activation_states(k1):
         assert est.innovation.shape == (2,)
         errors[with_emg] = abs(est.x_hat[m.slices()["a"]][ext] - a_true[ext])
     assert errors[True] < 0.02 and errors[True] < errors[False] / 3, errors
+
+
+# ------------------------------------------------------------------ gaps in the data
+
+
+def _pushing_up(model) -> np.ndarray:
+    """u = 1 on every group that pushes its joint towards q_max, 0 on the others."""
+    return np.array([1.0 if muscle_group(g).sign > 0 else 0.0 for g in model.stimulated])
+
+
+@pytest.mark.parametrize("name", ["k1", "l5"])
+def test_a_long_prediction_under_strong_stimulation_stays_bounded_and_holds(name, request):
+    """100 samples (2 s) of predict_only from a state already on its way out of the
+    range of motion (every joint at its upper RoM end, moving up at 2 rad/s), the
+    disturbance estimate at its bound in the same direction and every group pushing
+    that way at full intensity. The estimate stays within the RoM widened by the margin
+    and within the speed and torque bounds, and stays finite; after the coast (5
+    samples) q no longer moves, |qd| decays by exp(-dt / coast_s) a sample, the
+    variances of q and qd are those of a uniform distribution over their bounds or what
+    the coast had reached, whichever is larger, and the activations still follow the
+    stimulation (they rise towards full activation).
+    Without the bounds and the hold (the filter before issue 29) the same 2 s took
+    K1's knee estimate 86 deg beyond its RoM (27 rad/s), and L5's joints 200 deg
+    (98 rad/s)."""
+    problem = request.getfixturevalue(name)
+    m = problem.model
+    ekf = DisturbanceEKF.from_problem(problem)
+    sl = m.slices()
+    lo, hi = ekf.z_min, ekf.z_max
+    np.testing.assert_allclose(hi[sl["q"]], problem.q_max + ROM_MARGIN_RAD)
+    np.testing.assert_allclose(lo[sl["q"]], problem.q_min - ROM_MARGIN_RAD)
+    np.testing.assert_allclose(hi[sl["qd"]], speed_bounds(m))
+    np.testing.assert_allclose(hi[m.nx:], disturbance_bounds(m))
+    x0 = m.state(q=problem.q_max, qd=np.full(m.nq, 2.0), a=0.0)
+    ekf.reset(x0, d0=hi[m.nx:])
+    u = _pushing_up(m)
+    C = ekf.coast_samples
+    assert C == 5
+    rows, var = [], []
+    for k in range(100):
+        est = ekf.predict_only(u)
+        rows.append(np.concatenate([est.x_hat, est.d_hat]))
+        var.append(est.covariance_diag)
+        assert est.held is (k + 1 > C) and est.gap_samples == k + 1
+        assert np.all(np.isfinite(est.covariance_diag))
+    var = np.array(var)[:, : 2 * m.nq]
+    uniform = (hi - lo)[: 2 * m.nq] ** 2 / 12.0
+    held = np.maximum(uniform, var[C - 1])
+    np.testing.assert_allclose(var[C:], np.broadcast_to(held, var[C:].shape), rtol=1e-12)
+    z = np.array(rows)
+    assert np.all(np.isfinite(z))
+    assert np.all(z >= lo - 1e-12) and np.all(z <= hi + 1e-12)
+    q, qd = z[:, sl["q"]], z[:, sl["qd"]]
+    np.testing.assert_array_equal(q[C:], np.broadcast_to(q[C - 1], q[C:].shape))
+    decay = math.exp(-problem.dt / COAST_S)
+    np.testing.assert_allclose(qd[C:], qd[C - 1 : -1] * decay, rtol=1e-12, atol=1e-15)
+    assert np.abs(qd[-1]).max() < 1e-6  # at rest after 1.9 s of hold
+    pushed = u > 0
+    a = z[:, sl["a"]][:, pushed]
+    assert np.all(np.diff(a, axis=0) >= -1e-12) and a[-1].min() > 0.9
+    unbounded = DisturbanceEKF(m, problem.dt, q_std=0.01, qd_std=0.1, substeps=ekf.substeps,
+                               coast_s=None)
+    unbounded.reset(x0, d0=hi[m.nx:])
+    for _ in range(100):
+        est = unbounded.predict_only(u)  # saturated, never held: bounded all the same
+        assert np.all(est.x_hat[sl["q"]] <= hi[sl["q"]] + 1e-12)
+        assert np.all(np.abs(est.x_hat[sl["qd"]]) <= hi[sl["qd"]] + 1e-12)
+
+
+def test_reentry_corrects_after_a_short_gap_and_reinitialises_after_a_held_one(k1):
+    """The first valid measurement after a gap is the re-entry event. After 2 samples
+    without data (inside the coast) it corrects the prediction as any sample does;
+    after 10 (the estimate held) q and qd are set from the measurement, their
+    covariance is the sensor's and uncorrelated with the rest, and d and a keep their
+    estimates. Unusable measurements count as gap samples; a measurement beyond the
+    bounds leaves the estimate at the bound."""
+    m = k1.model
+    plant = Plant.from_problem(k1, noise="nominal", seed=4, fatigue=False)
+    ekf = DisturbanceEKF.from_problem(k1)
+    u = _pattern(m, 0, k1.dt)
+    for _ in range(10):
+        plant.step(u)
+        est = ekf.update(u, plant.measure())
+        assert est.event is None and est.gap_samples == 0
+    for _ in range(2):
+        plant.step(u)
+        ekf.predict_only(u)
+    plant.step(u)
+    est = ekf.update(u, plant.measure())
+    assert est.corrected and est.event is Event.REENTRY and not est.reinitialised
+    assert est.gap_samples == 2 and np.isfinite(est.nis)
+    plant.step(u)
+    assert ekf.update(u, plant.measure()).event is None
+    nan = Measurement(plant.t, np.array([math.nan]), np.zeros(1))
+    for k in range(10):
+        plant.step(u)
+        est = ekf.update(u, nan) if k % 2 else ekf.predict_only(u)
+        assert not est.corrected and est.gap_samples == k + 1
+    d_before, a_before = ekf.d, ekf.x[m.slices()["a"]]
+    plant.step(u)
+    y = plant.measure()
+    est = ekf.update(u, y)
+    assert est.corrected and est.event is Event.REENTRY and est.reinitialised
+    assert est.gap_samples == 10
+    np.testing.assert_array_equal(est.x_hat[:2], np.concatenate([y.q, y.qd]))
+    P = ekf.P
+    np.testing.assert_array_equal(P[:2, :2], ekf.R)
+    assert np.all(P[:2, 2:] == 0.0) and np.all(P[2:, :2] == 0.0)
+    np.testing.assert_array_equal(est.d_hat, d_before)
+    # a followed the activation dynamics through the hold and this sample's prediction
+    assert np.abs(est.x_hat[m.slices()["a"]] - a_before).max() < 0.05
+    far = Measurement(plant.t, k1.q_max + math.radians(30.0), np.array([40.0]))
+    est = ekf.update(None, far)
+    assert est.x_hat[0] <= k1.q_max[0] + ROM_MARGIN_RAD + 1e-12
+    assert abs(est.x_hat[1]) <= speed_bounds(m)[0] + 1e-12

@@ -10,8 +10,13 @@ reflection) and the length the byte count of the transmitted payload (after stuf
 The fake answers as the device does: it sends Init (command 1) when started, ignores
 InitAck (2) and Watchdog (4), answers InitChannelListMode (30), StartChannelListMode (32)
 and StopChannelListMode (34) with their acks (31, 33, 35) carrying 0 (success), and can be
-told to NACK, to send a StimulationError (38), to fall silent or to vanish (close the
-master side of the pty).
+told to NACK, to send a StimulationError (38), to fall silent (and to answer again), to
+carry out a Stop but lose its ack, to vanish (close the master side of the pty), and to
+emulate the device's own watchdog (ScienceMode2 protocol v1.24: no valid packet for
+1200 ms and the device stops stimulating, resets its modes and sends Init again).
+
+It assumes the worst of an update after a Stop: it carries it out (starts stimulating
+again) rather than refusing it, so a test sees whether one was sent.
 """
 
 from __future__ import annotations
@@ -92,11 +97,20 @@ class FakeRehaStim2:
         duplicate_acks: acknowledge every update twice (a stale ack for the next read).
         report_error_after: after acknowledging this many updates, send an unsolicited
             StimulationError -1 (emergency switch).
+        drop_stop_acks: carry out every StopChannelListMode but never acknowledge it (the
+            answer is lost on the way).
+        watchdog_s: s, emulate the device's watchdog: once connected, no valid frame for
+            this long stops stimulation, resets the connection and sends Init again
+            (every 20 ms, until InitAck); None: no watchdog.
 
     Attributes:
         path: the pty path to open as the serial port.
         frames: every decoded frame from the PC, in order.
         received: every byte from the PC.
+        stimulating: whether the fake device would be delivering pulses now (an
+            acknowledged update started it; a Stop, a StimulationError or the watchdog
+            ended it).
+        watchdog_expiries: perf_counter s of every expiry of the emulated watchdog.
     """
 
     def __init__(
@@ -107,6 +121,8 @@ class FakeRehaStim2:
         send_init: bool = True,
         duplicate_acks: bool = False,
         report_error_after: int | None = None,
+        drop_stop_acks: bool = False,
+        watchdog_s: float | None = None,
     ) -> None:
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
@@ -115,6 +131,10 @@ class FakeRehaStim2:
         self.send_init = send_init
         self.duplicate_acks = duplicate_acks
         self.report_error_after = report_error_after
+        self.drop_stop_acks = drop_stop_acks
+        self.watchdog_s = watchdog_s
+        self.stimulating = False
+        self.watchdog_expiries: list[float] = []
         self.frames: list[Received] = []
         self.received = bytearray()
         self.updates_acked = 0
@@ -146,6 +166,16 @@ class FakeRehaStim2:
             time.sleep(0.005)
         return self.count(command) >= n
 
+    def first(self, command: int, after: float = float("-inf")) -> Received | None:
+        """The first frame of ``command`` received after perf_counter time ``after``."""
+        return next((f for f in list(self.frames) if f.command == command and f.t > after),
+                    None)
+
+    def resume(self) -> None:
+        """Answer again after falling silent (and no longer fall silent)."""
+        self.silent_after = None
+        self.silent = False
+
     def reply(self, packet_number: int, command: int, data: list[int]) -> None:
         if packet_number in SPECIAL:
             packet_number = 1
@@ -163,8 +193,10 @@ class FakeRehaStim2:
             elif self.nack_after is not None and n >= self.nack_after:
                 self.reply(f.packet_number, 33, [0xFE])  # -2: parameter error
             elif self.error_after is not None and n >= self.error_after:
+                self.stimulating = False
                 self.reply(f.packet_number, 38, [0xFE])  # -2: electrode error
             else:
+                self.stimulating = True
                 self.updates_acked += 1
                 self.reply(f.packet_number, 33, [0])
                 if self.duplicate_acks:
@@ -174,7 +206,9 @@ class FakeRehaStim2:
                 ):
                     self.reply(0, 38, [0xFF])  # -1: emergency switch, unsolicited
         elif f.command == 34:
-            self.reply(f.packet_number, 35, [0])
+            self.stimulating = False
+            if not self.drop_stop_acks:
+                self.reply(f.packet_number, 35, [0])
         elif f.command == 2:
             self.initialised = True
         elif f.command != 4:
@@ -183,7 +217,13 @@ class FakeRehaStim2:
     def _run(self) -> None:
         buf = bytearray()
         last_init = 0.0
+        last_valid = time.perf_counter()
         while not self._halt.is_set():
+            if (self.watchdog_s is not None and self.initialised
+                    and time.perf_counter() - last_valid > self.watchdog_s):
+                self.watchdog_expiries.append(time.perf_counter())
+                self.stimulating = False  # stops stimulation, resets every mode
+                self.initialised = False  # and sends Init again
             if self.send_init and not self.initialised and time.perf_counter() - last_init > 0.02:
                 try:  # until acknowledged (pyserial flushes the input when it opens the port)
                     os.write(self.master, encode(0, 1, [0x01]))  # Init, protocol version 1
@@ -214,6 +254,8 @@ class FakeRehaStim2:
                 del buf[: e + 1]
                 frame = decode(raw)
                 self.frames.append(frame)
+                if frame.checksum_ok:
+                    last_valid = frame.t
                 try:
                     self._handle(frame)
                 except OSError:

@@ -150,10 +150,15 @@ def test_injected_failure_after_n_sends_raises_and_stops(kind, needle):
         stim.send(cmd([0.2, 0.2]), t=0.06)
     assert len(stim.records) == 3
     assert len(stim.stop_times) == n_stops + 1  # the base stopped after the failure
+    # stopped means stopped: nothing is sent until a deliberate restart
+    with pytest.raises(DeviceError, match=r"stopped at t=0\.060 s"):
+        stim.send(cmd([0.2, 0.2]), t=0.08)
+    assert len(stim.records) == 3
     if kind == "disconnect":
         with pytest.raises(DeviceError, match="disconnected"):
-            stim.send(cmd([0.2, 0.2]), t=0.08)
-    else:  # a NACK or a timeout is one-off
+            stim.configure(CONFIG)
+    else:  # a NACK or a timeout is one-off: configure again restarts
+        stim.configure(CONFIG)
         stim.send(cmd([0.2, 0.2]), t=0.08)
         assert len(stim.records) == 4
 

@@ -150,9 +150,10 @@ def test_the_estimator_driven_by_the_delayed_input_follows_the_delayed_plant(k1)
     delay = 0.05
     m, _, samples = _open_loop(k1, delay)
     n, f = delay_split(delay, k1.dt)
+    # coast_s=None: predict all seven samples (by default a gap is held after 0.1 s).
     felt_ekf = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1,
-                              delay_fraction=f)
-    naive = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1)
+                              delay_fraction=f, coast_s=None)
+    naive = DisturbanceEKF(m, k1.dt, q_std=0.01, qd_std=0.1, substeps=1, coast_s=None)
     for e in (felt_ekf, naive):
         e.reset(samples[0])
     hist = [np.zeros(2)] * (n + 2)

@@ -77,7 +77,10 @@ def test_a_completed_session_on_the_fake_sends_one_update_per_step(k1, tmp_path)
         assert fake.wait_count(STOP, 1)
         cur, pw = _updates(fake)
     assert res.stop_reason is StopReason.COMPLETED and res.steps == 100
-    assert cur.shape[0] == 100
+    # One update per step: the 100 of the exercise, then the end's (the leg lowered to
+    # rest and released there).
+    assert res.lower_steps > 0
+    assert cur.shape[0] == 100 + res.lower_steps + res.ramp_steps
     _within_profile(k1, cur, pw)
     log = read_session_log(tmp_path / "s.jsonl")
     # What the log says was sent is what the device received (whole mA, rounded down).

@@ -22,6 +22,7 @@ from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.devices.base import DeviceError, SendResult, StimulatorConfig
 from emsmpc.io.session_log import read_session_log
 from emsmpc.runtime import (
+    EndPath,
     ReplaySource,
     Runner,
     RunnerSettings,
@@ -181,14 +182,18 @@ def test_60_s_k1_session_on_the_virtual_clock_tracks(k1, tmp_path):
                     electrodes=("knee_extensors", "knee_flexors"))
     res = runner.run()
     assert res.stop_reason is StopReason.COMPLETED
-    assert res.steps == 3000 and res.misses == 0 and len(stim.sent) == 3000
+    # 3000 steps of the exercise, then the end (60 s is 12 periods: the knee is at its
+    # 90 deg start, 10 deg above the rest pose, so it is lowered there and released).
+    assert res.steps == 3000 and res.misses == 0
+    assert len(stim.sent) == 3000 + res.lower_steps + res.ramp_steps
     assert stim.calls[:2] == ["open", "configure"] and stim.calls[-2:] == ["stop", "close"]
     assert stim.config.groups == k1.model.stimulated and stim.config.channels == (1, 2)
     # No drift: every deadline is exactly t0 + k dt as the clock computes it.
-    expected = 1000.0 + np.arange(3000) * k1.dt
-    assert np.array_equal(np.array(clock.sleeps), expected)
+    n = len(stim.sent)
+    expected = 1000.0 + np.arange(n) * k1.dt
+    assert np.array_equal(np.array(clock.sleeps[:n]), expected)
     log = read_session_log(tmp_path / "session.jsonl")
-    assert len(log.records) == 3000 and [r["k"] for r in log.records] == list(range(3000))
+    assert len(log.records) == n and [r["k"] for r in log.records] == list(range(n))
     assert log.end["stop_reason"] == "completed" and log.dropped_lines == 0
     # Tracking: the true plant knee against the reference, on the 50 Hz grid (measured
     # 0.53 deg; the offline-clock closed loop of the same controller: see closed_loop).
@@ -232,11 +237,13 @@ def test_device_error_stops(k1, tmp_path, gone):
     res, stim, _, _ = _run(k1, tmp_path, stimulator=RecordingStimulator(fail_at=20, gone=gone))
     assert res.stop_reason is StopReason.DEVICE_ERROR and "send 20 timed out" in res.message
     assert res.steps == 20
-    if gone:  # nothing more gets through: stop at once
-        assert len(stim.sent) == 20 and stim.calls[-2:] == ["stop", "close"]
-    else:
-        _assert_ramped(stim, 0.35)
-    assert _lines(tmp_path / "s.jsonl")[-1]["stop_reason"] == "device_error"
+    # A failed send is followed by the device's Stop: nothing more is sent, not even a
+    # ramp (an update after Stop could start the stimulation again).
+    assert len(stim.sent) == 20 and stim.calls[-2:] == ["stop", "close"]
+    assert "send" not in stim.calls[stim.calls.index("stop"):]
+    end = _lines(tmp_path / "s.jsonl")[-1]
+    assert end["stop_reason"] == "device_error" and end["end_path"] == "cut"
+    assert res.end_path is EndPath.CUT and res.ramp_steps == 0
 
 
 def _main_thread_only() -> None:
@@ -306,10 +313,13 @@ def test_replay_runs_out_and_stops(k1, tmp_path):
     _assert_ramped(stim, 0.35)
 
 
-def test_completed_session_has_no_ramp(k1, tmp_path):
+def test_completed_session_ramps_out_when_the_controller_cannot_lower(k1, tmp_path):
+    # The constant controller follows no reference: the planned end is the ramp.
     res, stim, _, _ = _run(k1, tmp_path, duration=1.0)
-    assert res.stop_reason is StopReason.COMPLETED and res.steps == 50 and res.ramp_steps == 0
-    assert len(stim.sent) == 50 and stim.calls[-2:] == ["stop", "close"]
+    assert res.stop_reason is StopReason.COMPLETED and res.steps == 50
+    assert res.end_path is EndPath.RAMP and "retarget" in res.end_note
+    assert res.ramp_steps == 4 and len(stim.sent) == 54
+    _assert_ramped(stim, 0.35)
 
 
 def test_startup_refuses_mismatched_electrodes(k1, tmp_path):
