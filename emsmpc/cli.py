@@ -387,6 +387,23 @@ def _progress_printer(problem, every_s: float = 1.0):
     return progress
 
 
+def _loop_delays(case, delay: float | None = None, latency: float | str = 0.0,
+                 controller_delay: float | None = None) -> tuple[float, float]:
+    """(plant_delay_s, controller_delay_s), s: the one description of the delays that
+    ``simulate`` and ``run --source sim`` both build their plant and their controller
+    from. The plant's is ``delay`` (--delay), default the noise case's (0 s nominal,
+    0.025 s imu); the controller compensates ``controller_delay`` (--controller-delay),
+    default the plant's delay plus a fixed compute ``latency`` (a "measured" latency is
+    not known in advance and adds nothing)."""
+    from emsmpc.ocp.problems import check_delay
+
+    plant = case.delay_s if delay is None else check_delay(delay, "--delay")
+    if controller_delay is not None:
+        return plant, check_delay(controller_delay, "--controller-delay")
+    extra = latency if isinstance(latency, float) else 0.0
+    return plant, check_delay(plant + extra, "--delay + --latency")
+
+
 def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     """Build the problem and controller, run the closed loop, write files and plots,
     print the summary and the paths. Exit code 0 when the run's verdict is "ok", 1 when
@@ -395,7 +412,7 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
 
     from emsmpc.io.closed_loop_files import trace_summary_text, write_trace
     from emsmpc.io.closed_loop_plots import plot_trace
-    from emsmpc.ocp.problems import check_delay, samples_for
+    from emsmpc.ocp.problems import samples_for
     from emsmpc.sim.closed_loop import closed_loop
     from emsmpc.sim.scenario import (
         MAX_DURATION_S,
@@ -415,15 +432,9 @@ def _run_closed_loop(args: argparse.Namespace, out: Path, command: str) -> int:
     # The noise case is the test's: the plant's sensor and delay; the controller's
     # estimator assumes the same sensor noise (through IMUs: what the IK gives).
     sensing = getattr(args, "sensing", "joint")
-    plant_delay = case.delay_s if getattr(args, "delay", None) is None else check_delay(
-        args.delay, "--delay")
     latency = _latency_option(getattr(args, "latency", "0"))
-    # The controller compensates what it is told, by default the plant's delay plus a
-    # fixed compute latency (a measured latency is not known in advance).
-    ctrl_delay = getattr(args, "controller_delay", None)
-    ctrl_delay = (check_delay(ctrl_delay, "--controller-delay") if ctrl_delay is not None
-                  else check_delay(plant_delay + (latency if isinstance(latency, float)
-                                                  else 0.0), "--delay + --latency"))
+    plant_delay, ctrl_delay = _loop_delays(case, getattr(args, "delay", None), latency,
+                                           getattr(args, "controller_delay", None))
     volitional = tuple(_volitional_option(v) for v in getattr(args, "volitional", None) or ())
     settings = ClosedLoopSettings(duration=duration, noise=case, sensing=sensing,
                                   plant_delay_s=plant_delay, compute_latency=latency,
@@ -591,6 +602,15 @@ def _session_source(tokens: Sequence[str], problem, settings, seed: int,
                       f"{' '.join(tokens)!r}")
 
 
+def _source_delay(source) -> float | None:
+    """s, the stimulation-to-torque delay of a simulated plant source (None for a
+    source without a plant: a replay or a stream)."""
+    plant = getattr(source, "plant", None)
+    if plant is None:
+        return None
+    return float(plant.delay_steps * plant.output_dt)
+
+
 def _int_or_text(text: str):
     try:
         return int(text)
@@ -713,8 +733,12 @@ def _run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {str(out)!r} is not a writable directory: {exc}") from None
-    source = _session_source(args.source, problem, ClosedLoopSettings(noise=case), args.seed,
-                             args.subject, args.calibration)
+    # The plant of --source sim and the controller's compensation come from the same
+    # description as simulate's (_loop_delays), so the two cannot differ.
+    plant_delay, ctrl_delay = _loop_delays(case)
+    source = _session_source(args.source, problem,
+                             ClosedLoopSettings(noise=case, plant_delay_s=plant_delay),
+                             args.seed, args.subject, args.calibration)
     stimulator = _stimulator(args.device, args.port, problem.model.device, args.guardian,
                              out / "guardian.jsonl")
     quiet = args.quiet
@@ -722,7 +746,7 @@ def _run(args: argparse.Namespace) -> int:
         print(problem.description)
         print(f"building the {args.controller} controller ...", flush=True)
     controller = _build_controller(problem, args.controller, args.qp, None,
-                                   (case.q_std, case.qd_std), c_step=args.c_step)
+                                   (case.q_std, case.qd_std), ctrl_delay, c_step=args.c_step)
     clock = VirtualClock() if args.virtual_clock else MonotonicClock()
     log_path = out / LOG_NAME
     progress = None if quiet else ProgressPrinter(problem.model.free_joints,
@@ -731,7 +755,9 @@ def _run(args: argparse.Namespace) -> int:
     runner = Runner(problem, controller, stimulator, source, clock, log_path, settings,
                     electrodes=electrodes, channels=channels, progress=progress,
                     meta={"subject_file": args.subject, "exercise_file": args.exercise,
-                          "virtual_clock": bool(args.virtual_clock)})
+                          "virtual_clock": bool(args.virtual_clock),
+                          "controller_info": dict(getattr(controller, "info", {})),
+                          "plant_delay_s": _source_delay(source)})
     if not quiet:
         print(f"running {duration:g} s: source {source.name}, device {stimulator.name}, "
               f"{'virtual' if args.virtual_clock else 'real-time'} clock; log {log_path}; "
@@ -1288,7 +1314,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--c-step", action="store_true",
                    help="rti: the QP linearised, condensed and solved by the compiled C step")
     r.add_argument("--noise", default="nominal", choices=["nominal", "imu"],
-                   help="--source sim: the sensor case of the plant (default: %(default)s)")
+                   help="--source sim: the sensor case of the plant and its delay (imu: "
+                   "25 ms), which the controller compensates as simulate's does "
+                   "(default: %(default)s)")
     r.add_argument("--seed", type=int, default=0, metavar="N",
                    help="--source sim: seed of the sensor noise (default: %(default)s)")
     r.add_argument("--duration", type=float, default=60.0, metavar="S",

@@ -148,6 +148,13 @@ ROM_MARGIN_RAD = math.radians(10.0)
 #: the open-loop estimate had moved 1.5 deg after 0.1 s and 27 deg after 0.2 s.
 COAST_S = 0.1
 
+#: s, how long a volitional activation told to the filter (:meth:`DisturbanceEKF.
+#: set_volitional`) stays in the prediction when no newer one arrives: measurements
+#: without ``volitional`` (an EMG path that stopped, a dropped sample) do not keep the
+#: last value forever; after this many seconds of predictions it is cleared to 0 (the
+#: model's assumption without EMG). 0.1 s = 5 samples at 50 Hz, the coast of a gap.
+VOLITIONAL_HOLD_S = 0.1
+
 
 def speed_bounds(model: LegModel) -> np.ndarray:
     """(nq,) rad/s, the largest |qd| the estimate may take per free joint: the fastest
@@ -263,6 +270,9 @@ class DisturbanceEKF:
         rom_margin_rad: rad, >= 0, how far beyond the RoM the estimate may go.
         coast_s: s, > 0, how long a gap is predicted with the model before the estimate
             is held (module docstring); None: never held (pure prediction).
+        volitional_hold_s: s, > 0, how long a volitional activation stays in the
+            prediction without a newer one (:data:`VOLITIONAL_HOLD_S`); None: until the
+            next :meth:`set_volitional` or :meth:`reset`.
 
     Attributes:
         transition: Function ``(z, U, s) -> (z_next, A)`` ("exact") or
@@ -296,6 +306,7 @@ class DisturbanceEKF:
         q_max: np.ndarray | None = None,
         rom_margin_rad: float = ROM_MARGIN_RAD,
         coast_s: float | None = COAST_S,
+        volitional_hold_s: float | None = VOLITIONAL_HOLD_S,
     ) -> None:
         t0 = time.perf_counter()
         self.variable_delay = bool(variable_delay)
@@ -355,6 +366,12 @@ class DisturbanceEKF:
             self.coast_samples = math.ceil(coast_s / self.dt - 1e-9)
             self._hold_decay = math.exp(-self.dt / coast_s)
         self._gap = 0
+        if volitional_hold_s is None:
+            self.volitional_hold_samples: int | None = None
+        else:
+            hold = positive(volitional_hold_s, "volitional_hold_s", "s")
+            self.volitional_hold_samples = max(1, math.ceil(hold / self.dt - 1e-9))
+        self._vol_age = 0
         self.transition = self._build_transition()
         self.transition_status = "vm"
         self._call = BufferedFunction(self.transition)
@@ -490,7 +507,8 @@ class DisturbanceEKF:
     ) -> None:
         """Start from x0 (nx,), d0 (nq,) N m (default 0) and P0 ((nz, nz) or its (nz,)
         diagonal; default from the sensor stds, 0.05 on a and fit and
-        initial_disturbance_std on d)."""
+        initial_disturbance_std on d). The initial state is the constructor's in every
+        other respect: no volitional activation (a_vol = 0), no gap."""
         x0 = np.asarray(x0, dtype=float).ravel()
         if x0.shape != (self.nx,) or not np.all(np.isfinite(x0)):
             raise ConfigError(
@@ -513,6 +531,8 @@ class DisturbanceEKF:
         self._z = np.clip(np.concatenate([x0, d]), self._z_min, self._z_max)
         self._P = P
         self._gap = 0
+        self._a_vol = np.zeros(self.model.n_stim)
+        self._vol_age = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -538,7 +558,10 @@ class DisturbanceEKF:
     def set_volitional(self, a_vol: np.ndarray | None) -> None:
         """The person's own activation per stimulated group (n_stim,), e.g. from EMG,
         added to the stimulated one from the next prediction on; None or NaN entries:
-        0 (no volitional activity assumed). Values are clipped to [0, 1]."""
+        0 (no volitional activity assumed). Values are clipped to [0, 1]. Without a newer
+        value it is used for :attr:`volitional_hold_samples` predictions, then cleared
+        to 0 (:data:`VOLITIONAL_HOLD_S`)."""
+        self._vol_age = 0
         if a_vol is None:
             self._a_vol = np.zeros(self.model.n_stim)
             return
@@ -572,6 +595,7 @@ class DisturbanceEKF:
         t0 = time.perf_counter()
         held = self._holds_next()
         message = self._predict(u_applied, delay_fraction, hold=held)
+        self._age_volitional()
         self._gap += 1
         return self._result(False, "predict_only", t0, message=message, held=held)
 
@@ -592,6 +616,8 @@ class DisturbanceEKF:
         held = u_applied is not None and self._holds_next()
         message = "" if u_applied is None else self._predict(u_applied, delay_fraction,
                                                              hold=held)
+        if u_applied is not None:
+            self._age_volitional()
         t_meas = float(getattr(measurement, "t", math.nan))
         y = self._measurement_vector(measurement)
         if y is None:
@@ -713,6 +739,14 @@ class DisturbanceEKF:
         self._P = 0.5 * (P_next + P_next.T)
         return message
 
+    def _age_volitional(self) -> None:
+        """One prediction used the volitional activation: clear it once it has been
+        used for :attr:`volitional_hold_samples` predictions without a newer one."""
+        self._vol_age += 1
+        n = self.volitional_hold_samples
+        if n is not None and self._vol_age >= n and np.any(self._a_vol):
+            self._a_vol = np.zeros(self.model.n_stim)
+
     def _known(self) -> np.ndarray:
         """[dstrength, a_vol]: the transition's parameter input s."""
         return np.concatenate([self._dstrength, self._a_vol])
@@ -730,7 +764,10 @@ class DisturbanceEKF:
         ev = getattr(measurement, "evoked", None)
         if ev is None:
             return None
-        ev = np.asarray(ev, dtype=float).ravel()
+        try:
+            ev = np.asarray(ev, dtype=float).ravel()
+        except (TypeError, ValueError):  # not numbers: no evoked rows
+            return None
         if ev.shape != (self.model.n_stim,):
             return None
         idx = np.flatnonzero(np.isfinite(ev))

@@ -327,7 +327,19 @@ class RecedingHorizonController:
     # -- the loop ------------------------------------------------------------------------
 
     def reset(self, x0: np.ndarray) -> None:
-        """Restart from x0 (model.nx,): estimator, warm starts, fallback plan, last u."""
+        """Restart from x0 (model.nx,), to the state a freshly built controller has:
+
+        - the estimator at x0 with its default covariance, d = 0, no volitional
+          activation, no gap (:meth:`DisturbanceEKF.reset`);
+        - u_last = 0, the sent-command history all zeros, no shifted plan, the comfort
+          holds off, the compensated delay the configured ``delay_s`` (the online delay
+          estimator restarted), the problem's exercise as reference (no retarget);
+        - the optimiser's warm start and first plan prepared again at x0.
+
+        It never raises on a failing first plan: the controller then starts cold (its
+        first steps fall back and say so), and :attr:`last_reset_error` says why (None
+        when the first plan was prepared). x0 of the wrong shape or not finite is a
+        ConfigError (the estimator's)."""
         m = self.problem.model
         self.estimator.reset(np.asarray(x0, float))
         self.u_last = np.zeros(m.nu)
@@ -342,11 +354,19 @@ class RecedingHorizonController:
         self._sent: deque[np.ndarray] = deque([np.zeros(m.nu)] * keep, maxlen=keep)
         self._fallback: np.ndarray | None = None  # remaining shifted plan (k, nu)
         self._retarget = None
+        #: Why the last :meth:`reset` could not prepare the first plan (the exception's
+        #: type and first line), or None; the first step's message repeats it.
+        self.last_reset_error: str | None = None
+        self._cold_note: str | None = None
         self._reset_solver()
         try:
             self._initialise(np.clip(np.asarray(x0, float), self._x_lo, self._x_hi))
-        except Exception:  # no initial plan: the first steps fall back and say so
+        except Exception as exc:  # no initial plan: the first steps fall back and say so
             self._reset_solver()
+            first = (str(exc).splitlines() or [""])[0]
+            self.last_reset_error = f"{type(exc).__name__}: {first}"
+            self._cold_note = ("first plan from a cold start: the initial plan failed at "
+                               f"reset ({self.last_reset_error})")
 
     def _initialise(self, x0: np.ndarray) -> None:
         """Prepare the first plan before the loop starts (no deadline applies here)."""
@@ -432,24 +452,72 @@ class RecedingHorizonController:
         return 0.0
 
     def step(self, t: float, measurement: Measurement) -> Command:
-        """The command for time t (s); never raises (a failure is a Command's status)."""
+        """The command for time t (s); never raises (a failure is a Command's status).
+
+        A measurement whose q, qd or t cannot be read (None, not numbers, q or qd of the
+        wrong size) is a rejected measurement: FALLBACK_RAMP with INVALID_MEASUREMENT,
+        the message naming the field. A non-numeric or wrongly sized ``volitional`` or
+        ``evoked`` (EMG) is ignored and named in the message, the joint measurement
+        used (the last volitional value stays, for at most the estimator's
+        ``volitional_hold_samples``). Any other exception inside the step ramps down as
+        a rejected measurement, its type and message in the Command's message."""
         t_in = time.perf_counter()
-        cmd = self._step(t, measurement)
+        try:
+            cmd = self._checked_step(t, measurement)
+        except Exception as exc:  # the promise: no exception out of the loop
+            first = (str(exc).splitlines() or [""])[0]
+            cmd = self._rejected(f"step failed ({type(exc).__name__}: {first})",
+                                 FallbackReason.INVALID_MEASUREMENT, measurement,
+                                 predict=False)
+        if self._cold_note is not None:
+            note, self._cold_note = self._cold_note, None
+            cmd = dataclasses.replace(cmd, message=f"{note}; {cmd.message}"
+                                      if cmd.message else note)
         return dataclasses.replace(cmd, latency_s=time.perf_counter() - t_in)
+
+    def _checked_step(self, t: float, measurement: Measurement) -> Command:
+        """:meth:`_step` after the inputs it reads were checked to be readable."""
+        nq, ns = self.problem.model.nq, self.response.n_stim
+        bad = _malformed(measurement, (("q", nq), ("qd", nq)), optional=False)
+        if bad is None:
+            try:
+                float(getattr(measurement, "t", math.nan))
+            except (TypeError, ValueError):
+                bad = "t not a number"
+        if bad is not None:
+            return self._rejected(f"measurement rejected: invalid_measurement ({bad})",
+                                  FallbackReason.INVALID_MEASUREMENT, measurement)
+        cmd = self._step(float(t), measurement)
+        note = _malformed(measurement, (("volitional", ns), ("evoked", ns)), optional=True)
+        if note is None:
+            return cmd
+        note = f"{note}: ignored"
+        return dataclasses.replace(cmd, message=f"{cmd.message}; {note}" if cmd.message
+                                   else note)
+
+    def _rejected(self, message: str, reason: FallbackReason, measurement: Measurement,
+                  predict: bool = True) -> Command:
+        """The Command of a sample whose measurement is not used: the estimate predicted
+        (``predict``), the shifted plan and the warm start moved on one sample, the
+        output ramped down."""
+        if predict:
+            fraction = delay_split(self.delay_estimate_s, self.problem.dt)[1]
+            self._estimate_delay(None)
+            est = self.estimator.predict_only(self.felt(), fraction)
+            if est.held:
+                message += f"; estimate held ({est.gap_samples} samples without data)"
+        self._skip_sample()
+        u, _ = self._next_fallback(use_plan=False)
+        return self._finish(u, Status.FALLBACK_RAMP, reason, 0.0, message, measurement)
 
     def _step(self, t: float, measurement: Measurement) -> Command:
         reason = self.safety.check_measurement(measurement, t)
         fraction = delay_split(self.delay_estimate_s, self.problem.dt)[1]
         if reason is not None:
-            self._estimate_delay(None)
-            est = self.estimator.predict_only(self.felt(), fraction)
-            # The sample passes: the shifted plan and the warm start move on with it.
-            self._skip_sample()
-            u, _ = self._next_fallback(use_plan=False)
-            message = f"measurement rejected: {reason.value}"
-            if est.held:
-                message += f"; estimate held ({est.gap_samples} samples without data)"
-            return self._finish(u, Status.FALLBACK_RAMP, reason, 0.0, message, measurement)
+            # The sample passes: the estimate is predicted, the shifted plan and the
+            # warm start move on with it.
+            return self._rejected(f"measurement rejected: {reason.value}", reason,
+                                  measurement)
         x_prev, p_prev = self.estimator.x, self.estimator.p
         self._take_volitional(measurement)
         est = self.estimator.update(self.felt(), measurement, fraction)
@@ -521,7 +589,10 @@ class RecedingHorizonController:
         v = getattr(measurement, "volitional", None)
         if v is None:
             return
-        v = np.asarray(v, dtype=float).ravel()
+        try:
+            v = np.asarray(v, dtype=float).ravel()
+        except (TypeError, ValueError):
+            return
         if v.shape == (self.response.n_stim,):
             self.estimator.set_volitional(v)
 
@@ -568,7 +639,7 @@ class RecedingHorizonController:
             u_request = self.comfort.apply(u_request)
         if reason not in (FallbackReason.INVALID_MEASUREMENT, FallbackReason.STALE_MEASUREMENT):
             # A rejected measurement already ramps everything down; its q is not trusted.
-            u_request, stopped = self.safety.rom_guard(np.asarray(measurement.q, float),
+            u_request, stopped = self.safety.rom_guard(getattr(measurement, "q", None),
                                                        u_request)
             if np.any(stopped) and status is Status.OK:
                 status, reason = Status.STOPPED, FallbackReason.ROM_EXCEEDED
@@ -581,6 +652,26 @@ class RecedingHorizonController:
                      "feedback_time_s": plan.feedback_time_s}
         return self.safety.command(u, status, reason, solve_time_s=solve_time,
                                    message=message, limited=limited | stopped, **extra)
+
+
+def _malformed(measurement: object, fields: tuple[tuple[str, int], ...],
+               optional: bool) -> str | None:
+    """What cannot be read in a measurement's ``fields`` ((name, size) pairs), as a
+    short text naming the field, or None: each must be ``size`` numbers (None allowed
+    when ``optional``). NaN and inf are readable: the safety layer judges values."""
+    for name, n in fields:
+        value = getattr(measurement, name, None)
+        if value is None:
+            if optional:
+                continue
+            return f"{name} missing"
+        try:
+            v = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            return f"{name} not numbers"
+        if v.size != n:
+            return f"{name} has {v.size} entries, expected {n}"
+    return None
 
 
 def _announce(cmd: Command, est: EstimateResult) -> Command:

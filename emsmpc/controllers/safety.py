@@ -344,6 +344,27 @@ class SafetyLayer:
         self.u_cap = np.where(self.has_electrode, np.minimum(u_max, self.device_cap), 0.0)
         self._ceiling = self.u_cap.copy()
 
+    @classmethod
+    def for_problem(
+        cls,
+        problem: Any,
+        limits: SafetyLimits | None = None,
+        electrodes: Sequence[str] | None = None,
+    ) -> SafetyLayer:
+        """The safety layer of a problem: its stimulated groups, its model's device
+        profile (``problem.model.device``), its range of motion (q_min, q_max: (nq,) rad)
+        and free joints. The one place that builds a problem's layer.
+
+        Args:
+            problem: an :class:`~emsmpc.ocp.problems.Problem` (anything with ``model``,
+                ``q_min`` and ``q_max``).
+            limits: the :class:`SafetyLimits`; None: ``SafetyLimits()``.
+            electrodes: the groups that carry electrodes; None: every stimulated group.
+        """
+        m = problem.model
+        return cls(SafetyLimits() if limits is None else limits, m.stimulated, m.device,
+                   problem.q_min, problem.q_max, m.free_joints, electrodes)
+
     def set_ceiling(self, u_ceiling: Any | None) -> None:
         """A ceiling on u per channel ((nu,) or a scalar, in [0, 1]) on top of u_cap, for
         as long as it is set: it can only lower what leaves (the release at the end of

@@ -43,6 +43,7 @@ import numpy as np
 
 from emsmpc.controllers.nmpc import NmpcController
 from emsmpc.controllers.rti import RtiController
+from emsmpc.embedded.limiter import limit_expr
 from emsmpc.errors import ConfigError
 from emsmpc.models.leg import RECRUITMENT_ZERO, Recruitment
 from emsmpc.ocp.qp.sqp import GaussNewtonSqp
@@ -204,11 +205,7 @@ class StepFunctions:
         else:
             on_next, idle_next = on, idle
 
-        def static(v: ca.MX) -> ca.MX:
-            """The safety layer's static limit: non-finite -> 0 (inf - inf is NaN), [0, cap]."""
-            return ca.fmin(ca.fmax(ca.if_else(v - v == 0, v, 0.0), 0.0), cap)
-
-        out = ca.fmin(static(stim), static(prev) + du_max)
+        out = limit_expr(stim, prev, cap, du_max)  # the safety layer's limiter
         output = ca.Function("emsmpc_output", [r, prev, on, idle], [out, on_next, idle_next],
                              ["r", "u_prev", "on", "idle"], ["u", "on_next", "idle_next"])
         return output, ca.Function("emsmpc_drive", [u], [drive], ["u"], ["r"])

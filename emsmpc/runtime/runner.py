@@ -7,14 +7,24 @@ every exit path.
 
 Start-up check, before any current flows (a failure is a :class:`StartupError`, and
 nothing is sent): the stimulator's groups are the controller's (and, when given, the
-subject's electrodes are exactly those groups), one distinct channel each; the source
-gives a valid reading within ``startup_timeout_s``; the stimulator opens and accepts the
-configuration (last, just before the loop: the controller's reset runs before it).
+subject's electrodes are exactly those groups), one distinct channel each; the
+stimulator's profile and limits equal the safety layer's, and the ages and frequency
+are consistent (:mod:`emsmpc.runtime.startup`); the source gives a valid reading within
+``startup_timeout_s``; the controller is reset from that reading
+(:meth:`Runner.start_state`, not the problem's x0); the stimulator opens and accepts
+the configuration (last, just before the loop).
+
+One safety layer (:attr:`Runner.safety`: the controller's own, else
+:meth:`SafetyLayer.for_problem`) limits every command sent, in every phase
+(:func:`emsmpc.runtime.guard.limit_command`: RoM guard on the measured q, the rate limit
+against what was last sent, the bounds and charge, the device units); a step whose u it
+changed is logged with ``runner_limited``.
 
 Step k runs at the deadline t_k = t0 + k dt of the clock (sleeping *until* it, so a
 late step does not shift the later ones): read the source; stop if its newest fresh
 reading is older than ``max_sensor_age_s``; ``controller.step(k dt, measurement)``;
-``stimulator.send``; ``source.apply`` (the simulated plant feels what was sent);
+the safety layer; ``stimulator.send``; ``source.apply`` (the simulated plant feels what
+was sent);
 ``controller.prepare((k+1) dt)`` if the controller has one; one log record. A step is
 *late* (a deadline miss) when its command went out more than ``budget_s`` after t_k;
 ``max_consecutive_misses`` late steps in a row stop the session.
@@ -36,12 +46,15 @@ Stopping (:class:`StopReason`) and the way out (:class:`EndPath`):
 - a :class:`~emsmpc.devices.base.DeviceError` **cuts**: the backend has sent Stop and
   refuses every later update (stopped means stopped), so nothing more is sent.
 
-``stimulator.stop()`` and ``close()`` always run. The reason, the path, its duration and
+``stimulator.stop()`` and ``close()`` always run; what they raise is logged (a warning
+and the end record's ``stop_errors``), as are the ramp's failed reads (``errors``). The
+reason, the path, its duration and
 the peak joint speed during it are in the result and the log's last line.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import signal
 import threading
@@ -58,20 +71,19 @@ import numpy as np
 from emsmpc.controllers.base import Command, Controller, Status
 from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
 from emsmpc.devices.base import DeviceError, SendResult, Stimulator, StimulatorConfig
-from emsmpc.errors import ConfigError, EmsmpcError
+from emsmpc.errors import ConfigError
 from emsmpc.models.chain import HIP_CONVENTION
 from emsmpc.ocp.problems import Problem, samples_for
 from emsmpc.ocp.references import rest_move
 from emsmpc.ocp.rest import rest_pose
 from emsmpc.runtime.clock import Clock
+from emsmpc.runtime.guard import limit_command
 from emsmpc.runtime.session_log import LOG_FORMAT, LOG_VERSION, SessionLogWriter
 from emsmpc.runtime.sources import Source
+from emsmpc.runtime.startup import StartupError, check_device, check_timing
 from emsmpc.sensing.measurement import Measurement
 
-
-class StartupError(EmsmpcError):
-    """The start-up check refused the session; no current flowed. The message names
-    what did not match or answer."""
+_log = logging.getLogger(__name__)
 
 
 class StopReason(str, Enum):
@@ -125,6 +137,9 @@ class RunnerSettings:
         rest_tolerance_rad: rad, > 0, a leg this close to the rest pose on every joint
             (and slower than ``rest_speed_rad_s``) is at rest: no lowering needed.
         rest_speed_rad_s: rad/s, > 0.
+        min_pulses_per_update: > 0, the start-up check refuses a stimulation frequency
+            with fewer pulses than this per sample (frequency_hz * dt); 0.5 admits the
+            default 30 Hz profile at 50 Hz updates (0.6 pulses per sample).
     """
 
     duration_s: float = 60.0
@@ -139,10 +154,11 @@ class RunnerSettings:
     release_s: float = 2.0
     rest_tolerance_rad: float = math.radians(3.0)
     rest_speed_rad_s: float = 0.1
+    min_pulses_per_update: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("lower_peak_speed_rad_s", "lower_min_s", "release_s", "rest_tolerance_rad",
-                     "rest_speed_rad_s"):
+                     "rest_speed_rad_s", "min_pulses_per_update"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"runner setting {name} must be a number > 0, got {v!r}")
@@ -237,6 +253,10 @@ class Runner:
         progress: called with every step's log record (dict), e.g. a
             :class:`~emsmpc.runtime.progress.ProgressPrinter`.
         meta: extra header entries for the log.
+        limits: the :class:`~emsmpc.controllers.safety.SafetyLimits` of the runner's
+            own safety layer (:meth:`SafetyLayer.for_problem`) when the controller has
+            none; with a controller's ``safety``, None or equal to its limits (else a
+            ConfigError).
     """
 
     def __init__(
@@ -253,6 +273,7 @@ class Runner:
         channels: Sequence[int] | None = None,
         progress: Callable[[dict[str, Any]], None] | None = None,
         meta: dict[str, Any] | None = None,
+        limits: SafetyLimits | None = None,
     ) -> None:
         self.problem, self.controller, self.stimulator = problem, controller, stimulator
         self.source, self.clock = source, clock
@@ -263,16 +284,21 @@ class Runner:
         self.budget_s = self.settings.budget_s or self.dt
         m = problem.model
         self.groups = tuple(m.stimulated)
-        self.safety: SafetyLayer = getattr(controller, "safety", None) or SafetyLayer(
-            SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
-            m.free_joints)
+        #: The one safety layer every command sent goes through: the controller's own
+        #: (the same object, so a limited command passes unchanged), else the problem's.
+        own = getattr(controller, "safety", None)
+        if own is not None and limits is not None and own.limits != limits:
+            raise ConfigError(f"Runner limits {limits!r} differ from the controller's safety "
+                              f"limits {own.limits!r}: give one (the controller's layer is "
+                              f"the session's)")
+        self.safety: SafetyLayer = own or SafetyLayer.for_problem(problem, limits)
         self.electrodes = None if electrodes is None else tuple(electrodes)
         self.channels = tuple(range(1, len(self.groups) + 1)) if channels is None else tuple(
             int(c) for c in channels)
         self.config = StimulatorConfig(groups=tuple(self.safety.group_names),
                                        channels=self.channels,
-                                       frequency_hz=float(m.device.frequency_hz),
-                                       mode=m.device.mode)
+                                       frequency_hz=float(self.safety.device.frequency_hz),
+                                       mode=self.safety.device.mode)
         self.progress = progress
         self.meta = dict(meta or {})
         #: (nq,) rad, the rest pose a planned end lowers the leg to: where the leg stays
@@ -282,6 +308,7 @@ class Runner:
         self._request: tuple[StopReason, str] | None = None
         self._reference: tuple[Any, float] = (problem.reference, 0.0)
         self._phase = "idle"
+        self._device_check = ""
 
     # ------------------------------------------------------------------ start-up
 
@@ -310,6 +337,9 @@ class Runner:
         without a frame (its watchdog), so nothing slow (the controller's reset, waiting
         for the sensor) may run between the configuration and the loop."""
         self.check_groups()
+        self._device_check = check_device(self.stimulator, self.safety)
+        check_timing(self.safety, self.settings.max_sensor_age_s, self.dt,
+                     self.config.frequency_hz, self.settings.min_pulses_per_update)
         t_give_up = self.clock.now() + self.settings.startup_timeout_s
         while True:
             meas = self.source.read(0.0)
@@ -324,6 +354,7 @@ class Runner:
                 raise StartupError(f"the source {self.source.name!r} gave no valid reading "
                                    f"within {self.settings.startup_timeout_s:g} s: {why}")
             self.clock.sleep_until(self.clock.now() + min(self.dt, 0.01))
+        self.controller.reset(self.start_state(meas))
         try:
             self.stimulator.open()
             self.stimulator.configure(self.config)
@@ -331,6 +362,14 @@ class Runner:
             raise StartupError(f"the stimulator {self.stimulator.name!r} did not answer or "
                                f"refused the configuration: {exc}") from None
         return meas
+
+    def start_state(self, meas: Measurement) -> np.ndarray:
+        """(nx,) the state a session starts from: q (clipped into [q_min, q_max]) and qd
+        of the checked start-up reading, activations 0, fitness 1
+        (``problem.model.state``)."""
+        p = self.problem
+        q = np.clip(np.asarray(meas.q, dtype=float), p.q_min, p.q_max)
+        return p.model.state(q=q, qd=np.asarray(meas.qd, dtype=float))
 
     # ------------------------------------------------------------------- signals
 
@@ -376,7 +415,8 @@ class Runner:
             "device": asdict(m.device), "channels": list(self.channels),
             "frequency_hz": self.config.frequency_hz, "source": self.source.name,
             "stimulator": self.stimulator.name, "budget_s": self.budget_s,
-            "max_sensor_age_s": self.settings.max_sensor_age_s, "steps_planned": self.K,
+            "max_sensor_age_s": self.settings.max_sensor_age_s,
+            "max_age_s": self.safety.limits.max_age_s, "steps_planned": self.K,
             "wall_start": t0_wall, **self.meta,
         }
 
@@ -436,13 +476,12 @@ class Runner:
         log = SessionLogWriter(self.log_path)
         try:
             log.write(self._header(time.time()))
-            self.controller.reset(self.problem.x0)
             try:
                 self._startup()
             except StartupError as exc:
+                errors = self._safe_stop()
                 log.write({"type": "end", "stop_reason": "startup_failed",
-                           "message": str(exc), "steps": 0})
-                self._safe_stop()
+                           "message": str(exc), "steps": 0, "stop_errors": errors})
                 raise
             saved = self._install()
             try:
@@ -453,12 +492,17 @@ class Runner:
         finally:
             log.close()
 
-    def _safe_stop(self) -> None:
-        for call in (self.stimulator.stop, self.stimulator.close):
+    def _safe_stop(self) -> list[str]:
+        """Stop, then close the stimulator, whatever either raises; returns the errors
+        ("stop: ...", "close: ..."), each also logged as a warning."""
+        errors = []
+        for what, call in (("stop", self.stimulator.stop), ("close", self.stimulator.close)):
             try:
                 call()
-            except Exception:
-                pass
+            except Exception as exc:
+                errors.append(f"{what}: {exc!r}")
+                _log.warning("stimulator %s %s raised %r", self.stimulator.name, what, exc)
+        return errors
 
     def _control_step(self, log: SessionLogWriter, t0: float, k: int, phase: str,
                       tally: _Tally, prepare_next: bool) -> None:
@@ -482,11 +526,22 @@ class Runner:
                              f"{self.source.name}: {what} (max "
                              f"{self.settings.max_sensor_age_s:g} s) at t = {ts:.2f} s")
         try:
-            cmd = self.controller.step(ts, meas)
+            asked = self.controller.step(ts, meas)
+            if not isinstance(asked, Command):
+                raise TypeError(f"step() returned a {type(asked).__name__}, not a Command")
         except Exception as exc:
             raise _StopError(StopReason.CONTROLLER_ERROR,
                              f"controller raised at t = {ts:.2f} s: {exc!r}\n"
                              + traceback.format_exc(limit=3)) from None
+        # The RoM guard trusts a valid reading only, as the controllers do: an invalid
+        # one (NaN, implausible) already ramps the output down, and guarding on it would
+        # cut the current at once instead.
+        try:
+            valid = self.safety.measurement_problem(meas, float(meas.t)) is None
+        except (AttributeError, TypeError, ValueError):
+            valid = False
+        cmd, runner_limited = limit_command(self.safety, asked, meas.q if valid else None,
+                                            tally.u_sent)
         t_send = clock.now()
         try:
             res = self.stimulator.send(cmd, ts)
@@ -507,6 +562,9 @@ class Runner:
         times = {"start_s": t_start - deadline, "send_s": t_send - deadline,
                  "sent_s": offset, "end_s": clock.now() - deadline}
         rec = self._record(k, phase, meas, cmd, res, times, late, tally.misses, truth)
+        rec["runner_limited"] = runner_limited
+        if runner_limited.any():
+            rec["u_requested"] = np.asarray(asked.u, dtype=float)
         q, qd = np.asarray(meas.q, float), np.asarray(meas.qd, float)
         if np.all(np.isfinite(q)) and np.all(np.isfinite(qd)):  # where a lowering starts
             tally.last_q, tally.last_qd = q, qd
@@ -544,7 +602,7 @@ class Runner:
         steps = k
         t_end = clock.now()
         end = self._end(log, t0, k, reason, tally)
-        self._safe_stop()
+        stop_errors = self._safe_stop()
         self._phase = "stopped"
         session_time = clock.now() - t0
         end_s = clock.now() - t_end
@@ -555,7 +613,9 @@ class Runner:
                    "last_u": tally.u_sent, "end_path": end.path.value, "end_note": end.note,
                    "end_s": end_s, "end_peak_speed_rad_s": tally.peak_speed,
                    "end_peak_true_speed_rad_s": tally.peak_true_speed,
-                   "rest_q": self.rest_q})
+                   "rest_q": self.rest_q, "device_check": self._device_check,
+                   "stop_errors": stop_errors,
+                   "ramp_errors": tally.ramp_errors})
         return SessionResult(reason, message, steps, end.ramp_steps, tally.misses,
                              tally.longest, session_time, time.perf_counter() - wall0,
                              np.array(tally.offsets), self.log_path, tally.u_sent,
@@ -655,16 +715,21 @@ class Runner:
             return 0
         try:
             while True:
-                u = self.safety.ramp_down(u)
-                cmd = self.safety.command(u, Status.FALLBACK_RAMP, None,
-                                          message="runner stop: ramp to zero")
                 deadline = t0 + (k + n) * self.dt
                 self.clock.sleep_until(deadline)
                 ts = (k + n) * self.dt
+                errors = []
                 try:
                     meas, truth = self.source.read(ts), self._truth()
-                except Exception:
+                except Exception as exc:
                     meas, truth = None, None
+                    errors.append(f"read: {exc!r}")
+                u = self.safety.ramp_down(u)
+                q = None if meas is None else np.asarray(meas.q, dtype=float)
+                if q is not None and q.shape == (self.safety.nq,) and np.all(np.isfinite(q)):
+                    u, _ = self.safety.rom_guard(q, u)  # groups pushing out of the RoM: 0
+                cmd = self.safety.command(u, Status.FALLBACK_RAMP, None,
+                                          message="runner stop: ramp to zero")
                 try:
                     res = self.stimulator.send(cmd, ts)
                 except DeviceError:
@@ -674,13 +739,18 @@ class Runner:
                 tally.u_sent = np.asarray(cmd.u, dtype=float).copy()
                 try:
                     self.source.apply(cmd.u, ts)
-                except Exception:
-                    pass
+                except Exception as exc:
+                    errors.append(f"apply: {exc!r}")
                 if meas is not None:
                     tally.end_speeds(meas.qd, truth)
                 offset = self.clock.now() - deadline
-                log.write(self._record(k + n, "ramp", meas, cmd, res, {"sent_s": offset},
-                                       False, tally.misses, truth))
+                rec = self._record(k + n, "ramp", meas, cmd, res, {"sent_s": offset},
+                                   False, tally.misses, truth)
+                if errors:
+                    rec["errors"] = errors
+                    tally.ramp_errors.extend(f"k={k + n}: {e}" for e in errors)
+                    _log.warning("ramp step %d: %s", k + n, "; ".join(errors))
+                log.write(rec)
                 n += 1
                 if not np.any(u > 0):
                     return n
@@ -701,6 +771,7 @@ class _Tally:
     last_qd: np.ndarray | None = None
     peak_speed: float = 0.0
     peak_true_speed: float | None = None
+    ramp_errors: list[str] = field(default_factory=list)
 
     def end_speeds(self, qd: Any, truth: dict[str, list[float]] | None) -> None:
         """Track the peak joint speeds (measured, and the simulated plant's true one)

@@ -32,8 +32,7 @@ CHILD = textwrap.dedent("""
     class Constant:
         name = "constant"
         def __init__(self):
-            self.safety = SafetyLayer(SafetyLimits(), m.stimulated, m.device, p.q_min,
-                                      p.q_max, m.free_joints)
+            self.safety = SafetyLayer.for_problem(p)
             self.u = np.zeros(self.safety.nu)
         def reset(self, x0):
             pass

@@ -44,6 +44,7 @@ class RecordingStimulator:
     """
 
     name = "recording"
+    test_double = True  # no profile and limits: the runner's device check is skipped
 
     def __init__(self, fail_at: int | None = None, gone: bool = False,
                  refuse_config: bool = False) -> None:
@@ -99,9 +100,7 @@ class ConstantController:
 
     def __init__(self, problem, clock: VirtualClock, level: float = 0.35,
                  slow=None, hook=None) -> None:
-        m = problem.model
-        self.safety = SafetyLayer(SafetyLimits(du_max=1.0), m.stimulated, m.device,
-                                  problem.q_min, problem.q_max, m.free_joints)
+        self.safety = SafetyLayer.for_problem(problem, SafetyLimits(du_max=1.0))
         self.level, self.clock, self.slow, self.hook = level, clock, slow, hook
         self.k = 0
         self.u = np.zeros(self.safety.nu)

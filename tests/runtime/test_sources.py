@@ -147,7 +147,7 @@ def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path, c
     import threading
 
     from emsmpc.controllers.base import Status
-    from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
+    from emsmpc.controllers.safety import SafetyLayer
     from emsmpc.devices import SimulatedStimulator
     from emsmpc.io.session_log import read_session_log
     from emsmpc.runtime import Runner, RunnerSettings, StopReason
@@ -156,8 +156,7 @@ def test_runner_on_a_udp_stream_stops_when_the_sender_goes_quiet(k1, tmp_path, c
 
     class Constant:
         name = "constant"
-        safety = SafetyLayer(SafetyLimits(), m.stimulated, m.device, k1.q_min, k1.q_max,
-                             m.free_joints)
+        safety = SafetyLayer.for_problem(k1)
 
         def reset(self, x0):
             self.u = np.zeros(2)
