@@ -276,7 +276,7 @@ KILLED_CHILD = textwrap.dedent("""
     import sys
     import numpy as np
     from emsmpc.controllers.base import Status
-    from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
+    from emsmpc.controllers.safety import SafetyLayer
     from emsmpc.devices import GuardedStimulator
     from emsmpc.devices.guardian import GuardianSpec
     from emsmpc.ocp.problems import k1
@@ -290,8 +290,7 @@ KILLED_CHILD = textwrap.dedent("""
         # through the safety layer (building the RTI controller would double the cost).
         name = "holding"
         def __init__(self):
-            self.safety = SafetyLayer(SafetyLimits(), m.stimulated, m.device, p.q_min,
-                                      p.q_max, m.free_joints)
+            self.safety = SafetyLayer.for_problem(p)
             self.u = np.zeros(self.safety.nu)
         def reset(self, x0):
             pass

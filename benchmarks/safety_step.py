@@ -23,15 +23,14 @@ import numpy as np
 from _common import machine_info, quantiles_ms, script_parser, write_results
 
 from emsmpc.controllers.base import Measurement, Status
-from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
+from emsmpc.controllers.safety import SafetyLayer
 from emsmpc.ocp import problems
 
 
 def time_steps(problem: problems.Problem, reps: int, seed: int = 0) -> dict:
     """Per-step wall times (s) of the safety layer of ``problem``'s model."""
     m = problem.model
-    safety = SafetyLayer(SafetyLimits(), m.stimulated, m.device, problem.q_min,
-                         problem.q_max, m.free_joints)
+    safety = SafetyLayer.for_problem(problem)
     rng = np.random.default_rng(seed)
     q = 0.5 * (problem.q_min + problem.q_max)
     meas = Measurement(0.0, q, np.zeros(m.nq))

@@ -52,7 +52,7 @@ from emsmpc.controllers.base import Command, Event, FallbackReason, Measurement,
 from emsmpc.controllers.comfort import ComfortSettings, ThresholdHold
 from emsmpc.controllers.delay_estimation import DelayEstimation, OnlineDelayEstimator
 from emsmpc.controllers.estimation import DisturbanceEKF, EstimateResult
-from emsmpc.controllers.safety import SafetyLayer, SafetyLimits
+from emsmpc.controllers.safety import SafetyLayer
 from emsmpc.errors import ConfigError, parse_choice
 from emsmpc.models.leg import LegModel, Recruitment
 from emsmpc.models.muscle import antagonist_pairs
@@ -256,10 +256,7 @@ class RecedingHorizonController:
                              else self.comfort_settings.coactivation)
         self._pairs = antagonist_pairs(m.stimulated)
         self._a_slice = m.slices()["a"]
-        self.safety = safety or SafetyLayer(
-            SafetyLimits(), m.stimulated, m.device, problem.q_min, problem.q_max,
-            m.free_joints,
-        )
+        self.safety = safety or SafetyLayer.for_problem(problem)
         self.deadline_s = problem.dt if deadline_s is None else positive(
             deadline_s, "deadline_s", "s")
         self.offset_free = offset_free

@@ -86,8 +86,10 @@ def test_a_planned_end_lowers_the_k1_leg_and_releases_it_at_rest(k1, tmp_path, d
     v_stop = abs(run[-1]["true"]["qd"][0])
     v_end = max(abs(r["true"]["qd"][0]) for r in lower)
     assert v_end <= max(v_stop, runner.settings.lower_peak_speed_rad_s) + 0.3
-    assert res.end_peak_true_speed_rad_s == pytest.approx(v_end, abs=1e-9) or (
-        res.end_peak_true_speed_rad_s >= v_end)
+    # The reported peak is the largest true speed over the end's records (lower, ramp).
+    end_records = [r for r in steps if r["phase"] != "run"]
+    assert res.end_peak_true_speed_rad_s == pytest.approx(
+        max(abs(r["true"]["qd"][0]) for r in end_records), abs=1e-12)
     # The stimulation falls to zero at rest: the last command of the end is 0, and at
     # the start of the release the knee is within 2 deg of the rest pose.
     assert stim.records[-1].current_ma == (0.0, 0.0)
